@@ -1,0 +1,24 @@
+"""lac_casadi: look-ahead nullspace control of dual-arm robots with CasADi.
+
+The data flows one way: robot files (``models/``) -> :class:`RobotModel`
+(Pinocchio + arm specs) -> :class:`SymbolicModel` (CasADi SX functions) ->
+horizon NLP -> generated solver -> MuJoCo runtime loop.
+"""
+
+from .errors import LacError
+from .model import CollisionPair, RobotModel, load_robot
+from .robot_spec import ArmSpec, Capsule, load_description
+from .symbolic_model import SymbolicModel
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "ArmSpec",
+    "Capsule",
+    "CollisionPair",
+    "LacError",
+    "RobotModel",
+    "SymbolicModel",
+    "load_description",
+    "load_robot",
+]
