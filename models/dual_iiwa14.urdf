@@ -72,7 +72,7 @@
   <joint name="left_mount" type="fixed">
     <parent link="torso"/>
     <child link="left_link_0"/>
-    <origin xyz="0 0.13 1.1" rpy="-0.7853981633974483 0 0"/>
+    <origin xyz="0 0.13 1.1" rpy="-0.3490658503988659 0 0"/>
   </joint>
   <joint name="left_joint_1" type="revolute">
     <parent link="left_link_0"/>
@@ -195,7 +195,7 @@
   <joint name="right_mount" type="fixed">
     <parent link="torso"/>
     <child link="right_link_0"/>
-    <origin xyz="0 -0.13 1.1" rpy="0.7853981633974483 0 0"/>
+    <origin xyz="0 -0.13 1.1" rpy="0.3490658503988659 0 0"/>
   </joint>
   <joint name="right_joint_1" type="revolute">
     <parent link="right_link_0"/>

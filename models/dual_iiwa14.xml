@@ -13,7 +13,7 @@
     <body name="torso">
       <inertial pos="0 0 0" mass="0" diaginertia="0 0 0"/>
       <geom name="torso" type="box" pos="0 0 0.6" size="0.1 0.13 0.6" contype="0" conaffinity="0" material="base"/>
-      <body name="left_link_0" pos="0 0.13 1.1" quat="0.9238795325112868 -0.3826834323650898 0 0">
+      <body name="left_link_0" pos="0 0.13 1.1" quat="0.9848077530122081 -0.1736481776669304 0 0">
         <inertial pos="-0.1 0 0.07" mass="5.0" diaginertia="0.05 0.06 0.03"/>
         <geom name="left_link_0" type="capsule" fromto="0 0 0.05 0 0 0.11" size="0.1" contype="1" conaffinity="2" material="link"/>
         <body name="left_link_1" pos="0 0 0.1575" quat="1.0 0 0 0">
@@ -56,7 +56,7 @@
           </body>
         </body>
       </body>
-      <body name="right_link_0" pos="0 -0.13 1.1" quat="0.9238795325112868 0.3826834323650898 0 0">
+      <body name="right_link_0" pos="0 -0.13 1.1" quat="0.9848077530122081 0.1736481776669304 0 0">
         <inertial pos="-0.1 0 0.07" mass="5.0" diaginertia="0.05 0.06 0.03"/>
         <geom name="right_link_0" type="capsule" fromto="0 0 0.05 0 0 0.11" size="0.1" contype="2" conaffinity="1" material="link"/>
         <body name="right_link_1" pos="0 0 0.1575" quat="1.0 0 0 0">

@@ -34,3 +34,38 @@ def mj_index(mj_model, robot):
     ids = [mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_JOINT, n) for n in robot.joint_names]
     assert min(ids) >= 0, "every arm joint must exist in the MJCF"
     return np.array([mj_model.jnt_qposadr[i] for i in ids]), np.array([mj_model.jnt_dofadr[i] for i in ids])
+
+
+@pytest.fixture(scope="session")
+def problem(sym):
+    from lac_casadi.nlp import LacProblem, ProblemConfig
+
+    return LacProblem(sym, ProblemConfig())
+
+
+# Test instances (arm-local joint vectors; the right arm mirrors the left).
+HOME = np.radians([0.0, 30.0, 0.0, -60.0, 0.0, 90.0, 0.0])
+# Flanges in front of the torso, elbows swung inward until the upper arms are
+# 2 cm apart (found once by minimising the elbow distance; see tests/test_nlp_solvers.py).
+ELBOWS_2CM = np.array([-0.392874, 1.694395, 0.624663, -1.113512, 0.00018, 1.4099, 0.0])
+# Elbow almost straight (joint 4 at -3 deg): close to the elbow singularity.
+NEAR_SINGULAR = np.radians([10.0, 40.0, 20.0, -3.0, -15.0, 60.0, 0.0])
+
+
+def mirrored(arm):
+    """Dual-arm configuration: the left arm as given, the right arm its mirror image."""
+    arm = np.asarray(arm, dtype=float)
+    return np.concatenate([arm, arm * np.array([-1, 1, -1, 1, -1, 1, -1])])
+
+
+def hold_request(problem, q0, shift=None):
+    """A request at rest at q0 whose targets are q0's flange poses (plus an optional position shift [m])."""
+    p, R = [], []
+    for arm in problem.robot.arms:
+        pa, Ra = problem.sym.fk(arm.flange_frame)(q0)
+        p.append(np.asarray(pa).ravel())
+        R.append(np.asarray(Ra))
+    p = np.array(p)
+    if shift is not None:
+        p = p + np.asarray(shift)
+    return problem.request(q0, q0, p, np.array(R))

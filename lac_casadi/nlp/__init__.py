@@ -1,0 +1,33 @@
+"""The look-ahead nullspace NLP: objectives, horizon formulations, solvers.
+
+Build a :class:`LacProblem` once, ask it for a solver, then solve requests::
+
+    problem = LacProblem(load_robot(), ProblemConfig(horizon=10, dt=0.01))
+    solver = problem.solver("sqp", formulation="horizon")
+    request = problem.request(q, q_commanded, target_p, target_R)
+    result = solver.solve(request, Weights())
+"""
+
+from .config import ProblemConfig, SolverOptions, Weights
+from .objectives import TERM_NAMES, StageFunctions
+from .problem import LacProblem, PlanRequest
+from .result import LacResult, StepMetrics
+from .rollout import RolloutResult, circle_targets, rollout
+from .solvers import Solver, shift_plan
+
+__all__ = [
+    "TERM_NAMES",
+    "LacProblem",
+    "LacResult",
+    "PlanRequest",
+    "RolloutResult",
+    "ProblemConfig",
+    "Solver",
+    "SolverOptions",
+    "StageFunctions",
+    "StepMetrics",
+    "Weights",
+    "circle_targets",
+    "rollout",
+    "shift_plan",
+]

@@ -1,0 +1,277 @@
+"""The five objectives of the look-ahead NLP as SX stage functions.
+
+Each horizon step k contributes J_k = sum_i w_i f_i(q_k). f1, f3 and f5 are
+sums of squared residuals; f2 and f4 are convex barrier-like functions of
+smooth inner quantities (a mu-like conditioning measure, the capsule
+clearances). Together they give the SQP solvers a generalised Gauss-Newton
+Hessian 2 G^T G: the residual Jacobians for f1, f3, f5, and for f2 and f4 the
+inner Jacobians scaled by the outer function's curvature. (Plain Gauss-Newton
+on sqrt(f) underestimates a barrier's curvature threefold, and the SQP then
+crawls.) The terms, with what the optimised form changes
+relative to the method and why:
+
+f1, pose error (eq. 5-6), per arm.
+    The method's value is ||x_d - x|| + 1 - (q_d . q)^2. The position norm is
+    not differentiable at zero error, where the optimum lies, so the
+    optimised form squares it: ||x_d - x||^2 / l, with l =
+    ``ProblemConfig.pose_length`` (equal to the norm at an error of l). The
+    quaternion distance is used exactly, in rotation-matrix form:
+    1 - (q_d . q)^2 = (3 - tr(R_d^T R)) / 4 = ||R - R_d||_F^2 / 8, which is free
+    of the quaternion sign ambiguity. Results report the method's exact value.
+
+f2, manipulability (eq. 7-8), per arm.
+    1/mu^2 = sigma_max^2 / sigma_min^2 of the 6x7 Jacobian J needs an SVD, which
+    SX lacks. The surrogate is the squared Frobenius condition number
+    kappa_F^2 = tr(A) tr(A^-1), A = J J^T + delta I. With lambda_i the
+    eigenvalues of A, tr(A) lies in [lambda_max, 6 lambda_max] and tr(A^-1) in
+    [1/lambda_min, 6/lambda_min], so 1/mu^2 <= kappa_F^2 <= 36/mu^2 (delta = 0):
+    it is smooth, bounded by the exact cost within a constant factor, and
+    grows without bound at exactly the configurations where 1/mu^2 does.
+    tr(A^-1) is computed as ||L^-1||_F^2 from the Cholesky factor A = L L^T.
+    delta = ``ProblemConfig.jacobian_damping`` keeps it finite at singularities.
+
+f3, joint limits (eq. 9): exactly the epsilon-band piecewise quadratic,
+    ((q - (q_min + eps)) / eps)^2 below q_min + eps, ((q - (q_max - eps)) / eps)^2
+    above q_max - eps, 0 between; its residual is piecewise linear.
+
+f4, inter-arm collision (eq. 10), from clearances c_i, one per capsule of
+    either arm: c_i is a smooth version of min_j d_ij over the other arm's
+    capsules j:
+    * the min is a soft-min, -ln(sum_j exp(-beta d_ij)) / beta, which lies in
+      [min - ln(n)/beta, min]: never above the true min, so it errs on the
+      safe side;
+    * it is floored smoothly at 0 (softplus of width delta =
+      ``distance_floor``): a penetrating pair (d <= 0) maps to a small
+      positive clearance that falls as the penetration deepens;
+    * it is saturated smoothly at ``collision_range``, so that capsules
+      farther apart exert no pull (``math.inf`` switches this off).
+    ``collision_form = "paper"`` is eq. 10 as printed: K / (sum_i c_i^2 +
+    delta^2). Its derivative with respect to one capsule's clearance,
+    -2 K c_i / S^2, vanishes as c_i -> 0 while the other capsules keep S large:
+    it cannot push a single close pair apart, and a single penetrating pair
+    raises it only slightly. The default ``"per-capsule"`` form,
+    sum_i K / (c_i + delta)^2, is the behaviour the method describes (the cost
+    rises steeply as any minimum distance falls): large (K / delta^2) but
+    finite at and beyond contact, and convex in each clearance.
+
+f5, jerk: ||(q_k - 3 q_{k-1} + 3 q_{k-2} - q_{k-3}) / dt^3||^2, with the last
+    three commanded configurations standing in for q_{k-1..k-3} at the start
+    of the horizon.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+
+from ..symbolic_model import SymbolicModel
+from .config import ProblemConfig
+
+__all__ = [
+    "TERM_NAMES",
+    "StageFunctions",
+    "build_stage",
+    "collision_outer",
+    "cholesky_sx",
+    "joint_limit_residual",
+    "manipulability_surrogate",
+    "smooth_clearance",
+    "soft_min",
+]
+
+TERM_NAMES = ("pose", "manipulability", "joint_limits", "collision", "jerk")
+TARGET_PER_ARM = 12  # position (3) and column-major rotation matrix (9)
+
+
+def cholesky_sx(A):
+    """Lower Cholesky factor of a small symmetric positive definite SX matrix."""
+    n = A.shape[0]
+    L = [[0] * n for _ in range(n)]
+    for j in range(n):
+        s = A[j, j] - sum(L[j][k] ** 2 for k in range(j))
+        L[j][j] = ca.sqrt(s)
+        for i in range(j + 1, n):
+            L[i][j] = (A[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) / L[j][j]
+    return L
+
+
+def _inverse_lower_frobenius_sq(L):
+    """||L^-1||_F^2 of a lower-triangular factor, by forward substitution."""
+    n = len(L)
+    total = 0
+    for c in range(n):  # column c of L^-1 solves L x = e_c
+        x = [0] * n
+        for i in range(c, n):
+            rhs = (1 if i == c else 0) - sum(L[i][k] * x[k] for k in range(c, i))
+            x[i] = rhs / L[i][i]
+            total = total + x[i] ** 2
+    return total
+
+
+def manipulability_surrogate(J, damping: float):
+    """tr(A) tr(A^-1) with A = J J^T + damping I: the squared Frobenius condition number."""
+    A = ca.mtimes(J, J.T) + damping * ca.SX.eye(J.shape[0])
+    return ca.trace(A) * _inverse_lower_frobenius_sq(cholesky_sx(A))
+
+
+def joint_limit_residual(q, lower, upper, eps: float):
+    """Piecewise-linear residual whose square is the epsilon-band cost of eq. 9."""
+    lo = ca.DM(lower) + eps
+    hi = ca.DM(upper) - eps
+    return ca.fmin(q - lo, 0) / eps + ca.fmax(q - hi, 0) / eps
+
+
+def soft_min(d, beta: float):
+    """-ln(sum exp(-beta d)) / beta, shifted by the true min for numerical range.
+
+    Lies in [min(d) - ln(len(d)) / beta, min(d)].
+    """
+    m = ca.mmin(d)
+    return m - ca.log(ca.sum1(ca.exp(-beta * (d - m)))) / beta
+
+
+def _softplus(x, width: float):
+    """width * ln(1 + exp(x / width)), computed without overflow."""
+    z = x / width
+    return width * (ca.fmax(z, 0) + ca.log1p(ca.exp(-ca.fabs(z))))
+
+
+def smooth_clearance(m, floor: float, cap: float):
+    """Map a (soft-min) distance to a clearance in (0, cap]: ~m between, -> 0 below 0, -> cap above."""
+    c = _softplus(m, floor)
+    if math.isinf(cap):
+        return c
+    return cap - _softplus(cap - c, floor)
+
+
+def collision_outer(clearance, config: ProblemConfig):
+    """f4 as a convex outer function of the clearances: ``(f4, inner, phi2)``.
+
+    ``f4 = phi(inner)``; ``phi2`` is phi'' at ``inner`` (elementwise), which the
+    generalised Gauss-Newton Hessian uses. Per capsule, phi(c) = K / (c + delta)^2
+    (convex for c > -delta, finite at c = 0). For the ``paper`` form, the inner
+    function is S = sum c_i^2 and phi(S) = K / (S + delta^2).
+    """
+    k, delta = config.collision_k, config.distance_floor
+    if config.collision_form == "paper":
+        S = ca.sumsqr(clearance) + delta**2
+        return k / S, ca.sumsqr(clearance), 2 * k / S**3
+    u = clearance + delta
+    return ca.sum1(k / u**2), clearance, 6 * k / u**4
+
+
+@dataclass(frozen=True)
+class StageFunctions:
+    """The SX stage functions of one horizon step.
+
+    The inputs shared by all: ``q`` (this step), ``q1, q2, q3`` (1, 2 and 3 steps
+    earlier), ``target`` (each arm's desired flange position and column-major
+    rotation matrix, stacked).
+
+    Attributes:
+        cost: ``lac_stage_cost(q, q1, q2, q3, target, w) -> J``, the stage cost
+            sum_i w_i f_i (the five weights ``w``).
+        hessian: ``lac_stage_gn_hessian(q, target, sqrt_w) -> H``, the 14 x 14
+            (generalised) Gauss-Newton Hessian 2 G^T G of every term but the
+            jerk, which is linear in q and enters the horizon as a constant
+            banded matrix. G stacks the residual Jacobians of f1 and f3, and
+            the generalised Gauss-Newton rows of f2 (kappa = 1/u^2 of the
+            mu-like u = kappa^(-1/2)) and f4 (the clearance Jacobian scaled by
+            sqrt(w4 phi''/2)). ``sqrt_w``
+            holds the square roots of the weights: sqrt() of a parameter inside
+            the graph would give 0 * inf = NaN in mapped derivatives whenever a
+            weight is exactly 0.
+        exact_hessian: ``lac_stage_exact_hessian(q, target, w) -> H``, the exact
+            14 x 14 Hessian of the same terms (every term but the jerk depends
+            on this step's q alone).
+        terms: ``lac_stage_terms(q, q1, q2, q3, target) -> f``, the five
+            unweighted optimised terms (the stage cost is w . f).
+        gn_rows: Rows of G per term (the jerk's are the third-difference rows).
+    """
+
+    cost: ca.Function
+    hessian: ca.Function
+    exact_hessian: ca.Function
+    terms: ca.Function
+    gn_rows: dict[str, int]
+
+
+def build_stage(sym: SymbolicModel, config: ProblemConfig) -> StageFunctions:
+    """Build the stage functions for a robot's symbolic model and a problem configuration."""
+    robot = sym.robot
+    nq = robot.nq
+    q = sym.q
+    q1, q2, q3 = (ca.SX.sym(n, nq) for n in ("q1", "q2", "q3"))
+    n_arms = len(robot.arms)
+    target = ca.SX.sym("target", TARGET_PER_ARM * n_arms)
+    w = ca.SX.sym("w", 5)
+    sw = ca.SX.sym("sqrt_w", 5)
+
+    # f1: per arm, position error and rotation-matrix difference.
+    pose_res = []
+    for a, arm in enumerate(robot.arms):
+        p, R = sym.frame_pose_expr(arm.flange_frame)
+        t = target[TARGET_PER_ARM * a : TARGET_PER_ARM * (a + 1)]
+        pose_res += [(p - t[0:3]) / math.sqrt(config.pose_length), (ca.reshape(R, 9, 1) - t[3:12]) / math.sqrt(8.0)]
+    pose_res = ca.vertcat(*pose_res)
+    f1 = ca.sumsqr(pose_res)
+
+    # f2: manipulability surrogate per arm.
+    kappa = ca.vertcat(
+        *[
+            manipulability_surrogate(sym.frame_jacobian_expr(arm.flange_frame, arm.joints), config.jacobian_damping)
+            for arm in robot.arms
+        ]
+    )
+    f2 = ca.sum1(kappa)
+
+    # f3: epsilon band.
+    band = joint_limit_residual(q, robot.lower, robot.upper, config.epsilon)
+    f3 = ca.sumsqr(band)
+
+    # f4: collision cost over the clearances of both arms' capsules.
+    d = sym.capsule_distances(q)
+    clear = []
+    for c in range(len(robot.capsules)):
+        mine = [k for k, p in enumerate(robot.pairs) if c in (p.first, p.second)]
+        if mine:
+            m = soft_min(ca.vertcat(*[d[k] for k in mine]), config.softmin_beta)
+            clear.append(smooth_clearance(m, config.distance_floor, config.collision_range))
+    if clear:
+        f4, inner, phi2 = collision_outer(ca.vertcat(*clear), config)
+    else:
+        f4, inner, phi2 = ca.SX(0), ca.SX(0, 1), ca.SX(0, 1)
+
+    # f5: third finite difference.
+    jerk = (q - 3 * q1 + 3 * q2 - q3) / config.dt**3
+    f5 = ca.sumsqr(jerk)
+
+    f = ca.vertcat(f1, f2, f3, f4, f5)
+    rows = {
+        "pose": sw[0] * ca.jacobian(pose_res, q),
+        # GGN on kappa = phi(u) = 1/u^2 with u = kappa^(-1/2) (mu-like, smooth):
+        # rows sqrt(phi''(u)/2) grad u = -(sqrt(3)/2) kappa^(-1/2) grad kappa.
+        "manipulability": sw[1] * (math.sqrt(3.0) / 2) * ca.diag(1 / ca.sqrt(kappa)) @ ca.jacobian(kappa, q),
+        "joint_limits": sw[2] * ca.jacobian(band, q),
+        "collision": sw[3] * ca.diag(ca.sqrt(phi2 / 2)) @ ca.jacobian(inner, q),
+    }
+    G = ca.vertcat(*rows.values())
+    H = 2 * ca.mtimes(G.T, G)
+    names = ["q", "q1", "q2", "q3", "target"]
+    gn_rows = {k: int(v.shape[0]) for k, v in rows.items()}
+    gn_rows["jerk"] = nq
+    return StageFunctions(
+        cost=ca.Function("lac_stage_cost", [q, q1, q2, q3, target, w], [ca.dot(w, f)], names + ["w"], ["J"]),
+        hessian=ca.Function("lac_stage_gn_hessian", [q, target, sw], [H], ["q", "target", "sqrt_w"], ["H"]),
+        exact_hessian=ca.Function(
+            "lac_stage_exact_hessian",
+            [q, target, w],
+            [ca.hessian(ca.dot(w[:4], f[:4]), q)[0]],
+            ["q", "target", "w"],
+            ["H"],
+        ),
+        terms=ca.Function("lac_stage_terms", [q, q1, q2, q3, target], [f], names, ["f"]),
+        gn_rows=gn_rows,
+    )

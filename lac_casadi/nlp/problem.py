@@ -1,0 +1,362 @@
+"""The look-ahead problem: inputs, the horizon and sequential NLPs in MX, and exact evaluation.
+
+Building and solving are separate. A :class:`LacProblem` is built once from a
+symbolic model and a :class:`~lac_casadi.nlp.config.ProblemConfig`; it can be
+inspected (sizes, term names, the stage and horizon functions) and hands out
+solvers (:meth:`LacProblem.solver`) that turn a :class:`PlanRequest` into a
+:class:`~lac_casadi.nlp.result.LacResult`.
+
+The horizon NLP is composed in MX from the SX stage function with
+``Function.map(N)``: the stage code is the same whatever N is, and the horizon
+never becomes one inlined SX graph.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from ..errors import LacError
+from ..model import RobotModel
+from ..symbolic_model import SymbolicModel
+from .config import ProblemConfig, SolverOptions, Weights
+from .objectives import TARGET_PER_ARM, TERM_NAMES, build_stage
+from .result import StepMetrics
+
+__all__ = ["HorizonFunctions", "LacProblem", "PlanRequest", "quat_to_matrix", "matrix_to_quat"]
+
+
+def quat_to_matrix(quat) -> np.ndarray:
+    """Unit quaternion(s) (w, x, y, z), shape (..., 4), to rotation matrices (..., 3, 3)."""
+    q = np.asarray(quat, dtype=float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+def matrix_to_quat(R) -> np.ndarray:
+    """Rotation matrix (3, 3) to a unit quaternion (w, x, y, z) with w >= 0."""
+    from ..robot_spec import matrix_to_quat as _m2q
+
+    return _m2q(np.asarray(R, dtype=float))
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    """The inputs of one look-ahead update (validated by :meth:`LacProblem.request`).
+
+    Attributes:
+        q_current: (nq,) measured configuration [rad]; the initial guess of a cold start.
+        q_commanded: (3, nq) the last three commanded configurations, oldest
+            first (the last row is the most recent command) [rad]; they enter
+            the jerk at the start of the horizon.
+        target_p: (N, n_arms, 3) desired flange positions at steps t+1..t+N [m].
+        target_R: (N, n_arms, 3, 3) desired flange rotations at those steps.
+    """
+
+    q_current: np.ndarray
+    q_commanded: np.ndarray
+    target_p: np.ndarray
+    target_R: np.ndarray
+
+
+@dataclass(frozen=True)
+class HorizonFunctions:
+    """MX functions of the whole-horizon NLP (decision x = vec(q_1..q_N), parameters p).
+
+    Attributes:
+        cost: ``(x, p) -> f``.
+        gn_hessian: ``(x, p, lam_f, lam_g) -> H``, the Gauss-Newton Hessian
+            lam_f (blockdiag_k H_k + 2 w5 D^T D) (full symmetric, banded).
+        exact_hessian: The same with the exact stage Hessians.
+        terms: ``(x, p) -> (5, N)`` unweighted stage terms.
+    """
+
+    x: ca.MX
+    p: ca.MX
+    cost: ca.Function
+    gn_hessian: ca.Function
+    exact_hessian: ca.Function
+    terms: ca.Function
+
+
+class LacProblem:
+    """The look-ahead nullspace NLP of a dual-arm robot.
+
+    Args:
+        model: A :class:`RobotModel` or an already built :class:`SymbolicModel`.
+        config: Build-time settings (horizon, dt, epsilon, K, smoothing).
+
+    Attributes:
+        nq: Joints of both arms (14 on the dual iiwa).
+        horizon: N.
+        n_variables: nq * N decision variables of the horizon NLP.
+        n_params: Length of the horizon NLP's parameter vector.
+        stage: The SX stage functions (:class:`~lac_casadi.nlp.objectives.StageFunctions`).
+    """
+
+    def __init__(self, model: RobotModel | SymbolicModel, config: ProblemConfig | None = None):
+        self.sym = model if isinstance(model, SymbolicModel) else SymbolicModel(model)
+        self.robot = self.sym.robot
+        self.config = config or ProblemConfig()
+        self.nq = self.robot.nq
+        self.n_arms = len(self.robot.arms)
+        self.horizon = self.config.horizon
+        self.n_variables = self.nq * self.horizon
+        self.n_target = TARGET_PER_ARM * self.n_arms
+        self.n_params = 3 * self.nq + self.n_target * self.horizon + 10
+        self.term_names = TERM_NAMES
+        self.stage = build_stage(self.sym, self.config)
+        self._horizon_fns: HorizonFunctions | None = None
+        self._sequential_fns = None
+        q = self.sym.q
+        outs = []
+        for arm in self.robot.arms:
+            p, R = self.sym.frame_pose_expr(arm.flange_frame)
+            outs += [
+                p,
+                ca.reshape(R, 9, 1),
+                ca.reshape(self.sym.frame_jacobian_expr(arm.flange_frame, arm.joints), -1, 1),
+            ]
+        outs.append(self.sym.capsule_distances(q))
+        self._exact = ca.Function("lac_exact_metrics", [q], [ca.vertcat(*outs)])
+        self._exact_map = self._exact.map(self.horizon)
+        self._terms_map = self.stage.terms.map(self.horizon)
+
+    # --- inputs ---------------------------------------------------------------
+
+    def request(self, q_current, q_commanded, target_p, target_R=None, *, target_quat=None) -> PlanRequest:
+        """Validate and package the inputs of one update.
+
+        Args:
+            q_current: (nq,) measured configuration [rad].
+            q_commanded: (3, nq) last three commands, oldest first; a single (nq,)
+                vector means the robot was at rest there.
+            target_p: (N, n_arms, 3) flange positions [m], or (n_arms, 3) held over the horizon.
+            target_R: (N, n_arms, 3, 3) rotation matrices, or (n_arms, 3, 3) held.
+            target_quat: Instead of ``target_R``: unit quaternions (w, x, y, z),
+                shape (N, n_arms, 4) or (n_arms, 4).
+
+        Raises:
+            LacError: on a wrong shape (showing the shape given and the one
+                expected), NaN or inf anywhere, or a rotation that is not orthonormal.
+        """
+        N, nq, na = self.horizon, self.nq, self.n_arms
+        q_current = self._array("q_current", q_current, [(nq,)])
+        q_cmd = np.asarray(q_commanded, dtype=float)
+        if q_cmd.shape == (nq,):
+            q_cmd = np.tile(q_cmd, (3, 1))
+        q_cmd = self._array("q_commanded", q_cmd, [(3, nq)])
+        target_p = self._array("target_p", target_p, [(N, na, 3), (na, 3)])
+        if target_p.ndim == 2:
+            target_p = np.broadcast_to(target_p, (N, na, 3)).copy()
+        if (target_R is None) == (target_quat is None):
+            raise LacError("give exactly one of target_R (rotation matrices) and target_quat (w, x, y, z)")
+        if target_quat is not None:
+            tq = self._array("target_quat", target_quat, [(N, na, 4), (na, 4)])
+            norms = np.linalg.norm(tq, axis=-1)
+            if np.any(np.abs(norms - 1) > 1e-3):
+                raise LacError(
+                    f"target_quat must hold unit quaternions (w, x, y, z); norms range {norms.min():.4g}"
+                    f"..{norms.max():.4g}"
+                )
+            target_R = quat_to_matrix(tq)
+        target_R = self._array("target_R", target_R, [(N, na, 3, 3), (na, 3, 3)])
+        if target_R.ndim == 3:
+            target_R = np.broadcast_to(target_R, (N, na, 3, 3)).copy()
+        ortho = np.abs(np.einsum("...ji,...jk->...ik", target_R, target_R) - np.eye(3)).max()
+        if ortho > 1e-6 or np.any(np.linalg.det(target_R) < 0):
+            raise LacError(f"target_R must hold rotation matrices (R^T R = I, det R = +1); deviation {ortho:.2e}")
+        return PlanRequest(q_current, q_cmd, target_p, target_R)
+
+    @staticmethod
+    def _array(name, value, shapes):
+        try:
+            arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise LacError(f"{name} must be numeric, got {type(value).__name__}: {exc}") from None
+        if arr.shape not in shapes:
+            want = " or ".join(str(s) for s in shapes)
+            raise LacError(f"{name} has shape {arr.shape}, expected {want}")
+        bad = ~np.isfinite(arr)
+        if bad.any():
+            raise LacError(f"{name} contains NaN or inf at {np.argwhere(bad)[:5].tolist()}; give finite values")
+        return arr
+
+    def pack_targets(self, request: PlanRequest) -> np.ndarray:
+        """(n_target, N) target matrix: per arm position then column-major rotation."""
+        N, na = self.horizon, self.n_arms
+        R_cols = np.transpose(request.target_R, (0, 1, 3, 2)).reshape(N, na, 9)  # column-major vec
+        return np.concatenate([request.target_p, R_cols], axis=2).reshape(N, na * TARGET_PER_ARM).T
+
+    def pack_params(self, request: PlanRequest, weights: Weights) -> np.ndarray:
+        """The horizon NLP's parameter vector: history, targets, the weights and their square roots."""
+        return np.concatenate(
+            [request.q_commanded.reshape(-1), self.pack_targets(request).T.reshape(-1), self.pack_weights(weights)]
+        )
+
+    @staticmethod
+    def pack_weights(weights: Weights) -> np.ndarray:
+        """(w, sqrt(w)): the cost uses the weights, the Gauss-Newton rows their square roots."""
+        w = np.asarray(weights.as_tuple(), dtype=float)
+        return np.concatenate([w, np.sqrt(w)])
+
+    # --- NLP construction ------------------------------------------------------
+
+    def _nlp_functions(self, n_steps: int, prefix: str) -> HorizonFunctions:
+        """Cost and Gauss-Newton Hessian of ``n_steps`` stages after a 3-step history, in MX.
+
+        x = vec(q_1..q_n); p = (vec(history 3 x nq), vec(targets), w, sqrt(w)).
+        """
+        nq, nt = self.nq, self.n_target
+        x = ca.MX.sym("x", nq * n_steps)
+        p = ca.MX.sym("p", 3 * nq + nt * n_steps + 10)
+        X = ca.reshape(x, nq, n_steps)
+        H = ca.reshape(p[: 3 * nq], nq, 3)
+        T = ca.reshape(p[3 * nq : 3 * nq + nt * n_steps], nt, n_steps)
+        w = p[3 * nq + nt * n_steps : 3 * nq + nt * n_steps + 5]
+        sw = p[3 * nq + nt * n_steps + 5 :]
+        Q = ca.horzcat(H, X)
+        n = n_steps
+        args = (Q[:, 3 : n + 3], Q[:, 2 : n + 2], Q[:, 1 : n + 1], Q[:, 0:n], T)
+        st = self.stage
+        cost_map = st.cost.map(n) if n > 1 else st.cost
+        hess_map = st.hessian.map(n) if n > 1 else st.hessian
+        exact_map = st.exact_hessian.map(n) if n > 1 else st.exact_hessian
+        terms_map = st.terms.map(n) if n > 1 else st.terms
+        f = ca.sum2(cost_map(*args, w))
+        # Gauss-Newton Hessian: a 14 x 14 block per stage, plus the jerk's
+        # constant banded part 2 w5 D^T D (D: third differences of x / dt^3).
+        jerk_h = w[4] * ca.DM(self._jerk_hessian(n))
+
+        def banded(Hk):
+            return ca.diagcat(*[Hk[:, k * nq : (k + 1) * nq] for k in range(n)]) + jerk_h
+
+        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", 0)
+        hess = lam_f * banded(hess_map(X, T, sw))
+        exact = lam_f * banded(exact_map(X, T, w))
+        return HorizonFunctions(
+            x=x,
+            p=p,
+            cost=ca.Function(f"{prefix}_cost", [x, p], [f], ["x", "p"], ["f"]),
+            gn_hessian=ca.Function(
+                f"{prefix}_gn_hessian", [x, p, lam_f, lam_g], [hess], ["x", "p", "lam_f", "lam_g"], ["hess"]
+            ),
+            exact_hessian=ca.Function(
+                f"{prefix}_exact_hessian", [x, p, lam_f, lam_g], [exact], ["x", "p", "lam_f", "lam_g"], ["hess"]
+            ),
+            terms=ca.Function(f"{prefix}_terms", [x, p], [terms_map(*args)], ["x", "p"], ["f"]),
+        )
+
+    def _jerk_hessian(self, n: int):
+        """2 D^T D, D the third-difference rows of the decision variables over dt^3 (sparse DM)."""
+        nq, dt3 = self.nq, self.config.dt**3
+        D = np.zeros((n * nq, n * nq))
+        for k in range(n):
+            for lag, c in enumerate((1.0, -3.0, 3.0, -1.0)):
+                if k - lag >= 0:
+                    D[k * nq : (k + 1) * nq, (k - lag) * nq : (k - lag + 1) * nq] = c / dt3 * np.eye(nq)
+        D = ca.sparsify(ca.DM(D))
+        return 2 * ca.mtimes(D.T, D)
+
+    def horizon_functions(self) -> HorizonFunctions:
+        """The whole-horizon NLP in MX, composed with ``map(N)`` (built once, cached)."""
+        if self._horizon_fns is None:
+            self._horizon_fns = self._nlp_functions(self.horizon, "lac_horizon")
+        return self._horizon_fns
+
+    def sequential_functions(self) -> HorizonFunctions:
+        """The one-step NLP of Algorithm 1: x = q_k, p = (3 previous q, target_k, w, sqrt(w))."""
+        if self._sequential_fns is None:
+            self._sequential_fns = self._nlp_functions(1, "lac_step")
+        return self._sequential_fns
+
+    def solver(self, method: str = "ipopt", formulation: str = "horizon", options: SolverOptions | None = None):
+        """A solver for this problem.
+
+        Args:
+            method: ``"ipopt"``, ``"sqp"`` (sqpmethod + qrqp, Gauss-Newton),
+                ``"slsqp"`` (SciPy, CasADi gradients) or ``"slsqp-fd"`` (SciPy,
+                finite-difference gradients).
+            formulation: ``"horizon"`` (one NLP over N steps) or
+                ``"sequential"`` (Algorithm 1: N one-step NLPs in turn).
+            options: Solver options.
+        """
+        from .solvers import make_solver
+
+        return make_solver(self, method, formulation, options or SolverOptions())
+
+    # --- exact evaluation -------------------------------------------------------
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Joint bounds q_min, q_max [rad]."""
+        return self.robot.lower.copy(), self.robot.upper.copy()
+
+    def evaluate(self, q_traj: np.ndarray, request: PlanRequest, weights: Weights):
+        """Terms (optimised, weighted), the method's exact terms, and exact metrics of a plan.
+
+        Returns:
+            ``(cost, terms, paper_terms, metrics)``.
+        """
+        N, nq, na = self.horizon, self.nq, self.n_arms
+        q_traj = np.asarray(q_traj, dtype=float).reshape(N, nq)
+        hist = np.vstack([request.q_commanded, q_traj])
+        args = (hist[3:].T, hist[2:-1].T, hist[1:-2].T, hist[:-3].T, self.pack_targets(request))
+        f = np.asarray(self._terms_map(*args))  # (5, N) unweighted
+        w = np.asarray(weights.as_tuple())
+        terms = {name: float(w[i] * f[i].sum()) for i, name in enumerate(TERM_NAMES)}
+        cost = float(sum(terms.values()))
+
+        raw = np.asarray(self._exact_map(q_traj.T)).T  # (N, n_out)
+        offs, per_arm = 0, []
+        for arm in self.robot.arms:
+            n = len(arm.joints)
+            p = raw[:, offs : offs + 3]
+            R = raw[:, offs + 3 : offs + 12].reshape(N, 3, 3).transpose(0, 2, 1)
+            J = raw[:, offs + 12 : offs + 12 + 6 * n].reshape(N, n, 6).transpose(0, 2, 1)
+            per_arm.append((p, R, J))
+            offs += 12 + 6 * n
+        d = raw[:, offs:]
+        mu = np.zeros((N, na))
+        pos_err = np.zeros((N, na))
+        rot_err = np.zeros((N, na))
+        for a, (p, R, J) in enumerate(per_arm):
+            s = np.linalg.svd(J, compute_uv=False)
+            mu[:, a] = s[:, -1] / s[:, 0]
+            pos_err[:, a] = np.linalg.norm(request.target_p[:, a] - p, axis=1)
+            for k in range(N):
+                qd, qa = matrix_to_quat(request.target_R[k, a]), matrix_to_quat(R[k])
+                rot_err[k, a] = 1.0 - float(qd @ qa) ** 2
+        lo, hi = self.bounds()
+        margin = np.minimum(q_traj - lo, hi - q_traj).min(axis=1)
+        min_d = d.min(axis=1) if d.shape[1] else np.full(N, np.inf)
+        paper = {
+            "pose": float((pos_err + rot_err).sum()),
+            "manipulability": float((1.0 / mu**2).sum()),
+            "joint_limits": float(f[2].sum()),
+            "collision": float(sum(self._paper_collision(dk) for dk in d)),
+            "jerk": float(f[4].sum()),
+        }
+        metrics = StepMetrics(
+            mu=mu, min_distance=min_d, joint_margin=margin, position_error=pos_err, orientation_error=rot_err
+        )
+        return cost, terms, paper, metrics
+
+    def _paper_collision(self, d: np.ndarray) -> float:
+        """Eq. 10 with the hard min, each capsule against the other arm, summed over both arms."""
+        mins = []
+        for c in range(len(self.robot.capsules)):
+            mine = [k for k, p in enumerate(self.robot.pairs) if c in (p.first, p.second)]
+            if mine:
+                mins.append(d[mine].min())
+        s = float(np.sum(np.square(mins)))
+        return self.config.collision_k / s if s > 0 else float("inf")

@@ -1,0 +1,78 @@
+"""Typed results of a look-ahead update."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["LacResult", "StepMetrics"]
+
+
+@dataclass(frozen=True)
+class StepMetrics:
+    """Exact metrics of a plan, one row per horizon step (computed in numpy, not from surrogates).
+
+    Attributes:
+        mu: (N, n_arms) manipulability sigma_min / sigma_max of each arm's
+            6 x n Jacobian, from numpy's SVD (eq. 7).
+        min_distance: (N,) minimum signed inter-arm capsule distance [m].
+        joint_margin: (N,) smallest distance of any joint to its nearer limit [rad].
+        position_error: (N, n_arms) ||x_d - x|| of each flange [m].
+        orientation_error: (N, n_arms) quaternion distance 1 - (q_d . q)^2 [-].
+    """
+
+    mu: np.ndarray
+    min_distance: np.ndarray
+    joint_margin: np.ndarray
+    position_error: np.ndarray
+    orientation_error: np.ndarray
+
+
+@dataclass(frozen=True)
+class LacResult:
+    """The outcome of one look-ahead update.
+
+    Attributes:
+        q_traj: (N, nq) planned desired configurations q_{t+1..t+N} [rad].
+        success: The solver converged and the plan meets the pose tolerance.
+        status: The solver's status text (plus a note when best-effort).
+        best_effort: Converged, but the targets are out of reach: the plan is
+            the closest the robot gets (position error above tolerance).
+        iterations: Solver iterations (summed over steps for ``sequential``).
+        wall_time: Seconds spent in the solver call(s), measured with
+            ``time.perf_counter``; metrics are computed afterwards, untimed.
+        cost: The optimised objective J at the plan.
+        terms: Weighted optimised value of each objective, summed over the horizon.
+        paper_terms: Unweighted value of each objective as the method defines
+            it (exact ||e|| + quaternion distance, 1/mu^2 from the SVD, eq. 9,
+            eq. 10 with the hard min, jerk), summed over the horizon.
+        metrics: Exact per-step metrics.
+        formulation: ``"horizon"`` or ``"sequential"``.
+        solver: Name of the solver that produced the plan.
+        lam_x: (N, nq) bound multipliers, used to warm-start Ipopt.
+    """
+
+    q_traj: np.ndarray
+    success: bool
+    status: str
+    best_effort: bool
+    iterations: int
+    wall_time: float
+    cost: float
+    terms: dict[str, float]
+    paper_terms: dict[str, float]
+    metrics: StepMetrics
+    formulation: str
+    solver: str
+    lam_x: np.ndarray | None = field(default=None, repr=False)
+
+    def summary(self) -> str:
+        """One line: status, iterations, time, and the worst exact metrics."""
+        m = self.metrics
+        return (
+            f"{self.formulation}/{self.solver}: {self.status} ({'ok' if self.success else 'NOT OK'}), "
+            f"{self.iterations} it, {1e3 * self.wall_time:.2f} ms, cost {self.cost:.6g}, "
+            f"min mu {m.mu.min():.4f}, min distance {m.min_distance.min():.4f} m, "
+            f"max position error {m.position_error.max():.2e} m"
+        )

@@ -1,0 +1,297 @@
+"""Solvers for the look-ahead NLP: Ipopt, sqpmethod + qrqp (Gauss-Newton) and SciPy SLSQP.
+
+All share one interface, :meth:`Solver.solve`, and one contract: invalid input
+raises :class:`~lac_casadi.errors.LacError` before any solve; numerical trouble
+never raises, it returns a result with ``success=False`` and a status text.
+"""
+
+from __future__ import annotations
+
+import time
+
+import casadi as ca
+import numpy as np
+from scipy.optimize import minimize
+
+from ..errors import LacError
+from .config import SolverOptions, Weights
+from .problem import LacProblem, PlanRequest
+from .result import LacResult
+
+__all__ = ["Solver", "make_solver", "shift_plan"]
+
+METHODS = ("ipopt", "sqp", "slsqp", "slsqp-fd")
+FORMULATIONS = ("horizon", "sequential")
+
+
+def shift_plan(q_traj: np.ndarray) -> np.ndarray:
+    """Shift a plan one step forward and repeat its last step (the warm start between updates)."""
+    q_traj = np.asarray(q_traj, dtype=float)
+    return np.vstack([q_traj[1:], q_traj[-1:]])
+
+
+def _ipopt_options(options: SolverOptions, hess_lag, warm: bool) -> dict:
+    ipopt = {
+        "print_level": 0,
+        "sb": "yes",
+        "tol": options.tol,
+        "max_iter": options.max_iter,
+        "acceptable_tol": max(options.tol, 1e-6),
+        "bound_relax_factor": 0.0,  # q_min <= q <= q_max exactly, not relaxed by 1e-8
+    }
+    if warm:
+        ipopt.update(
+            {
+                "warm_start_init_point": "yes",
+                "warm_start_bound_push": 1e-9,
+                "warm_start_bound_frac": 1e-9,
+                "warm_start_mult_bound_push": 1e-9,
+                "bound_push": 1e-9,
+                "bound_frac": 1e-9,
+                "mu_init": 1e-4,
+            }
+        )
+    opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False}
+    if hess_lag is not None:
+        opts["hess_lag"] = hess_lag
+    return opts
+
+
+def _sqp_options(options: SolverOptions, hess_lag) -> dict:
+    return {
+        "qpsol": "qrqp",
+        "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": False},
+        "hess_lag": hess_lag,
+        "max_iter": options.max_iter,
+        "tol_pr": options.tol,
+        "tol_du": options.tol,
+        "print_header": False,
+        "print_iteration": False,
+        "print_status": False,
+        "print_time": False,
+        "error_on_fail": False,
+    }
+
+
+class _Backend:
+    """One NLP (horizon or one step) behind a uniform numeric solve call."""
+
+    def __init__(self, fns, method: str, options: SolverOptions, lbx: np.ndarray, ubx: np.ndarray, name: str):
+        self.method, self.options, self.lbx, self.ubx = method, options, lbx, ubx
+        nlp = {"x": fns.x, "p": fns.p, "f": fns.cost(fns.x, fns.p)}
+        if method == "ipopt":
+            full = fns.gn_hessian if options.hessian == "gauss-newton" else fns.exact_hessian
+            lam = full.mx_in()[2:]
+            hess = ca.Function(
+                f"{name}_hess_triu",
+                [fns.x, fns.p, *lam],
+                [ca.triu(full(fns.x, fns.p, *lam))],
+                ["x", "p", "lam_f", "lam_g"],
+                ["h"],
+            )
+            self.cold = ca.nlpsol(f"{name}_ipopt", "ipopt", nlp, _ipopt_options(options, hess, warm=False))
+            self.warm = (
+                ca.nlpsol(f"{name}_ipopt_warm", "ipopt", nlp, _ipopt_options(options, hess, warm=True))
+                if options.warm_start
+                else self.cold
+            )
+        elif method == "sqp":
+            if options.hessian != "gauss-newton":
+                raise LacError(
+                    "sqpmethod is used with the Gauss-Newton Hessian only; set SolverOptions(hessian="
+                    "'gauss-newton') or use method='ipopt' for the exact Hessian"
+                )
+            self.cold = self.warm = ca.nlpsol(f"{name}_sqp", "sqpmethod", nlp, _sqp_options(options, fns.gn_hessian))
+        else:
+            f = fns.cost(fns.x, fns.p)
+            self.fg = ca.Function(f"{name}_fg", [fns.x, fns.p], [f, ca.gradient(f, fns.x)])
+            self.f = fns.cost
+
+    def solve(self, x0, p, lam_x0=None):
+        """Returns (x, lam_x, iterations, status, success)."""
+        if self.method in ("ipopt", "sqp"):
+            warm = lam_x0 is not None and self.method == "ipopt" and self.options.warm_start
+            solver = self.warm if warm else self.cold
+            args = {"x0": x0, "p": p, "lbx": self.lbx, "ubx": self.ubx}
+            if warm:
+                args["lam_x0"] = lam_x0
+            sol = solver(**args)
+            st = solver.stats()
+            status = str(st.get("return_status", "unknown"))
+            # sqpmethod stops with this status when the QP step is zero: the
+            # point is stationary for the convex QP model with the exact
+            # gradient, i.e. a KKT point of the NLP to working precision.
+            converged = bool(st.get("success", False)) or status == "Search_Direction_Becomes_Too_Small"
+            return (
+                np.asarray(sol["x"]).ravel(),
+                np.asarray(sol["lam_x"]).ravel(),
+                int(st.get("iter_count", 0)),
+                status,
+                converged,
+            )
+        if self.method == "slsqp":
+
+            def fun(x):
+                f, g = self.fg(x, p)
+                return float(f), np.asarray(g).ravel()
+
+            res = minimize(
+                fun,
+                x0,
+                jac=True,
+                method="SLSQP",
+                bounds=list(zip(self.lbx, self.ubx)),
+                options={"ftol": self.options.tol, "maxiter": self.options.max_iter},
+            )
+        else:
+            res = minimize(
+                lambda x: float(self.f(x, p)),
+                x0,
+                method="SLSQP",
+                bounds=list(zip(self.lbx, self.ubx)),
+                options={"ftol": self.options.tol, "maxiter": self.options.max_iter},
+            )
+        return np.asarray(res.x), None, int(res.nit), str(res.message), bool(res.success)
+
+
+class Solver:
+    """Solves a :class:`LacProblem` with one method and one formulation.
+
+    Use :meth:`LacProblem.solver` to make one.
+    """
+
+    def __init__(self, problem: LacProblem, method: str, formulation: str, options: SolverOptions):
+        self.problem, self.method, self.formulation, self.options = problem, method, formulation, options
+        lo, hi = problem.bounds()
+        if formulation == "horizon":
+            fns = problem.horizon_functions()
+            self._backend = _Backend(
+                fns, method, options, np.tile(lo, problem.horizon), np.tile(hi, problem.horizon), "lac_horizon"
+            )
+        else:
+            fns = problem.sequential_functions()
+            self._backend = _Backend(fns, method, options, lo, hi, "lac_step")
+
+    @property
+    def name(self) -> str:
+        """``<formulation>/<method>``."""
+        return f"{self.formulation}/{self.method}"
+
+    def solve(
+        self,
+        request: PlanRequest,
+        weights: Weights | None = None,
+        warm: LacResult | None = None,
+        *,
+        skip_checks: bool = False,
+    ) -> LacResult:
+        """Plan q_{t+1..t+N} for one update.
+
+        Args:
+            request: The validated inputs (:meth:`LacProblem.request`).
+            weights: Objective weights; the defaults if ``None``.
+            warm: The previous update's result. Its plan, shifted by one step,
+                is the initial guess (and its multipliers warm-start Ipopt).
+                ``None`` starts cold from ``request.q_current``. The sequential
+                formulation follows Algorithm 1: each step starts from the one
+                before, the first from the shifted plan's first step.
+            skip_checks: Skip re-validating ``request`` (for a hot loop whose
+                requests come from :meth:`LacProblem.request`).
+
+        Returns:
+            A :class:`LacResult`; never raises on numerical failure.
+
+        Raises:
+            LacError: for an invalid request or weights, before any solve.
+        """
+        prob = self.problem
+        if not isinstance(request, PlanRequest):
+            raise LacError(f"solve() takes a PlanRequest from LacProblem.request(), got {type(request).__name__}")
+        if not skip_checks:
+            request = prob.request(request.q_current, request.q_commanded, request.target_p, request.target_R)
+        weights = weights or Weights()
+        if not isinstance(weights, Weights):
+            raise LacError(f"weights must be a lac_casadi.nlp.Weights, got {type(weights).__name__}")
+        N, nq = prob.horizon, prob.nq
+        lo, hi = prob.bounds()
+        if warm is not None:
+            guess = np.clip(shift_plan(warm.q_traj), lo, hi)
+            lam = shift_plan(warm.lam_x) if warm.lam_x is not None else None
+        else:
+            guess = np.tile(np.clip(request.q_current, lo, hi), (N, 1))
+            lam = None
+        t0 = time.perf_counter()
+        try:
+            if self.formulation == "horizon":
+                p = prob.pack_params(request, weights)
+                x, lam_x, iters, status, ok = self._backend.solve(
+                    guess.reshape(-1), p, None if lam is None else lam.reshape(-1)
+                )
+                q_traj = x.reshape(N, nq)
+                lam_traj = None if lam_x is None else lam_x.reshape(N, nq)
+            else:
+                q_traj, lam_traj, iters, status, ok = self._solve_sequential(request, weights, guess, lam)
+        except Exception as exc:  # a solver must never take the loop down
+            q_traj, lam_traj, iters, status, ok = guess, None, 0, f"solver error: {exc}", False
+        wall = time.perf_counter() - t0
+
+        if not np.all(np.isfinite(q_traj)):
+            status, ok, q_traj, lam_traj = f"{status}; non-finite solution discarded", False, guess, None
+        violation = float(np.max(np.maximum(lo - q_traj, q_traj - hi)))
+        if violation > 1e-8:
+            status, ok = f"{status}; joint bounds violated by {violation:.3g} rad", False
+        cost, terms, paper, metrics = prob.evaluate(q_traj, request, weights)
+        best_effort = ok and bool(metrics.position_error.max() > prob.config.pose_tolerance)
+        if best_effort:
+            status = (
+                f"{status}; best effort: position error {metrics.position_error.max():.3g} m exceeds "
+                f"{prob.config.pose_tolerance:g} m (target out of reach?)"
+            )
+        return LacResult(
+            q_traj=q_traj,
+            success=ok and not best_effort,
+            status=status,
+            best_effort=best_effort,
+            iterations=iters,
+            wall_time=wall,
+            cost=cost,
+            terms=terms,
+            paper_terms=paper,
+            metrics=metrics,
+            formulation=self.formulation,
+            solver=self.method,
+            lam_x=lam_traj,
+        )
+
+    def _solve_sequential(self, request: PlanRequest, weights: Weights, guess: np.ndarray, lam):
+        prob = self.problem
+        targets = prob.pack_targets(request)
+        hist = [row for row in request.q_commanded]
+        x0 = guess[0]
+        q_traj, lams, iters, statuses, ok = [], [], 0, [], True
+        w = prob.pack_weights(weights)
+        for k in range(prob.horizon):
+            p = np.concatenate([hist[-3], hist[-2], hist[-1], targets[:, k], w])
+            x, lam_x, it, status, success = self._backend.solve(x0, p, None if lam is None else lam[k])
+            if not np.all(np.isfinite(x)):
+                x, success, status = x0, False, f"{status} (non-finite step {k})"
+            q_traj.append(x)
+            lams.append(lam_x)
+            hist.append(x)
+            x0 = x  # Algorithm 1: the next step starts from this step's optimum
+            iters += it
+            ok = ok and success
+            if not success:
+                statuses.append(f"step {k}: {status}")
+        status = "; ".join(statuses) if statuses else "all steps converged"
+        lam_traj = None if lams[0] is None else np.vstack(lams)
+        return np.vstack(q_traj), lam_traj, iters, status, ok
+
+
+def make_solver(problem: LacProblem, method: str, formulation: str, options: SolverOptions) -> Solver:
+    """Check the names and build a :class:`Solver`."""
+    if method not in METHODS:
+        raise LacError(f"unknown solver method {method!r}; valid methods are: {', '.join(METHODS)}")
+    if formulation not in FORMULATIONS:
+        raise LacError(f"unknown formulation {formulation!r}; valid formulations are: {', '.join(FORMULATIONS)}")
+    return Solver(problem, method, formulation, options)

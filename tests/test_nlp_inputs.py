@@ -1,0 +1,96 @@
+"""Bad input to the NLP raises LacError before any solve; the result types hold what they promise."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+from conftest import HOME, hold_request, mirrored
+
+from lac_casadi import LacError
+from lac_casadi.nlp import PlanRequest, Weights
+
+
+@pytest.fixture(scope="module")
+def base(problem):
+    return hold_request(problem, mirrored(HOME))
+
+
+@pytest.mark.parametrize("field", ["q_current", "q_commanded", "target_p", "target_R"])
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_input_raises_before_solving(problem, base, field, bad):
+    args = {f: getattr(base, f).copy() for f in ("q_current", "q_commanded", "target_p", "target_R")}
+    args[field].flat[3] = bad
+    with pytest.raises(LacError, match=f"{field} contains NaN or inf"):
+        problem.request(**args)
+    # A PlanRequest built by hand is checked again inside solve(), before the solver runs.
+    solver = problem.solver("sqp", "horizon")
+    with pytest.raises(LacError, match=f"{field} contains NaN or inf"):
+        solver.solve(PlanRequest(**args))
+
+
+@pytest.mark.parametrize(
+    "field, shape",
+    [("q_current", (13,)), ("q_commanded", (2, 14)), ("target_p", (10, 2, 4)), ("target_R", (9, 2, 3, 3))],
+)
+def test_wrong_shape_shows_both_shapes(problem, base, field, shape):
+    args = {f: getattr(base, f) for f in ("q_current", "q_commanded", "target_p", "target_R")}
+    args[field] = np.zeros(shape)
+    with pytest.raises(LacError, match=re.escape(f"{field} has shape {shape}, expected (")):
+        problem.request(**args)
+
+
+def test_quaternion_targets(problem, base):
+    from lac_casadi.nlp.problem import matrix_to_quat
+
+    quat = np.array([[matrix_to_quat(R) for R in step] for step in base.target_R])
+    req = problem.request(base.q_current, base.q_commanded, base.target_p, target_quat=quat)
+    assert np.allclose(req.target_R, base.target_R, atol=1e-12)
+    with pytest.raises(LacError, match="unit quaternions"):
+        problem.request(base.q_current, base.q_commanded, base.target_p, target_quat=2 * quat)
+    with pytest.raises(LacError, match="exactly one of target_R"):
+        problem.request(base.q_current, base.q_commanded, base.target_p)
+
+
+def test_not_a_rotation(problem, base):
+    R = base.target_R.copy()
+    R[0, 0] = np.diag([1.0, 1.0, -1.0])
+    with pytest.raises(LacError, match="rotation matrices"):
+        problem.request(base.q_current, base.q_commanded, base.target_p, R)
+
+
+def test_held_targets_and_rest_history_broadcast(problem, base):
+    req = problem.request(base.q_current, base.q_current, base.target_p[0], base.target_R[0])
+    assert req.q_commanded.shape == (3, 14) and req.target_p.shape == (problem.horizon, 2, 3)
+
+
+def test_bad_solver_names(problem):
+    with pytest.raises(LacError, match="unknown solver method 'snopt'; valid methods are: ipopt, sqp, slsqp"):
+        problem.solver("snopt")
+    with pytest.raises(LacError, match="unknown formulation 'tree'"):
+        problem.solver("ipopt", "tree")
+
+
+def test_solve_rejects_raw_arrays_and_bad_weights(problem, base):
+    solver = problem.solver("sqp", "horizon")
+    with pytest.raises(LacError, match="PlanRequest"):
+        solver.solve(base.q_current)
+    with pytest.raises(LacError, match="Weights"):
+        solver.solve(base, weights=(1, 1, 1, 1, 1))
+
+
+def test_result_is_typed_and_complete(problem, base):
+    res = problem.solver("sqp", "horizon").solve(base, Weights())
+    N = problem.horizon
+    assert res.q_traj.shape == (N, 14)
+    assert res.success and isinstance(res.status, str) and res.iterations >= 0 and res.wall_time > 0
+    assert set(res.terms) == set(res.paper_terms) == {"pose", "manipulability", "joint_limits", "collision", "jerk"}
+    assert res.cost == pytest.approx(sum(res.terms.values()))
+    m = res.metrics
+    assert m.mu.shape == (N, 2) and m.min_distance.shape == (N,) and m.joint_margin.shape == (N,)
+    assert m.position_error.shape == (N, 2) and m.orientation_error.shape == (N, 2)
+    assert np.all((m.mu > 0) & (m.mu <= 1))
+    # exact 1/mu^2 from the SVD is what paper_terms reports
+    assert res.paper_terms["manipulability"] == pytest.approx(np.sum(1 / m.mu**2))
+    assert "horizon/sqp" in res.summary()
