@@ -65,6 +65,7 @@ import math
 from dataclasses import dataclass
 
 import casadi as ca
+import numpy as np
 
 from ..symbolic_model import SymbolicModel
 from .config import ProblemConfig
@@ -199,64 +200,116 @@ class StageFunctions:
 
 
 def build_stage(sym: SymbolicModel, config: ProblemConfig) -> StageFunctions:
-    """Build the stage functions for a robot's symbolic model and a problem configuration."""
+    """Build the stage functions for a robot's symbolic model and a problem configuration.
+
+    The stage is composed in MX from small SX functions (flange poses,
+    manipulability, capsule endpoints, one capsule-pair distance mapped over
+    the pairs, clearances from distances). Their derivatives are small
+    functions too, so the generated C stays compact and compiles quickly;
+    inlining everything into one SX graph gives single C functions of tens of
+    thousands of lines, which gcc -O3 takes minutes over.
+    """
     robot = sym.robot
-    nq = robot.nq
-    q = sym.q
-    q1, q2, q3 = (ca.SX.sym(n, nq) for n in ("q1", "q2", "q3"))
-    n_arms = len(robot.arms)
-    target = ca.SX.sym("target", TARGET_PER_ARM * n_arms)
-    w = ca.SX.sym("w", 5)
-    sw = ca.SX.sym("sqrt_w", 5)
+    nq, n_arms = robot.nq, len(robot.arms)
+    qs = sym.q
 
-    # f1: per arm, position error and rotation-matrix difference.
-    pose_res = []
-    for a, arm in enumerate(robot.arms):
+    # --- SX pieces, each with the Jacobian the Gauss-Newton rows need --------
+    flange = []
+    for arm in robot.arms:
         p, R = sym.frame_pose_expr(arm.flange_frame)
-        t = target[TARGET_PER_ARM * a : TARGET_PER_ARM * (a + 1)]
-        pose_res += [(p - t[0:3]) / math.sqrt(config.pose_length), (ca.reshape(R, 9, 1) - t[3:12]) / math.sqrt(8.0)]
-    pose_res = ca.vertcat(*pose_res)
-    f1 = ca.sumsqr(pose_res)
-
-    # f2: manipulability surrogate per arm.
-    kappa = ca.vertcat(
+        flange += [p, ca.reshape(R, 9, 1)]
+    flange = ca.vertcat(*flange)
+    flange_fn = ca.Function("lac_flange_poses", [qs], [flange], ["q"], ["x"])
+    flange_jac = ca.Function("lac_flange_poses_jac", [qs], [ca.jacobian(flange, qs)], ["q"], ["J"])
+    kappa_s = ca.vertcat(
         *[
             manipulability_surrogate(sym.frame_jacobian_expr(arm.flange_frame, arm.joints), config.jacobian_damping)
             for arm in robot.arms
         ]
     )
-    f2 = ca.sum1(kappa)
-
-    # f3: epsilon band.
-    band = joint_limit_residual(q, robot.lower, robot.upper, config.epsilon)
-    f3 = ca.sumsqr(band)
-
-    # f4: collision cost over the clearances of both arms' capsules.
-    d = sym.capsule_distances(q)
+    kappa_fn = ca.Function("lac_manipulability", [qs], [kappa_s], ["q"], ["kappa"])
+    kappa_jac = ca.Function("lac_manipulability_jac", [qs], [ca.jacobian(kappa_s, qs)], ["q"], ["J"])
+    A_s, B_s = sym.capsule_endpoints(qs)
+    ends = ca.vertcat(ca.vec(A_s), ca.vec(B_s))
+    ends_fn = ca.Function("lac_capsule_ends", [qs], [A_s, B_s], ["q"], ["A", "B"])
+    ends_jac = ca.Function("lac_capsule_ends_jac", [qs], [ca.jacobian(ends, qs)], ["q"], ["J"])
+    pd = sym.capsule_distance
+    pd_args = pd.sx_in()
+    pd_out = pd(*pd_args)
+    pair_grad = ca.Function(
+        "lac_pair_distance_grad",
+        pd_args,
+        [ca.gradient(pd_out, a) for a in (pd_args[0], pd_args[1], pd_args[3], pd_args[4])],
+        pd.name_in(),
+        ["g_a1", "g_b1", "g_a2", "g_b2"],
+    )
+    pairs = robot.pairs
+    ds = ca.SX.sym("d", len(pairs))
     clear = []
     for c in range(len(robot.capsules)):
-        mine = [k for k, p in enumerate(robot.pairs) if c in (p.first, p.second)]
+        mine = [k for k, p in enumerate(pairs) if c in (p.first, p.second)]
         if mine:
-            m = soft_min(ca.vertcat(*[d[k] for k in mine]), config.softmin_beta)
+            m = soft_min(ca.vertcat(*[ds[k] for k in mine]), config.softmin_beta)
             clear.append(smooth_clearance(m, config.distance_floor, config.collision_range))
     if clear:
-        f4, inner, phi2 = collision_outer(ca.vertcat(*clear), config)
+        f4s, inner_s, phi2_s = collision_outer(ca.vertcat(*clear), config)
     else:
-        f4, inner, phi2 = ca.SX(0), ca.SX(0, 1), ca.SX(0, 1)
+        f4s, inner_s, phi2_s = ca.SX(0), ca.SX(0, 1), ca.SX(0, 1)
+    collision_fn = ca.Function("lac_collision", [ds], [f4s], ["d"], ["f4"])
+    collision_gn = ca.Function(
+        "lac_collision_gn", [ds], [phi2_s, ca.jacobian(inner_s, ds)], ["d"], ["phi2", "J"]
+    )
 
-    # f5: third finite difference.
+    # --- the MX stage --------------------------------------------------------
+    q = ca.MX.sym("q", nq)
+    q1, q2, q3 = (ca.MX.sym(n, nq) for n in ("q1", "q2", "q3"))
+    target = ca.MX.sym("target", TARGET_PER_ARM * n_arms)
+    w = ca.MX.sym("w", 5)
+    sw = ca.MX.sym("sqrt_w", 5)
+
+    scale = np.tile(np.r_[np.full(3, 1 / math.sqrt(config.pose_length)), np.full(9, 1 / math.sqrt(8.0))], n_arms)
+    pose_res = ca.DM(scale) * (flange_fn(q) - target)
+    f1 = ca.sumsqr(pose_res)
+    kappa = kappa_fn(q)
+    f2 = ca.sum1(kappa)
+    band = joint_limit_residual(q, robot.lower, robot.upper, config.epsilon)
+    f3 = ca.sumsqr(band)
+    n_p = len(pairs)
+    if pairs:
+        A, B = ends_fn(q)
+        i1 = [p.first for p in pairs]
+        i2 = [p.second for p in pairs]
+        r1 = ca.DM([[robot.capsules[i].radius for i in i1]])
+        r2 = ca.DM([[robot.capsules[i].radius for i in i2]])
+        pair_args = (A[:, i1], B[:, i1], r1, A[:, i2], B[:, i2], r2)
+        d = pd.map(n_p)(*pair_args).T
+        f4 = collision_fn(d)
+        g_a1, g_b1, g_a2, g_b2 = pair_grad.map(n_p)(*pair_args)
+        phi2, J_inner = collision_gn(d)
+        J_ends = ends_jac(q)
+        # d(d)/dq by the chain rule through the endpoints: rows of J_ends for
+        # endpoint a (b) of capsule i are 3i..3i+2 (3K + 3i..).
+        K = len(robot.capsules)
+        sum3 = ca.DM(np.kron(np.eye(n_p), np.ones((1, 3))))
+        dd_dq = 0
+        for g, offset, idx in ((g_a1, 0, i1), (g_b1, 3 * K, i1), (g_a2, 0, i2), (g_b2, 3 * K, i2)):
+            rows_sel = [offset + 3 * i + j for i in idx for j in range(3)]
+            dd_dq = dd_dq + ca.mtimes(sum3, ca.vec(g) * J_ends[rows_sel, :])
+    else:
+        f4 = ca.MX(0)
     jerk = (q - 3 * q1 + 3 * q2 - q3) / config.dt**3
     f5 = ca.sumsqr(jerk)
-
     f = ca.vertcat(f1, f2, f3, f4, f5)
+
     rows = {
-        "pose": sw[0] * ca.jacobian(pose_res, q),
+        "pose": sw[0] * ca.diag(ca.DM(scale)) @ flange_jac(q),
         # GGN on kappa = phi(u) = 1/u^2 with u = kappa^(-1/2) (mu-like, smooth):
         # rows sqrt(phi''(u)/2) grad u = -(sqrt(3)/2) kappa^(-1/2) grad kappa.
-        "manipulability": sw[1] * (math.sqrt(3.0) / 2) * ca.diag(1 / ca.sqrt(kappa)) @ ca.jacobian(kappa, q),
+        "manipulability": sw[1] * (math.sqrt(3.0) / 2) * ca.diag(1 / ca.sqrt(kappa)) @ kappa_jac(q),
         "joint_limits": sw[2] * ca.jacobian(band, q),
-        "collision": sw[3] * ca.diag(ca.sqrt(phi2 / 2)) @ ca.jacobian(inner, q),
     }
+    if pairs:
+        rows["collision"] = sw[3] * ca.diag(ca.sqrt(phi2 / 2)) @ ca.mtimes(J_inner, dd_dq)
     G = ca.vertcat(*rows.values())
     H = 2 * ca.mtimes(G.T, G)
     names = ["q", "q1", "q2", "q3", "target"]
