@@ -43,8 +43,10 @@ def main() -> None:
     targets = circle_targets(problem, q0, radius=0.05, period=2.0)
 
     print(f"N = {args.horizon}, {problem.n_variables} variables, {args.updates} updates, in-process CasADi VM\n")
-    print(f"{'formulation/solver':<30}{'median ms':>10}{'p90 ms':>9}{'x SLSQP':>9}{'mean it':>9}{'ok':>6}"
-          f"{'max pos err':>13}")
+    print(
+        f"{'formulation/solver':<30}{'median ms':>10}{'p90 ms':>9}{'x SLSQP':>9}{'mean it':>9}{'ok':>6}"
+        f"{'max pos err':>13}"
+    )
     baseline = None
     for formulation, method, hessian in COMBINATIONS:
         solver = problem.solver(method, formulation, SolverOptions(hessian=hessian))
@@ -55,8 +57,10 @@ def main() -> None:
         baseline = baseline or med
         err = max(r.metrics.position_error.max() for r in run.results)
         name = f"{formulation}/{method}" + ("/exact" if hessian == "exact" else "")
-        print(f"{name:<30}{med:>10.1f}{1e3 * np.percentile(run.wall_times, 90):>9.1f}{baseline / med:>9.2f}"
-              f"{run.iterations.mean():>9.1f}{run.success_rate:>6.0%}{err:>12.2e}  ({elapsed:.1f} s)")
+        print(
+            f"{name:<30}{med:>10.1f}{1e3 * np.percentile(run.wall_times, 90):>9.1f}{baseline / med:>9.2f}"
+            f"{run.iterations.mean():>9.1f}{run.success_rate:>6.0%}{err:>12.2e}  ({elapsed:.1f} s)"
+        )
 
 
 if __name__ == "__main__":

@@ -69,6 +69,62 @@ def cmd_build_model(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_generate(args: argparse.Namespace) -> int:
+    from .codegen import generate
+    from .model import load_robot
+    from .nlp import LacProblem, ProblemConfig, SolverOptions
+
+    problem = LacProblem(load_robot(args.robot), ProblemConfig(horizon=args.horizon, dt=args.dt))
+    options = SolverOptions(max_iter=args.max_iter, tol=args.tol, rti_steps=args.rti_steps)
+    build = generate(problem, args.solver, options, out=args.out, log=sys.stdout)
+    print(f"{'reused' if build.reused else 'built'} {build.kind} solver, N = {args.horizon}, in {build.seconds:.2f} s")
+    print(f"  library: {_rel(build.so_path)}")
+    if build.kind != "ipopt":
+        print(f"  C API:   {_rel(build.header_path)} (see examples/c/plan_once.c)")
+    else:
+        print("  (Ipopt runs in-process and calls the generated functions through casadi.external)")
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from .bench import format_table, run_bench, write_json
+
+    print(f"bench: N = {args.horizon}, {args.updates} updates per solver", flush=True)
+    table = run_bench(
+        args.horizon,
+        args.updates,
+        out=args.out,
+        entries=tuple(args.solvers.split(",")),
+        progress=lambda m: print(m, flush=True),
+    )
+    print()
+    print(format_table(table, args.horizon, args.updates))
+    if args.json:
+        write_json(table, args.json, args.horizon, args.updates)
+        print(f"\nwrote {args.json}")
+    return 0
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be >= 1")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"{value} must be a finite number > 0")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``lac-casadi``."""
     parser = argparse.ArgumentParser(prog="lac-casadi", description="Look-ahead nullspace control of dual-arm robots.")
@@ -83,6 +139,29 @@ def build_parser() -> argparse.ArgumentParser:
     build.add_argument("--spec", metavar="SPEC", help="robot description TOML (default: the bundled dual iiwa 14)")
     build.add_argument("--check", action="store_true", help="only report whether the files are stale")
     build.set_defaults(func=cmd_build_model)
+
+    gen = sub.add_parser("generate", help="generate the horizon solver as C and compile it (cached)")
+    gen.add_argument("--horizon", type=_positive_int, default=10, help="horizon steps N (default 10)")
+    gen.add_argument("--solver", choices=("sqp", "rti", "ipopt"), default="sqp")
+    gen.add_argument("--out", default="generated", help="cache folder (default generated/)")
+    gen.add_argument("--dt", type=_positive_float, default=0.01, help="horizon step [s] (default 0.01)")
+    gen.add_argument("--max-iter", type=_positive_int, default=100, help="SQP iteration cap (default 100)")
+    gen.add_argument("--tol", type=_positive_float, default=1e-8, help="convergence tolerance (default 1e-8)")
+    gen.add_argument("--rti-steps", type=_positive_int, default=1, help="SQP steps per RTI update (default 1)")
+    gen.add_argument("--robot", metavar="SPEC", help="robot description TOML (default: the bundled dual iiwa 14)")
+    gen.set_defaults(func=cmd_generate)
+
+    bench = sub.add_parser("bench", help="time the solvers against the SLSQP baseline in one run")
+    bench.add_argument("--horizon", type=_positive_int, default=10)
+    bench.add_argument("--updates", type=_positive_int, default=200)
+    bench.add_argument("--json", metavar="FILE", help="also write the table as JSON")
+    bench.add_argument("--out", default="generated", help="cache folder of the generated solvers")
+    bench.add_argument(
+        "--solvers",
+        default="slsqp-sequential,ipopt-horizon,sqp-horizon,sqp-generated,rti-generated",
+        help="comma-separated entries, the SLSQP baseline first",
+    )
+    bench.set_defaults(func=cmd_bench)
     return parser
 
 

@@ -109,7 +109,7 @@ def test_reported_pose_error_is_the_papers_value(problem, instance):
     q, _, _, _, tp, tR, _, data = instance
     N = problem.horizon
     req = problem.request(q, q, np.broadcast_to(tp, (N, 2, 3)), np.broadcast_to(tR, (N, 2, 3, 3)))
-    _, _, paper, metrics = problem.evaluate(np.tile(q, (N, 1)), req, Weights())
+    _, _, paper, metrics, _ = problem.evaluate(np.tile(q, (N, 1)), req, Weights())
     expected = 0.0
     for k, arm in enumerate(problem.robot.arms):
         M = data.oMf[problem.robot.frame_id(arm.flange_frame)]

@@ -12,7 +12,7 @@ from .config import ProblemConfig, SolverOptions, Weights
 from .objectives import TERM_NAMES, StageFunctions
 from .problem import LacProblem, PlanRequest
 from .result import LacResult, StepMetrics
-from .rollout import RolloutResult, circle_targets, rollout
+from .rollout import RolloutResult, circle_targets, interpolated_targets, rollout
 from .solvers import Solver, shift_plan
 
 __all__ = [
@@ -28,6 +28,7 @@ __all__ = [
     "StepMetrics",
     "Weights",
     "circle_targets",
+    "interpolated_targets",
     "rollout",
     "shift_plan",
 ]

@@ -127,17 +127,22 @@ class SolverOptions:
             SLSQP ``ftol``).
         warm_start: Use Ipopt's warm-start options when an initial guess from
             a previous plan is given.
+        rti_steps: SQP steps per update of the ``rti`` method (a real-time
+            iteration takes one full Gauss-Newton step from the shifted plan).
     """
 
     hessian: str = "gauss-newton"
     max_iter: int = 100
     tol: float = 1e-8
     warm_start: bool = True
+    rti_steps: int = 1
 
     def __post_init__(self):
         if self.hessian not in ("gauss-newton", "exact"):
             raise LacError(f"SolverOptions.hessian = {self.hessian!r}; use 'gauss-newton' or 'exact'")
         if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int) or self.max_iter < 1:
             raise LacError(f"SolverOptions.max_iter = {self.max_iter!r}; it must be an integer >= 1")
+        if isinstance(self.rti_steps, bool) or not isinstance(self.rti_steps, int) or self.rti_steps < 1:
+            raise LacError(f"SolverOptions.rti_steps = {self.rti_steps!r}; it must be an integer >= 1")
         if not (isinstance(self.tol, (int, float)) and math.isfinite(self.tol) and self.tol > 0):
             raise LacError(f"SolverOptions.tol = {self.tol!r}; it must be a finite number > 0")

@@ -256,9 +256,7 @@ def build_stage(sym: SymbolicModel, config: ProblemConfig) -> StageFunctions:
     else:
         f4s, inner_s, phi2_s = ca.SX(0), ca.SX(0, 1), ca.SX(0, 1)
     collision_fn = ca.Function("lac_collision", [ds], [f4s], ["d"], ["f4"])
-    collision_gn = ca.Function(
-        "lac_collision_gn", [ds], [phi2_s, ca.jacobian(inner_s, ds)], ["d"], ["phi2", "J"]
-    )
+    collision_gn = ca.Function("lac_collision_gn", [ds], [phi2_s, ca.jacobian(inner_s, ds)], ["d"], ["phi2", "J"])
 
     # --- the MX stage --------------------------------------------------------
     q = ca.MX.sym("q", nq)
@@ -290,7 +288,7 @@ def build_stage(sym: SymbolicModel, config: ProblemConfig) -> StageFunctions:
         # d(d)/dq by the chain rule through the endpoints: rows of J_ends for
         # endpoint a (b) of capsule i are 3i..3i+2 (3K + 3i..).
         K = len(robot.capsules)
-        sum3 = ca.DM(np.kron(np.eye(n_p), np.ones((1, 3))))
+        sum3 = ca.sparsify(ca.DM(np.kron(np.eye(n_p), np.ones((1, 3)))))  # sums each pair's 3 rows
         dd_dq = 0
         for g, offset, idx in ((g_a1, 0, i1), (g_b1, 3 * K, i1), (g_a2, 0, i2), (g_b2, 3 * K, i2)):
             rows_sel = [offset + 3 * i + j for i in idx for j in range(3)]

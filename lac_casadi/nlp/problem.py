@@ -305,7 +305,8 @@ class LacProblem:
         """Terms (optimised, weighted), the method's exact terms, and exact metrics of a plan.
 
         Returns:
-            ``(cost, terms, paper_terms, metrics)``.
+            ``(cost, terms, paper_terms, metrics, stage_costs)``; ``stage_costs`` (N,)
+            is the weighted cost of each step.
         """
         N, nq, na = self.horizon, self.nq, self.n_arms
         q_traj = np.asarray(q_traj, dtype=float).reshape(N, nq)
@@ -315,6 +316,7 @@ class LacProblem:
         w = np.asarray(weights.as_tuple())
         terms = {name: float(w[i] * f[i].sum()) for i, name in enumerate(TERM_NAMES)}
         cost = float(sum(terms.values()))
+        stage_costs = w @ f
 
         raw = np.asarray(self._exact_map(q_traj.T)).T  # (N, n_out)
         offs, per_arm = 0, []
@@ -349,7 +351,7 @@ class LacProblem:
         metrics = StepMetrics(
             mu=mu, min_distance=min_d, joint_margin=margin, position_error=pos_err, orientation_error=rot_err
         )
-        return cost, terms, paper, metrics
+        return cost, terms, paper, metrics, stage_costs
 
     def _paper_collision(self, d: np.ndarray) -> float:
         """Eq. 10 with the hard min, each capsule against the other arm, summed over both arms."""

@@ -48,6 +48,8 @@ class LacResult:
             it (exact ||e|| + quaternion distance, 1/mu^2 from the SVD, eq. 9,
             eq. 10 with the hard min, jerk), summed over the horizon.
         metrics: Exact per-step metrics.
+        stage_costs: (N,) weighted optimised cost of each step; the first is
+            what executing this plan's first step costs (the closed-loop cost).
         formulation: ``"horizon"`` or ``"sequential"``.
         solver: Name of the solver that produced the plan.
         lam_x: (N, nq) bound multipliers, used to warm-start Ipopt.
@@ -63,6 +65,7 @@ class LacResult:
     terms: dict[str, float]
     paper_terms: dict[str, float]
     metrics: StepMetrics
+    stage_costs: np.ndarray
     formulation: str
     solver: str
     lam_x: np.ndarray | None = field(default=None, repr=False)

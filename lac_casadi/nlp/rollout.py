@@ -17,7 +17,7 @@ from .problem import LacProblem
 from .result import LacResult
 from .solvers import Solver
 
-__all__ = ["RolloutResult", "circle_targets", "rollout"]
+__all__ = ["RolloutResult", "circle_targets", "interpolated_targets", "rollout"]
 
 TargetFn = Callable[[float], tuple[np.ndarray, np.ndarray]]
 
@@ -48,6 +48,34 @@ def circle_targets(problem: LacProblem, q_start: np.ndarray, radius: float = 0.0
     return target
 
 
+def interpolated_targets(problem: LacProblem, q_from: np.ndarray, q_to: np.ndarray, duration: float) -> TargetFn:
+    """Flange targets moving from ``q_from``'s flange poses to ``q_to``'s over ``duration`` [s], then held.
+
+    Positions follow a smooth (cosine) profile, rotations the geodesic between
+    the two orientations with the same profile. The nullspace is free: only
+    the flange poses are prescribed, not the configuration ``q_to``.
+    """
+    import pinocchio as pin
+
+    def poses(q):
+        out = []
+        for arm in problem.robot.arms:
+            p, R = problem.sym.fk(arm.flange_frame)(q)
+            out.append((np.asarray(p).ravel(), np.asarray(R)))
+        return out
+
+    a, b = poses(q_from), poses(q_to)
+    logs = [pin.log3(Ra.T @ Rb) for (_, Ra), (_, Rb) in zip(a, b)]
+
+    def target(t: float):
+        s = 0.5 - 0.5 * np.cos(np.pi * min(max(t / duration, 0.0), 1.0))
+        p = np.array([pa + s * (pb - pa) for (pa, _), (pb, _) in zip(a, b)])
+        R = np.array([Ra @ pin.exp3(s * w) for (_, Ra), w in zip(a, logs)])
+        return p, R
+
+    return target
+
+
 @dataclass(frozen=True)
 class RolloutResult:
     """Per-update results of a rollout."""
@@ -68,6 +96,16 @@ class RolloutResult:
     def success_rate(self) -> float:
         """Fraction of updates that succeeded."""
         return float(np.mean([r.success for r in self.results]))
+
+    @property
+    def closed_loop_costs(self) -> np.ndarray:
+        """Weighted cost of each executed step (the first step of each plan)."""
+        return np.array([r.stage_costs[0] for r in self.results])
+
+    @property
+    def executed_min_distance(self) -> float:
+        """Smallest inter-arm capsule distance over the executed steps [m]."""
+        return float(min(r.metrics.min_distance[0] for r in self.results))
 
     @property
     def commanded(self) -> np.ndarray:

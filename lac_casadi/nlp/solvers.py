@@ -20,7 +20,7 @@ from .result import LacResult
 
 __all__ = ["Solver", "make_solver", "shift_plan"]
 
-METHODS = ("ipopt", "sqp", "slsqp", "slsqp-fd")
+METHODS = ("ipopt", "sqp", "rti", "slsqp", "slsqp-fd")
 FORMULATIONS = ("horizon", "sequential")
 
 
@@ -57,8 +57,9 @@ def _ipopt_options(options: SolverOptions, hess_lag, warm: bool) -> dict:
     return opts
 
 
-def _sqp_options(options: SolverOptions, hess_lag) -> dict:
-    return {
+def sqp_options(options: SolverOptions, hess_lag, rti: bool = False) -> dict:
+    """sqpmethod + qrqp options; ``rti`` takes ``options.rti_steps`` full steps (no line search)."""
+    opts = {
         "qpsol": "qrqp",
         "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": False},
         "hess_lag": hess_lag,
@@ -71,6 +72,16 @@ def _sqp_options(options: SolverOptions, hess_lag) -> dict:
         "print_time": False,
         "error_on_fail": False,
     }
+    if rti:
+        opts.update({"max_iter": options.rti_steps, "max_iter_ls": 0})
+    return opts
+
+
+# sqpmethod statuses that mean the returned point is usable: converged, a zero
+# QP step (stationary for the convex QP model with the exact gradient, so a
+# KKT point to working precision), or, for a real-time iteration, the k steps done.
+SQP_CONVERGED = ("Solve_Succeeded", "Search_Direction_Becomes_Too_Small")
+RTI_DONE = SQP_CONVERGED + ("Maximum_Iterations_Exceeded",)
 
 
 class _Backend:
@@ -95,13 +106,14 @@ class _Backend:
                 if options.warm_start
                 else self.cold
             )
-        elif method == "sqp":
+        elif method in ("sqp", "rti"):
             if options.hessian != "gauss-newton":
                 raise LacError(
                     "sqpmethod is used with the Gauss-Newton Hessian only; set SolverOptions(hessian="
                     "'gauss-newton') or use method='ipopt' for the exact Hessian"
                 )
-            self.cold = self.warm = ca.nlpsol(f"{name}_sqp", "sqpmethod", nlp, _sqp_options(options, fns.gn_hessian))
+            opts = sqp_options(options, fns.gn_hessian, rti=method == "rti")
+            self.cold = self.warm = ca.nlpsol(f"{name}_{method}", "sqpmethod", nlp, opts)
         else:
             f = fns.cost(fns.x, fns.p)
             self.fg = ca.Function(f"{name}_fg", [fns.x, fns.p], [f, ca.gradient(f, fns.x)])
@@ -109,7 +121,7 @@ class _Backend:
 
     def solve(self, x0, p, lam_x0=None):
         """Returns (x, lam_x, iterations, status, success)."""
-        if self.method in ("ipopt", "sqp"):
+        if self.method in ("ipopt", "sqp", "rti"):
             warm = lam_x0 is not None and self.method == "ipopt" and self.options.warm_start
             solver = self.warm if warm else self.cold
             args = {"x0": x0, "p": p, "lbx": self.lbx, "ubx": self.ubx}
@@ -118,10 +130,10 @@ class _Backend:
             sol = solver(**args)
             st = solver.stats()
             status = str(st.get("return_status", "unknown"))
-            # sqpmethod stops with this status when the QP step is zero: the
-            # point is stationary for the convex QP model with the exact
-            # gradient, i.e. a KKT point of the NLP to working precision.
-            converged = bool(st.get("success", False)) or status == "Search_Direction_Becomes_Too_Small"
+            if self.method == "ipopt":
+                converged = bool(st.get("success", False))
+            else:
+                converged = status in (RTI_DONE if self.method == "rti" else SQP_CONVERGED)
             return (
                 np.asarray(sol["x"]).ravel(),
                 np.asarray(sol["lam_x"]).ravel(),
@@ -160,8 +172,21 @@ class Solver:
     Use :meth:`LacProblem.solver` to make one.
     """
 
-    def __init__(self, problem: LacProblem, method: str, formulation: str, options: SolverOptions):
+    def __init__(
+        self,
+        problem: LacProblem,
+        method: str,
+        formulation: str,
+        options: SolverOptions,
+        *,
+        backend=None,
+        label: str | None = None,
+    ):
         self.problem, self.method, self.formulation, self.options = problem, method, formulation, options
+        self.label = label or method
+        if backend is not None:  # e.g. a generated solver from lac_casadi.codegen
+            self._backend = backend
+            return
         lo, hi = problem.bounds()
         if formulation == "horizon":
             fns = problem.horizon_functions()
@@ -174,8 +199,8 @@ class Solver:
 
     @property
     def name(self) -> str:
-        """``<formulation>/<method>``."""
-        return f"{self.formulation}/{self.method}"
+        """``<formulation>/<label>``."""
+        return f"{self.formulation}/{self.label}"
 
     def solve(
         self,
@@ -240,7 +265,7 @@ class Solver:
         violation = float(np.max(np.maximum(lo - q_traj, q_traj - hi)))
         if violation > 1e-8:
             status, ok = f"{status}; joint bounds violated by {violation:.3g} rad", False
-        cost, terms, paper, metrics = prob.evaluate(q_traj, request, weights)
+        cost, terms, paper, metrics, stage_costs = prob.evaluate(q_traj, request, weights)
         best_effort = ok and bool(metrics.position_error.max() > prob.config.pose_tolerance)
         if best_effort:
             status = (
@@ -258,8 +283,9 @@ class Solver:
             terms=terms,
             paper_terms=paper,
             metrics=metrics,
+            stage_costs=stage_costs,
             formulation=self.formulation,
-            solver=self.method,
+            solver=self.label,
             lam_x=lam_traj,
         )
 

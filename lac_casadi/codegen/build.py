@@ -1,0 +1,300 @@
+"""Compile generated solvers and keep them in a hash-addressed cache under ``generated/``.
+
+A cache entry is the folder ``<out>/<name>-<hash>/`` holding ``<name>.c``,
+``lac_plan.h`` (not for kind ``ipopt``), ``<name>.so``, ``build.log`` and
+``meta.json``. The hash covers everything that changes the generated code:
+the solver kind and options, the problem settings, the robot (model file
+bytes, arm specs, capsules, collision pairs, reference configuration), the
+casadi version, the source of the modules that build the functions, the
+compiler and its flags. ``meta.json`` is written last, and the folder is
+renamed into place only when complete, so a half-written build never looks
+valid; on every load the SHA-256 of each file is checked against it, so a
+stale, corrupt or tampered entry is rebuilt, never loaded.
+
+The compiler runs with an argument list (never through a shell), so paths
+with spaces or shell metacharacters are passed through untouched.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+
+from ..errors import LacError
+from ..nlp import LacProblem, SolverOptions
+from .emit import KINDS, emit
+
+__all__ = ["DEFAULT_FLAGS", "BuildInfo", "find_compiler", "generate", "settings_hash", "validate_entry"]
+
+FORMAT = 1
+DEFAULT_FLAGS = ("-O3", "-fPIC", "-shared")
+_PACKAGE = Path(__file__).resolve().parent.parent
+# The modules whose code shapes the generated C.
+_SOURCES = (
+    "symbolic_model.py",
+    "model.py",
+    "nlp/objectives.py",
+    "nlp/problem.py",
+    "nlp/solvers.py",
+    "nlp/config.py",
+    "codegen/emit.py",
+    "codegen/build.py",
+)
+
+
+@dataclass(frozen=True)
+class BuildInfo:
+    """A valid cache entry.
+
+    Attributes:
+        name: Base name of the files.
+        kind: ``"sqp"``, ``"rti"`` or ``"ipopt"``.
+        directory: The entry's folder.
+        so_path: The compiled library.
+        meta: The parsed ``meta.json``.
+        reused: True when an existing entry was reused (nothing compiled).
+        seconds: Wall time of this call (generation and compile, or the reuse check).
+    """
+
+    name: str
+    kind: str
+    directory: Path
+    so_path: Path
+    meta: dict
+    reused: bool
+    seconds: float
+
+    @property
+    def c_path(self) -> Path:
+        """The generated C source."""
+        return self.directory / f"{self.name}.c"
+
+    @property
+    def header_path(self) -> Path:
+        """The C API header (kinds ``sqp`` and ``rti``)."""
+        return self.directory / "lac_plan.h"
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def find_compiler(compiler: str | None = None) -> str:
+    """Absolute path of the C compiler: ``compiler``, else ``$CC``, else ``cc``, else ``gcc``.
+
+    Raises:
+        LacError: if none is on PATH, naming what was looked for and how to install one.
+    """
+    names = [compiler] if compiler else [n for n in (os.environ.get("CC"), "cc", "gcc") if n]
+    for n in names:
+        found = shutil.which(n)
+        if found:
+            return found
+    raise LacError(
+        f"no C compiler found: looked for {', '.join(repr(n) for n in names)} on PATH. Install one "
+        "(Debian/Ubuntu: `apt-get install gcc`; macOS: `xcode-select --install`) or set CC to its path"
+    )
+
+
+def _compiler_identity(cc: str) -> str:
+    try:
+        out = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30, check=False)
+    except OSError as exc:
+        raise LacError(f"cannot run the C compiler {cc}: {exc}") from exc
+    return (out.stdout or out.stderr).splitlines()[0].strip() if (out.stdout or out.stderr) else cc
+
+
+def _robot_fingerprint(problem: LacProblem) -> dict:
+    robot = problem.robot
+    model_bytes = Path(robot.source).read_bytes() if robot.source and Path(robot.source).is_file() else b""
+    return {
+        "model_sha256": hashlib.sha256(model_bytes).hexdigest(),
+        "arms": [repr(a) for a in robot.arms],
+        "pairs": [list(p.names) for p in robot.pairs],
+        "q_reference": [float(v) for v in robot.q_reference],
+        "lower": [float(v) for v in robot.lower],
+        "upper": [float(v) for v in robot.upper],
+    }
+
+
+def settings_hash(
+    problem: LacProblem, kind: str, options: SolverOptions, compiler_id: str, flags: tuple[str, ...]
+) -> tuple[str, dict]:
+    """(hash, settings): a 16-hex-digit digest of everything that changes the generated code."""
+    sources = hashlib.sha256()
+    for rel in _SOURCES:
+        sources.update((_PACKAGE / rel).read_bytes())
+    settings = {
+        "format": FORMAT,
+        "kind": kind,
+        "problem": dataclasses.asdict(problem.config),
+        "options": dataclasses.asdict(options),
+        "robot": _robot_fingerprint(problem),
+        "casadi": ca.__version__,
+        "source_sha256": sources.hexdigest(),
+        "compiler": compiler_id,
+        "flags": list(flags),
+    }
+    blob = json.dumps(settings, sort_keys=True, default=str).encode()
+    return hashlib.sha256(blob).hexdigest()[:16], settings
+
+
+def validate_entry(directory: Path, expected_hash: str | None = None) -> tuple[dict | None, str]:
+    """Check a cache entry: (meta, "ok") if every file matches its recorded SHA-256, else (None, reason)."""
+    meta_path = directory / "meta.json"
+    if not meta_path.is_file():
+        return None, "no meta.json (build incomplete)"
+    try:
+        meta = json.loads(meta_path.read_text(encoding="utf-8"))
+    except (ValueError, OSError) as exc:
+        return None, f"meta.json unreadable ({exc})"
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT or "files" not in meta:
+        return None, "meta.json has an unknown format"
+    if expected_hash is not None and meta.get("hash") != expected_hash:
+        return None, f"meta.json hash {meta.get('hash')!r} does not match {expected_hash!r}"
+    if not directory.name.endswith("-" + str(meta.get("hash"))):
+        return None, "folder name does not match meta.json hash"
+    for fname, digest in meta["files"].items():
+        path = directory / fname
+        if not path.is_file():
+            return None, f"{fname} is missing"
+        if _sha256(path) != digest:
+            return None, f"{fname} does not match its recorded SHA-256 (modified or corrupt)"
+    return meta, "ok"
+
+
+class _Progress:
+    """Elapsed-time ticker on stderr while the compiler runs."""
+
+    def __init__(self, label: str, enabled: bool):
+        self.label, self.enabled = label, enabled
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self):
+        t0 = time.monotonic()
+        tty = sys.stderr.isatty()
+        while not self._stop.wait(1.0):
+            elapsed = time.monotonic() - t0
+            if tty:
+                print(f"\r{self.label} {elapsed:5.0f} s", end="", file=sys.stderr, flush=True)
+            elif int(elapsed) % 5 == 0:
+                print(f"{self.label} {elapsed:.0f} s", file=sys.stderr, flush=True)
+
+    def __enter__(self):
+        if self.enabled:
+            print(f"{self.label} ...", file=sys.stderr, flush=True)
+            self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        if self.enabled:
+            self._thread.join()
+            if sys.stderr.isatty():
+                print(file=sys.stderr)
+
+
+def generate(
+    problem: LacProblem,
+    kind: str = "sqp",
+    options: SolverOptions | None = None,
+    *,
+    out: str | Path = "generated",
+    flags: tuple[str, ...] = DEFAULT_FLAGS,
+    compiler: str | None = None,
+    progress: bool = True,
+    log=None,
+) -> BuildInfo:
+    """Generate and compile a solver, or reuse the cache entry built with the same settings.
+
+    Args:
+        problem: The problem (its horizon formulation is generated).
+        kind: ``"sqp"``, ``"rti"`` or ``"ipopt"``.
+        options: Solver options baked into the code.
+        out: The cache folder.
+        flags: Compiler flags (``-fPIC -shared`` are needed for the library).
+        compiler: The C compiler (default ``$CC``, ``cc`` or ``gcc``).
+        progress: Show an elapsed-time ticker on stderr while compiling.
+        log: Where to print what happened (default: stderr; ``False`` for silence).
+
+    Raises:
+        LacError: no C compiler, or the compile failed (the message gives the log's path).
+    """
+    t0 = time.perf_counter()
+    if kind not in KINDS:
+        raise LacError(f"unknown solver kind {kind!r}; valid kinds are: {', '.join(KINDS)}")
+    options = options or SolverOptions()
+    say = (lambda *a: None) if log is False else (lambda *a: print(*a, file=log or sys.stderr, flush=True))
+    cc = find_compiler(compiler)
+    flags = tuple(flags)
+    digest, settings = settings_hash(problem, kind, options, _compiler_identity(cc), flags)
+    name = f"lac_{kind}_n{problem.horizon}"
+    out = Path(out)
+    final = out / f"{name}-{digest}"
+    if final.exists():
+        meta, why = validate_entry(final, digest)
+        if meta is not None:
+            say(f"reusing {final} (built {meta.get('created', '?')}; same settings, nothing to compile)")
+            return BuildInfo(name, kind, final, final / f"{name}.so", meta, True, time.perf_counter() - t0)
+        say(f"rebuilding {final}: {why}")
+        shutil.rmtree(final)
+
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = out / f".{name}-{digest}.tmp{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    files = emit(problem, kind, options, name)
+    for fname, text in files.items():
+        (tmp / fname).write_text(text, encoding="utf-8")
+    c_file, so_file, log_file = tmp / f"{name}.c", tmp / f"{name}.so", tmp / "build.log"
+    argv = [cc, *flags, str(c_file.name), "-o", str(so_file.name), "-lm"]
+    tc = time.perf_counter()
+    with _Progress(f"compiling {name}.c ({c_file.stat().st_size / 1e6:.1f} MB, {' '.join(flags)})", progress):
+        with open(log_file, "w", encoding="utf-8") as fh:
+            fh.write("$ " + " ".join(argv) + "\n")
+            fh.flush()
+            try:
+                proc = subprocess.run(argv, cwd=tmp, stdout=fh, stderr=subprocess.STDOUT, check=False)
+            except OSError as exc:
+                raise LacError(f"cannot run the C compiler {cc}: {exc}") from exc
+    compile_s = time.perf_counter() - tc
+    if proc.returncode != 0 or not so_file.is_file():
+        raise LacError(f"compiling {c_file} failed (exit code {proc.returncode}); the compiler's log is {log_file}")
+    meta = {
+        "format": FORMAT,
+        "name": name,
+        "kind": kind,
+        "hash": digest,
+        "created": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "casadi": ca.__version__,
+        "compiler": str(cc),
+        "compiler_version": settings["compiler"],
+        "flags": list(flags),
+        "compile_seconds": round(compile_s, 3),
+        "c_bytes": c_file.stat().st_size,
+        "settings": settings,
+        "files": {f: _sha256(tmp / f) for f in [*files, so_file.name]},
+    }
+    (tmp / "meta.json").write_text(json.dumps(meta, indent=2, default=str), encoding="utf-8")
+    if final.exists():  # built concurrently by another process
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+    say(f"built {final} in {compile_s:.1f} s")
+    return BuildInfo(name, kind, final, final / so_file.name, meta, False, time.perf_counter() - t0)

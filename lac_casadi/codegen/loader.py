@@ -1,0 +1,158 @@
+"""Load a generated solver behind the same :class:`~lac_casadi.nlp.Solver` interface as the in-process ones."""
+
+from __future__ import annotations
+
+import ctypes
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from ..errors import LacError
+from ..nlp import LacProblem, Solver, SolverOptions
+from ..nlp.solvers import _ipopt_options
+from .build import BuildInfo, generate, validate_entry
+
+__all__ = ["LacStats", "load_solver", "make_solver"]
+
+_STATUS = {0: "Solve_Succeeded", 1: "Search_Direction_Becomes_Too_Small", 2: "Maximum_Iterations_Exceeded"}
+
+
+class LacStats(ctypes.Structure):
+    """Mirror of the C ``lac_stats`` struct of ``lac_plan.h``."""
+
+    _fields_ = [
+        ("status", ctypes.c_int),
+        ("iterations", ctypes.c_int),
+        ("pr_inf", ctypes.c_double),
+        ("du_inf", ctypes.c_double),
+        ("step_inf", ctypes.c_double),
+        ("cost", ctypes.c_double),
+        ("return_code", ctypes.c_int),
+    ]
+
+
+def _checked_library(build: BuildInfo) -> Path:
+    """The .so of a cache entry, after re-checking every file against meta.json."""
+    meta, why = validate_entry(build.directory, build.meta.get("hash"))
+    if meta is None:
+        raise LacError(f"refusing to load {build.so_path}: {why}; run `lac-casadi generate` to rebuild it")
+    return build.so_path
+
+
+class _SqpBackend:
+    """Calls ``lac_solve_packed`` of a generated sqp/rti library through ctypes (no CasADi in the call)."""
+
+    def __init__(self, build: BuildInfo, problem: LacProblem):
+        self.build, self.kind = build, build.kind
+        self._lib = ctypes.CDLL(str(_checked_library(build)))
+        fn = self._lib.lac_solve_packed
+        dbl = ctypes.POINTER(ctypes.c_double)
+        fn.argtypes = [dbl, dbl, dbl, dbl, dbl, ctypes.POINTER(LacStats)]
+        fn.restype = ctypes.c_int
+        self._fn = fn
+        n = problem.n_variables
+        self._x = np.zeros(n)
+        self._lam = np.zeros(n)
+        self._stats = LacStats()
+
+    def solve(self, x0, p, lam_x0=None):
+        x0 = np.ascontiguousarray(x0, dtype=float)
+        p = np.ascontiguousarray(p, dtype=float)
+        dbl = ctypes.POINTER(ctypes.c_double)
+        lam_ptr = None if lam_x0 is None else np.ascontiguousarray(lam_x0, dtype=float).ctypes.data_as(dbl)
+        self._fn(
+            x0.ctypes.data_as(dbl),
+            p.ctypes.data_as(dbl),
+            lam_ptr,
+            self._x.ctypes.data_as(dbl),
+            self._lam.ctypes.data_as(dbl),
+            ctypes.byref(self._stats),
+        )
+        st = self._stats
+        status = _STATUS.get(st.status, f"error (return code {st.return_code})")
+        ok = st.status != 3 if self.kind == "rti" else st.status in (0, 1)
+        return self._x.copy(), self._lam.copy(), int(st.iterations), status, ok
+
+
+class _IpoptBackend:
+    """In-process Ipopt calling the generated cost, gradient and Hessian through ``casadi.external``."""
+
+    def __init__(self, build: BuildInfo, problem: LacProblem, options: SolverOptions):
+        so = str(_checked_library(build))
+        name = build.name
+        f = ca.external(f"{name}_f", so)
+        grad = ca.external(f"{name}_grad_f", so)
+        hess = ca.external(f"{name}_hess_l", so)
+        x = ca.MX.sym("x", problem.n_variables)
+        p = ca.MX.sym("p", problem.n_params)
+        nlp = {"x": x, "p": p, "f": f(x, p)}
+        extra = {"grad_f": grad, "calc_lam_p": False, "calc_lam_x": False}
+        self.cold = ca.nlpsol(f"{name}_cold", "ipopt", nlp, {**_ipopt_options(options, hess, warm=False), **extra})
+        self.warm = ca.nlpsol(f"{name}_warm", "ipopt", nlp, {**_ipopt_options(options, hess, warm=True), **extra})
+        lo, hi = problem.bounds()
+        self.lbx, self.ubx = np.tile(lo, problem.horizon), np.tile(hi, problem.horizon)
+        self.options = options
+
+    def solve(self, x0, p, lam_x0=None):
+        warm = lam_x0 is not None and self.options.warm_start
+        solver = self.warm if warm else self.cold
+        args = {"x0": x0, "p": p, "lbx": self.lbx, "ubx": self.ubx}
+        if warm:
+            args["lam_x0"] = lam_x0
+        sol = solver(**args)
+        st = solver.stats()
+        return (
+            np.asarray(sol["x"]).ravel(),
+            np.asarray(sol["lam_x"]).ravel(),
+            int(st.get("iter_count", 0)),
+            str(st.get("return_status", "unknown")),
+            bool(st.get("success", False)),
+        )
+
+
+def load_solver(
+    problem: LacProblem,
+    kind: str = "sqp",
+    options: SolverOptions | None = None,
+    *,
+    out: str | Path = "generated",
+    **generate_kwargs,
+) -> Solver:
+    """A :class:`~lac_casadi.nlp.Solver` backed by generated C (built now, or reused from the cache).
+
+    Args:
+        problem: The problem.
+        kind: ``"sqp"``, ``"rti"`` or ``"ipopt"``.
+        options: Solver options (baked into the generated code).
+        out: The cache folder.
+        **generate_kwargs: Passed to :func:`~lac_casadi.codegen.build.generate`.
+    """
+    options = options or SolverOptions()
+    build = generate(problem, kind, options, out=out, **generate_kwargs)
+    backend = _IpoptBackend(build, problem, options) if kind == "ipopt" else _SqpBackend(build, problem)
+    solver = Solver(problem, kind, "horizon", options, backend=backend, label=f"{kind}-generated")
+    solver.build = build
+    return solver
+
+
+def make_solver(
+    problem: LacProblem,
+    method: str,
+    formulation: str = "horizon",
+    options: SolverOptions | None = None,
+    *,
+    generated: bool = False,
+    out: str | Path = "generated",
+    **generate_kwargs,
+) -> Solver:
+    """One switch between in-process and generated solvers.
+
+    ``generated=True`` needs the horizon formulation and a method of
+    ``sqp``, ``rti`` or ``ipopt``; otherwise this is :meth:`LacProblem.solver`.
+    """
+    if not generated:
+        return problem.solver(method, formulation, options)
+    if formulation != "horizon":
+        raise LacError("generated solvers cover the horizon formulation only; use formulation='horizon'")
+    return load_solver(problem, method, options, out=out, **generate_kwargs)
