@@ -66,7 +66,7 @@ def test_held_targets_and_rest_history_broadcast(problem, base):
 
 
 def test_bad_solver_names(problem):
-    with pytest.raises(LacError, match="unknown solver method 'snopt'; valid methods are: ipopt, sqp, slsqp"):
+    with pytest.raises(LacError, match="unknown solver method 'snopt'; valid methods are: ipopt, sqp, rti, slsqp"):
         problem.solver("snopt")
     with pytest.raises(LacError, match="unknown formulation 'tree'"):
         problem.solver("ipopt", "tree")

@@ -5,7 +5,7 @@ solver = load_solver(problem, "sqp")          # builds generated/lac_sqp_n10-<ha
 result = solver.solve(request, weights, warm=previous)
 """
 
-from .build import DEFAULT_FLAGS, BuildInfo, find_compiler, generate, validate_entry
+from .build import DEFAULT_FLAGS, BuildInfo, find_compiler, generate, lookup, validate_entry
 from .emit import KINDS
 from .loader import load_solver, make_solver
 

@@ -35,7 +35,7 @@ from ..errors import LacError
 from ..nlp import LacProblem, SolverOptions
 from .emit import KINDS, emit
 
-__all__ = ["DEFAULT_FLAGS", "BuildInfo", "find_compiler", "generate", "settings_hash", "validate_entry"]
+__all__ = ["DEFAULT_FLAGS", "BuildInfo", "find_compiler", "generate", "lookup", "settings_hash", "validate_entry"]
 
 FORMAT = 1
 DEFAULT_FLAGS = ("-O3", "-fPIC", "-shared")
@@ -208,6 +208,25 @@ class _Progress:
             self._thread.join()
             if sys.stderr.isatty():
                 print(file=sys.stderr)
+
+
+def lookup(
+    problem: LacProblem,
+    kind: str = "sqp",
+    options: SolverOptions | None = None,
+    *,
+    out: str | Path = "generated",
+    flags: tuple[str, ...] = DEFAULT_FLAGS,
+    compiler: str | None = None,
+) -> Path | None:
+    """The folder of a valid cache entry for these settings, or ``None`` (nothing is built)."""
+    try:
+        cc = find_compiler(compiler)
+    except LacError:
+        return None
+    digest, _ = settings_hash(problem, kind, options or SolverOptions(), _compiler_identity(cc), tuple(flags))
+    entry = Path(out) / f"lac_{kind}_n{problem.horizon}-{digest}"
+    return entry if entry.exists() and validate_entry(entry, digest)[0] is not None else None
 
 
 def generate(
