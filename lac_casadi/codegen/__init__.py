@@ -16,6 +16,7 @@ __all__ = [
     "find_compiler",
     "generate",
     "load_solver",
+    "lookup",
     "make_solver",
     "validate_entry",
 ]

@@ -1,0 +1,302 @@
+"""The closed loop: MuJoCo at 1 kHz, the impedance controller, and the look-ahead planner in its nullspace.
+
+Every control step (the MJCF's 1 ms) reads q, dq from MuJoCo, computes the
+torques of :class:`~lac_casadi.controller.ImpedanceController` and steps the
+simulation. Every ``1 / lac_rate`` seconds the planner solves for the next N
+desired configurations (its horizon step equals its period); q_d(t) is the
+plan interpolated linearly between its knots at the control rate.
+
+Modes: ``none`` (q_d held at the initial configuration: a plain impedance
+controller), ``sequential`` (Algorithm 1), ``horizon`` (one NLP; the
+generated solver when one is built, else in-process, with a notice) and
+``rti``. With ``realtime`` a new plan takes effect only after its measured
+solve time has passed in simulation time; until then the previous plan is
+used. A failed solve, or one over the time budget, keeps the last good plan
+(it is a function of time, so it carries on shifted) and is counted; the loop
+never stops because of the solver.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+import pinocchio as pin
+
+from .controller import ControllerGains, ImpedanceController
+from .errors import LacError
+from .model import RobotModel
+from .nlp import LacProblem, ProblemConfig, SolverOptions, Weights
+from .trajectory import PoseTrajectory
+
+__all__ = ["MODES", "Plan", "RunResult", "RunSettings", "simulate"]
+
+MODES = ("none", "sequential", "horizon", "rti")
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """How a run is scheduled.
+
+    Attributes:
+        duration: Simulated time [s].
+        mode: One of :data:`MODES`.
+        lac_rate: Look-ahead updates per second [Hz]; the horizon step is 1 / lac_rate.
+        horizon: N.
+        realtime: Apply each plan only after its measured solve time.
+        budget_ms: A solve slower than this is discarded like a failure [ms]; ``None``: no budget.
+        use_generated: Use a generated solver for ``horizon``/``rti`` when one is built.
+        generated_dir: Where generated solvers are cached.
+        sequential_method: The per-step solver of ``sequential`` (``"slsqp"`` is the method's own).
+        distance_every: Control steps between two MuJoCo distance and manipulability samples.
+    """
+
+    duration: float = 5.0
+    mode: str = "horizon"
+    lac_rate: float = 100.0
+    horizon: int = 10
+    realtime: bool = False
+    budget_ms: float | None = None
+    use_generated: bool = True
+    generated_dir: str = "generated"
+    sequential_method: str = "sqp"
+    distance_every: int = 10
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise LacError(f"unknown mode {self.mode!r}; valid modes are: {', '.join(MODES)}")
+        if not (math.isfinite(self.duration) and self.duration > 0):
+            raise LacError(f"RunSettings.duration = {self.duration!r}; it must be > 0 [s]")
+        if not (math.isfinite(self.lac_rate) and self.lac_rate > 0):
+            raise LacError(f"RunSettings.lac_rate = {self.lac_rate!r}; it must be > 0 [Hz]")
+
+
+class Plan:
+    """A piecewise-linear q_d(t) through knots; held constant outside them."""
+
+    def __init__(self, times: np.ndarray, values: np.ndarray):
+        self.times, self.values = np.asarray(times, dtype=float), np.asarray(values, dtype=float)
+
+    def __call__(self, t: float) -> np.ndarray:
+        ts = self.times
+        if t <= ts[0]:
+            return self.values[0].copy()
+        if t >= ts[-1]:
+            return self.values[-1].copy()
+        k = int(np.searchsorted(ts, t, side="right")) - 1
+        s = (t - ts[k]) / (ts[k + 1] - ts[k])
+        return (1 - s) * self.values[k] + s * self.values[k + 1]
+
+
+@dataclass
+class RunResult:
+    """Metrics, time series and notices of one run."""
+
+    metrics: dict
+    log: dict
+    notices: list = field(default_factory=list)
+    stopped_early: str | None = None
+
+
+def _pick_solver(problem: LacProblem, settings: RunSettings, notices: list):
+    mode = settings.mode
+    if mode == "sequential":
+        return problem.solver(settings.sequential_method, "sequential")
+    kind = "sqp" if mode == "horizon" else "rti"
+    if settings.use_generated:
+        from .codegen import load_solver, lookup
+
+        if lookup(problem, kind, SolverOptions(), out=settings.generated_dir) is not None:
+            return load_solver(problem, kind, SolverOptions(), out=settings.generated_dir, log=False, progress=False)
+        notices.append(
+            f"no generated '{kind}' solver for N = {problem.horizon} in {settings.generated_dir}/; using the "
+            f"in-process one (build it with `lac-casadi generate --horizon {problem.horizon} --solver {kind}`)"
+        )
+    return problem.solver(kind, "horizon")
+
+
+def simulate(
+    robot: RobotModel,
+    trajectory: PoseTrajectory,
+    q_init: np.ndarray,
+    settings: RunSettings,
+    *,
+    weights: Weights | None = None,
+    gains: ControllerGains | None = None,
+    problem_config: ProblemConfig | None = None,
+    external_force=None,
+    attach_bar: bool = False,
+    progress=None,
+) -> RunResult:
+    """Run the closed loop.
+
+    Args:
+        robot: The robot (its ``mjcf_path`` is simulated; its Pinocchio model is the controller's).
+        trajectory: Desired flange poses.
+        q_init: Initial configuration (nq,) [rad]; the robot starts at rest there.
+        settings: Scheduling.
+        weights: Objective weights of the planner.
+        gains: Controller gains.
+        problem_config: Planner settings; horizon and dt come from ``settings``.
+        external_force: ``f(t) -> (body_name, force (3,) [N]) or None``: a disturbance.
+        attach_bar: Place the bar between the flanges and activate the grasp welds.
+        progress: ``f(fraction)`` called every simulated 0.1 s.
+    """
+    if robot.mjcf_path is None:
+        raise LacError("the robot has no MuJoCo scene (mjcf_path); give a robot loaded from a description")
+    q_init = robot.check_q(q_init, "q_init")
+    weights = weights or Weights()
+    notices: list[str] = []
+    m = mujoco.MjModel.from_xml_path(str(robot.mjcf_path))
+    d = mujoco.MjData(m)
+    jids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in robot.joint_names]
+    qa = np.array([m.jnt_qposadr[j] for j in jids])
+    va = np.array([m.jnt_dofadr[j] for j in jids])
+    act = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in robot.joint_names])
+    if np.any(act < 0):
+        raise LacError("the MJCF lacks a motor for every arm joint")
+    d.qpos[qa] = q_init
+    mujoco.mj_forward(m, d)
+    ctrl = ImpedanceController(robot, gains)
+    if attach_bar:
+        _attach_bar(m, d, robot)
+
+    geom = {c.name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, c.name) for c in robot.capsules}
+    pair_geoms = [(geom[p.names[0]], geom[p.names[1]]) for p in robot.pairs if min(geom[n] for n in p.names) >= 0]
+    fromto = np.zeros(6)
+
+    dt_sim = float(m.opt.timestep)
+    steps = int(round(settings.duration / dt_sim))
+    every = max(1, int(round(1.0 / (settings.lac_rate * dt_sim))))
+    dt_lac = every * dt_sim
+    problem = solver = None
+    if settings.mode != "none":
+        cfg = problem_config or ProblemConfig()
+        cfg = ProblemConfig(**{**cfg.__dict__, "horizon": settings.horizon, "dt": dt_lac})
+        problem = LacProblem(robot, cfg)
+        solver = _pick_solver(problem, settings, notices)
+    plan = Plan([0.0], [q_init])
+    pending: tuple[float, Plan] | None = None
+    history = [q_init.copy(), q_init.copy(), q_init.copy()]
+    last_good = None
+
+    n_arms = len(robot.arms)
+    log = {k: [] for k in ("t", "q", "q_d", "tau", "tau_null", "pos_err", "rot_err")}
+    slow = {k: [] for k in ("t", "min_distance", "mu")}
+    solve_ms, failed, clip_steps, violations = [], 0, 0, 0
+    lo, hi = robot.lower, robot.upper
+    min_margin = np.inf
+    stopped = None
+    wall0 = time.perf_counter()
+    jac_arms = [(robot.frame_id(a.flange_frame), robot.v_index[robot.arm_slice(a.name)]) for a in robot.arms]
+    for i in range(steps):
+        t = i * dt_sim
+        q, dq = d.qpos[qa].copy(), d.qvel[va].copy()
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
+            stopped = f"simulation became unstable (NaN state) at t = {t:.3f} s; the log up to there is saved"
+            break
+        if solver is not None and i % every == 0:
+            history = history[1:] + [plan(t)]
+            N = problem.horizon
+            steps_t = [trajectory.sample(t + (k + 1) * dt_lac) for k in range(N)]
+            req = problem.request(
+                q, np.array(history), np.array([s[0] for s in steps_t]), np.array([s[1] for s in steps_t])
+            )
+            res = solver.solve(req, weights, warm=last_good, skip_checks=True)
+            solve_ms.append(1e3 * res.wall_time)
+            over = settings.budget_ms is not None and 1e3 * res.wall_time > settings.budget_ms
+            if res.success and not over and np.all(np.isfinite(res.q_traj)):
+                new = Plan(t + dt_lac * np.arange(N + 1), np.vstack([history[-1], res.q_traj]))
+                last_good = res
+                if settings.realtime:
+                    pending = (t + res.wall_time, new)
+                else:
+                    plan = new
+            else:
+                failed += 1
+        if pending is not None and t >= pending[0]:
+            plan, pending = pending[1], None
+        q_d = plan(t)
+        p_t, R_t, v_t = trajectory.sample(t)
+        out = ctrl.compute(q, dq, p_t, R_t, q_d, v_t)
+        tau = out.tau
+        d.ctrl[act] = tau
+        d.xfrc_applied[:] = 0
+        if external_force is not None:
+            push = external_force(t)
+            if push is not None:
+                body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, push[0])
+                d.xfrc_applied[body, :3] = push[1]
+        clip_steps += out.clipped
+        violations += bool(np.any(q < lo - 1e-9) or np.any(q > hi + 1e-9))
+        min_margin = min(min_margin, float(np.min(np.minimum(q - lo, hi - q))))
+        for k, v in (
+            ("t", t),
+            ("q", q),
+            ("q_d", q_d),
+            ("tau", tau),
+            ("tau_null", out.tau_null),
+            ("pos_err", out.position_error),
+            ("rot_err", out.orientation_error),
+        ):
+            log[k].append(v)
+        if i % settings.distance_every == 0:
+            dist = min((mujoco.mj_geomDistance(m, d, g1, g2, 1.0, fromto) for g1, g2 in pair_geoms), default=np.inf)
+            mus = []
+            for fid, cols in jac_arms:  # the controller has just updated the kinematics at q
+                J = pin.getFrameJacobian(ctrl.model, ctrl.data, fid, pin.LOCAL_WORLD_ALIGNED)[:, cols]
+                s = np.linalg.svd(J, compute_uv=False)
+                mus.append(s[-1] / s[0])
+            slow["t"].append(t)
+            slow["min_distance"].append(dist)
+            slow["mu"].append(mus)
+        mujoco.mj_step(m, d)
+        if progress is not None and i % 100 == 0:
+            progress(i / steps)
+    wall = time.perf_counter() - wall0
+    arrays = {k: np.array(v) for k, v in log.items()}
+    arrays.update({f"sample_{k}": np.array(v) for k, v in slow.items()})
+    arrays["solve_ms"] = np.array(solve_ms)
+    sim_time = len(log["t"]) * dt_sim
+    pe = arrays["pos_err"] if len(log["t"]) else np.zeros((0, n_arms))
+    metrics = {
+        "min_distance_m": float(np.min(arrays["sample_min_distance"])) if slow["t"] else float("nan"),
+        "position_rms_m": float(np.max(np.sqrt(np.mean(pe**2, axis=0)))) if len(pe) else float("nan"),
+        "position_max_m": float(pe.max()) if len(pe) else float("nan"),
+        "orientation_max_rad": float(arrays["rot_err"].max()) if len(pe) else float("nan"),
+        "min_mu": float(np.min(arrays["sample_mu"])) if slow["t"] else float("nan"),
+        "min_limit_margin_rad": float(min_margin),
+        "limit_violations": int(violations),
+        "torque_clip_steps": int(clip_steps),
+        "solve_ms_median": float(np.median(solve_ms)) if solve_ms else 0.0,
+        "solve_ms_p99": float(np.percentile(solve_ms, 99)) if solve_ms else 0.0,
+        "failed_solves": int(failed),
+        "real_time_factor": float(sim_time / wall) if wall > 0 else float("inf"),
+    }
+    return RunResult(metrics=metrics, log=arrays, notices=notices, stopped_early=stopped)
+
+
+def _attach_bar(m, d, robot: RobotModel) -> None:
+    """Place the bar on the left grasp pose and activate both grasp welds."""
+    bar = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "bar")
+    if bar < 0:
+        raise LacError("the MJCF has no body 'bar'")
+    weld = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, f"{robot.arms[0].name}_grasp")
+    flange = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, robot.arms[0].flange_frame)
+    rel_pos, rel_quat = m.eq_data[weld, 3:6], m.eq_data[weld, 6:10]
+    R_f = d.xmat[flange].reshape(3, 3)
+    R_rel = np.zeros(9)
+    mujoco.mju_quat2Mat(R_rel, rel_quat)
+    pos = d.xpos[flange] + R_f @ rel_pos
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, (R_f @ R_rel.reshape(3, 3)).ravel())
+    adr = m.jnt_qposadr[m.body_jntadr[bar]]
+    d.qpos[adr : adr + 3] = pos
+    d.qpos[adr + 3 : adr + 7] = quat
+    for arm in robot.arms:
+        e = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, f"{arm.name}_grasp")
+        d.eq_active[e] = 1
+    mujoco.mj_forward(m, d)

@@ -1,0 +1,72 @@
+"""The closed loop: metrics, planner scheduling and fallback (short runs; the scenarios come with the runtime CLI)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import HOME, mirrored
+
+from lac_casadi import LacError
+from lac_casadi.controller import ImpedanceController
+from lac_casadi.runtime import Plan, RunSettings, simulate
+from lac_casadi.trajectory import min_jerk
+
+KEYS = {
+    "min_distance_m",
+    "position_rms_m",
+    "position_max_m",
+    "orientation_max_rad",
+    "min_mu",
+    "min_limit_margin_rad",
+    "limit_violations",
+    "torque_clip_steps",
+    "solve_ms_median",
+    "solve_ms_p99",
+    "failed_solves",
+    "real_time_factor",
+}
+
+
+@pytest.fixture(scope="module")
+def reach(robot):
+    q0 = mirrored(HOME)
+    p0, R0 = ImpedanceController(robot).flange_poses(q0)
+    return q0, min_jerk([0.05, 0.65], [p0, p0 + [0.03, 0.0, -0.03]], rotations=[R0, R0])
+
+
+def test_none_mode_tracks_and_reports_every_metric(robot, reach):
+    q0, traj = reach
+    res = simulate(robot, traj, q0, RunSettings(duration=0.8, mode="none"))
+    assert set(res.metrics) == KEYS and res.stopped_early is None
+    m = res.metrics
+    assert m["position_max_m"] < 0.01 and m["limit_violations"] == 0 and m["failed_solves"] == 0
+    assert m["min_distance_m"] > 0.1 and 0 < m["min_mu"] <= 1
+    assert res.log["q"].shape == (800, robot.nq) and np.allclose(res.log["q_d"], q0)
+
+
+def test_rti_mode_plans_in_the_loop(robot, reach):
+    q0, traj = reach
+    res = simulate(robot, traj, q0, RunSettings(duration=0.1, mode="rti", use_generated=False))
+    assert res.metrics["failed_solves"] == 0 and len(res.log["solve_ms"]) == 10
+    assert res.metrics["position_max_m"] < 0.01
+
+
+def test_overrunning_solves_keep_the_last_plan(robot, reach):
+    """A budget no solve can meet: every update counts as failed, q_d stays finite, the loop runs on."""
+    q0, traj = reach
+    res = simulate(robot, traj, q0, RunSettings(duration=0.05, mode="rti", use_generated=False, budget_ms=1e-6))
+    assert res.metrics["failed_solves"] == 5 and np.all(np.isfinite(res.log["q_d"]))
+    assert np.allclose(res.log["q_d"], q0)
+
+
+def test_plan_interpolates_between_knots():
+    plan = Plan([0.0, 0.01, 0.02], np.array([[0.0], [1.0], [3.0]]))
+    assert plan(0.005)[0] == pytest.approx(0.5) and plan(0.015)[0] == pytest.approx(2.0)
+    assert plan(-1)[0] == 0.0 and plan(1)[0] == 3.0
+
+
+def test_bad_settings():
+    with pytest.raises(LacError, match="unknown mode 'fast'; valid modes are: none, sequential, horizon, rti"):
+        RunSettings(mode="fast")
+    with pytest.raises(LacError, match="duration"):
+        RunSettings(duration=0.0)
