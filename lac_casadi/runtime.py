@@ -99,6 +99,7 @@ class RunResult:
     log: dict
     notices: list = field(default_factory=list)
     stopped_early: str | None = None
+    failures: list = field(default_factory=list)  # (t [s], status) of every discarded solve
 
 
 def _pick_solver(problem: LacProblem, settings: RunSettings, notices: list):
@@ -186,7 +187,7 @@ def simulate(
     n_arms = len(robot.arms)
     log = {k: [] for k in ("t", "q", "q_d", "tau", "tau_null", "pos_err", "rot_err")}
     slow = {k: [] for k in ("t", "min_distance", "mu")}
-    solve_ms, failed, clip_steps, violations = [], 0, 0, 0
+    solve_ms, failures, clip_steps, violations = [], [], 0, 0
     lo, hi = robot.lower, robot.upper
     min_margin = np.inf
     stopped = None
@@ -216,7 +217,7 @@ def simulate(
                 else:
                     plan = new
             else:
-                failed += 1
+                failures.append((t, f"over budget ({1e3 * res.wall_time:.2f} ms)" if over else res.status))
         if pending is not None and t >= pending[0]:
             plan, pending = pending[1], None
         q_d = plan(t)
@@ -273,10 +274,10 @@ def simulate(
         "torque_clip_steps": int(clip_steps),
         "solve_ms_median": float(np.median(solve_ms)) if solve_ms else 0.0,
         "solve_ms_p99": float(np.percentile(solve_ms, 99)) if solve_ms else 0.0,
-        "failed_solves": int(failed),
+        "failed_solves": len(failures),
         "real_time_factor": float(sim_time / wall) if wall > 0 else float("inf"),
     }
-    return RunResult(metrics=metrics, log=arrays, notices=notices, stopped_early=stopped)
+    return RunResult(metrics=metrics, log=arrays, notices=notices, stopped_early=stopped, failures=failures)
 
 
 def _attach_bar(m, d, robot: RobotModel) -> None:
