@@ -10,7 +10,7 @@ import numpy as np
 
 from ..errors import LacError
 from ..nlp import LacProblem, Solver, SolverOptions
-from ..nlp.solvers import _ipopt_options
+from ..nlp.solvers import _ipopt_options, run_nlpsol
 from .build import BuildInfo, generate, validate_entry
 
 __all__ = ["LacStats", "load_solver", "make_solver"]
@@ -95,20 +95,7 @@ class _IpoptBackend:
         self.options = options
 
     def solve(self, x0, p, lam_x0=None):
-        warm = lam_x0 is not None and self.options.warm_start
-        solver = self.warm if warm else self.cold
-        args = {"x0": x0, "p": p, "lbx": self.lbx, "ubx": self.ubx}
-        if warm:
-            args["lam_x0"] = lam_x0
-        sol = solver(**args)
-        st = solver.stats()
-        return (
-            np.asarray(sol["x"]).ravel(),
-            np.asarray(sol["lam_x"]).ravel(),
-            int(st.get("iter_count", 0)),
-            str(st.get("return_status", "unknown")),
-            bool(st.get("success", False)),
-        )
+        return run_nlpsol(self.cold, self.warm, "ipopt", self.options, x0, p, self.lbx, self.ubx, lam_x0)
 
 
 def load_solver(

@@ -84,6 +84,33 @@ SQP_CONVERGED = ("Solve_Succeeded", "Search_Direction_Becomes_Too_Small")
 RTI_DONE = SQP_CONVERGED + ("Maximum_Iterations_Exceeded",)
 
 
+def run_nlpsol(cold, warm, method: str, options: SolverOptions, x0, p, lbx, ubx, lam_x0=None):
+    """One call of a CasADi nlpsol: ``(x, lam_x, iterations, status, converged)``.
+
+    ``warm`` (Ipopt with its warm-start options) is used when multipliers from
+    a previous plan are given; what counts as converged depends on the method.
+    """
+    use_warm = lam_x0 is not None and method == "ipopt" and options.warm_start
+    solver = warm if use_warm else cold
+    args = {"x0": x0, "p": p, "lbx": lbx, "ubx": ubx}
+    if use_warm:
+        args["lam_x0"] = lam_x0
+    sol = solver(**args)
+    st = solver.stats()
+    status = str(st.get("return_status", "unknown"))
+    if method == "ipopt":
+        converged = bool(st.get("success", False))
+    else:
+        converged = status in (RTI_DONE if method == "rti" else SQP_CONVERGED)
+    return (
+        np.asarray(sol["x"]).ravel(),
+        np.asarray(sol["lam_x"]).ravel(),
+        int(st.get("iter_count", 0)),
+        status,
+        converged,
+    )
+
+
 class _Backend:
     """One NLP (horizon or one step) behind a uniform numeric solve call."""
 
@@ -122,25 +149,7 @@ class _Backend:
     def solve(self, x0, p, lam_x0=None):
         """Returns (x, lam_x, iterations, status, success)."""
         if self.method in ("ipopt", "sqp", "rti"):
-            warm = lam_x0 is not None and self.method == "ipopt" and self.options.warm_start
-            solver = self.warm if warm else self.cold
-            args = {"x0": x0, "p": p, "lbx": self.lbx, "ubx": self.ubx}
-            if warm:
-                args["lam_x0"] = lam_x0
-            sol = solver(**args)
-            st = solver.stats()
-            status = str(st.get("return_status", "unknown"))
-            if self.method == "ipopt":
-                converged = bool(st.get("success", False))
-            else:
-                converged = status in (RTI_DONE if self.method == "rti" else SQP_CONVERGED)
-            return (
-                np.asarray(sol["x"]).ravel(),
-                np.asarray(sol["lam_x"]).ravel(),
-                int(st.get("iter_count", 0)),
-                status,
-                converged,
-            )
+            return run_nlpsol(self.cold, self.warm, self.method, self.options, x0, p, self.lbx, self.ubx, lam_x0)
         if self.method == "slsqp":
 
             def fun(x):
