@@ -105,6 +105,60 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_run(args: argparse.Namespace) -> int:
+    import json
+
+    import numpy as np
+
+    from .model import load_robot
+    from .runtime import RunSettings, simulate
+    from .scenarios import load_scenario
+
+    robot = load_robot()
+    scenario = load_scenario(args.scenario)
+    trajectory, q_init = scenario.trajectory, scenario.q_init
+    if args.trajectory:
+        from .trajectory import load_csv
+
+        trajectory = load_csv(args.trajectory)
+    duration = args.duration or max(scenario.duration, trajectory.duration + 0.5)
+    settings = RunSettings(
+        duration=duration,
+        mode=args.mode,
+        lac_rate=scenario.lac_rate,
+        horizon=scenario.horizon,
+        realtime=args.realtime,
+        budget_ms=args.budget_ms,
+        use_generated=not args.no_generated,
+        generated_dir=args.generated,
+    )
+    out = Path(args.out or f"runs/{scenario.name}-{args.mode}{'-realtime' if args.realtime else ''}")
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"run: scenario {scenario.name}, mode {args.mode}, {duration:.1f} s simulated", flush=True)
+
+    def bar(fraction: float) -> None:
+        n = int(30 * fraction)
+        print(f"\r  [{'#' * n}{'.' * (30 - n)}] {100 * fraction:5.1f} %", end="", file=sys.stderr, flush=True)
+
+    res = simulate(robot, trajectory, q_init, settings, weights=scenario.weights, gains=scenario.gains, progress=bar)
+    bar(1.0)
+    print(file=sys.stderr)
+    for notice in res.notices:
+        print(f"notice: {notice}")
+    np.savez_compressed(out / "log.npz", **res.log)
+    (out / "metrics.json").write_text(
+        json.dumps({"scenario": scenario.name, "mode": args.mode, "metrics": res.metrics}, indent=2), encoding="utf-8"
+    )
+    width = max(len(k) for k in res.metrics)
+    for k, v in res.metrics.items():
+        print(f"  {k:<{width}}  {v:.4g}" if isinstance(v, float) else f"  {k:<{width}}  {v}")
+    print(f"wrote {out / 'metrics.json'} and {out / 'log.npz'}")
+    if res.stopped_early:
+        print(f"lac-casadi: error: {res.stopped_early}", file=sys.stderr)
+        return 1
+    return 0
+
+
 def _positive_int(text: str) -> int:
     try:
         value = int(text)
@@ -162,6 +216,18 @@ def build_parser() -> argparse.ArgumentParser:
         help="comma-separated entries, the SLSQP baseline first",
     )
     bench.set_defaults(func=cmd_bench)
+
+    run = sub.add_parser("run", help="simulate the closed loop on a scenario (default: collision)")
+    run.add_argument("--scenario", default="collision", help="bundled scenario name or a scenario .toml path")
+    run.add_argument("--trajectory", metavar="FILE", help="a trajectory CSV instead of the scenario's")
+    run.add_argument("--mode", choices=("none", "sequential", "horizon", "rti"), default="horizon")
+    run.add_argument("--realtime", action="store_true", help="apply each plan only after its measured solve time")
+    run.add_argument("--budget-ms", type=_positive_float, default=None, help="discard slower solves [ms]")
+    run.add_argument("--duration", type=_positive_float, default=None, help="simulated time [s]")
+    run.add_argument("--out", help="output folder (default runs/<scenario>-<mode>)")
+    run.add_argument("--generated", default="generated", help="cache folder of generated solvers")
+    run.add_argument("--no-generated", action="store_true", help="always use the in-process solver")
+    run.set_defaults(func=cmd_run)
     return parser
 
 

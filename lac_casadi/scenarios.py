@@ -1,0 +1,153 @@
+"""Scenarios: a start configuration, a flange trajectory, gains, weights and a duration, in one TOML file.
+
+The bundled ones live in ``scenarios/`` beside the package (``collision`` is
+the default). A scenario file::
+
+    [scenario]   name, description, duration [s]
+    [initial]    left_deg, right_deg: joint angles [deg] (or q_deg: all of them)
+    [trajectory] type = "min-jerk" with [[trajectory.waypoints]] t, left, right
+                 (x, y, z [m], qw, qx, qy, qz), or type = "csv" with file = "path"
+    [controller] overrides of ControllerGains fields (optional)
+    [weights]    overrides of Weights fields (optional)
+    [planner]    lac_rate [Hz], horizon (optional)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .controller import ControllerGains
+from .errors import LacError, closest_names
+from .nlp import Weights
+from .trajectory import PoseTrajectory, load_csv, min_jerk
+
+__all__ = ["Scenario", "list_scenarios", "load_scenario", "scenario_dir"]
+
+
+def scenario_dir() -> Path:
+    """The folder of the bundled scenarios."""
+    return Path(__file__).resolve().parent.parent / "scenarios"
+
+
+def list_scenarios() -> list[str]:
+    """Names of the bundled scenarios."""
+    return sorted(p.stem for p in scenario_dir().glob("*.toml"))
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A loaded scenario."""
+
+    name: str
+    description: str
+    duration: float  # [s]
+    q_init: np.ndarray  # (nq,) [rad]
+    trajectory: PoseTrajectory
+    gains: ControllerGains
+    weights: Weights
+    lac_rate: float  # [Hz]
+    horizon: int
+    path: Path
+
+
+def _override(cls, defaults, table: dict, where: str):
+    names = {f.name for f in dataclasses.fields(cls)}
+    for key in table:
+        if key not in names:
+            raise LacError(f"{where}: unknown key '{key}'; " + closest_names(key, sorted(names)))
+    return dataclasses.replace(defaults, **table)
+
+
+def load_scenario(name_or_path: str | Path = "collision", nq: int = 14) -> Scenario:
+    """Load a bundled scenario by name, or a scenario TOML by path.
+
+    Raises:
+        LacError: for an unknown name (listing the valid ones), a missing file,
+            invalid TOML, or a missing or malformed value (naming file and key).
+    """
+    path = Path(name_or_path)
+    if path.suffix != ".toml":
+        valid = list_scenarios()
+        if str(name_or_path) not in valid:
+            raise LacError(
+                f"unknown scenario '{name_or_path}'; "
+                + closest_names(str(name_or_path), valid)
+                + " Or give the path of a scenario .toml file"
+            )
+        path = scenario_dir() / f"{name_or_path}.toml"
+    if not path.is_file():
+        raise LacError(f"scenario file not found: {path}")
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise LacError(f"{path}: not valid TOML ({exc})") from None
+
+    def table(key):
+        value = data.get(key, {})
+        if not isinstance(value, dict):
+            raise LacError(f"{path}: '{key}' must be a table")
+        return value
+
+    sc, init, traj = table("scenario"), table("initial"), table("trajectory")
+    duration = sc.get("duration")
+    if not isinstance(duration, (int, float)) or not math.isfinite(duration) or duration <= 0:
+        raise LacError(f"{path}: 'scenario.duration' must be a positive number of seconds, got {duration!r}")
+    if "q_deg" in init:
+        q = np.asarray(init["q_deg"], dtype=float)
+    else:
+        try:
+            q = np.concatenate([np.asarray(init["left_deg"], dtype=float), np.asarray(init["right_deg"], dtype=float)])
+        except KeyError as exc:
+            raise LacError(
+                f"{path}: 'initial' needs left_deg and right_deg (or q_deg); {exc.args[0]} is missing"
+            ) from None
+        except (TypeError, ValueError):
+            raise LacError(f"{path}: 'initial' angles must be lists of numbers [deg]") from None
+    if q.shape != (nq,) or not np.all(np.isfinite(q)):
+        raise LacError(f"{path}: the initial configuration has {q.size} finite angles, expected {nq}")
+    kind = traj.get("type")
+    if kind == "csv":
+        f = traj.get("file")
+        if not isinstance(f, str):
+            raise LacError(f"{path}: 'trajectory.file' must name the CSV file")
+        trajectory = load_csv((path.parent / f) if not Path(f).is_absolute() else Path(f))
+    elif kind == "min-jerk":
+        wps = traj.get("waypoints")
+        if not isinstance(wps, list) or not wps:
+            raise LacError(f"{path}: 'trajectory.waypoints' must list at least one waypoint")
+        times, pos, quat = [], [], []
+        for i, wp in enumerate(wps):
+            try:
+                t = float(wp["t"])
+                arms = [np.asarray(wp[a], dtype=float) for a in ("left", "right")]
+            except (KeyError, TypeError, ValueError) as exc:
+                raise LacError(
+                    f"{path}: waypoint {i + 1} needs t, left and right (x, y, z, qw, qx, qy, qz): {exc}"
+                ) from None
+            if any(a.shape != (7,) for a in arms):
+                raise LacError(f"{path}: waypoint {i + 1}: left and right take 7 numbers (x, y, z, qw, qx, qy, qz)")
+            times.append(t)
+            pos.append([a[:3] for a in arms])
+            quat.append([a[3:] for a in arms])
+        trajectory = min_jerk(times, pos, quats=np.array(quat))
+    else:
+        raise LacError(f"{path}: 'trajectory.type' must be 'min-jerk' or 'csv', got {kind!r}")
+    planner = table("planner")
+    return Scenario(
+        name=str(sc.get("name", path.stem)),
+        description=str(sc.get("description", "")),
+        duration=float(duration),
+        q_init=np.radians(q),
+        trajectory=trajectory,
+        gains=_override(ControllerGains, ControllerGains(), table("controller"), f"{path} [controller]"),
+        weights=_override(Weights, Weights(), table("weights"), f"{path} [weights]"),
+        lac_rate=float(planner.get("lac_rate", 100.0)),
+        horizon=int(planner.get("horizon", 10)),
+        path=path,
+    )

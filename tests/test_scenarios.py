@@ -1,0 +1,66 @@
+"""The method's scenarios in closed loop: what the look-ahead planner changes against a plain impedance controller."""
+
+from __future__ import annotations
+
+import pytest
+
+from lac_casadi import LacError
+from lac_casadi.codegen import generate
+from lac_casadi.nlp import LacProblem, ProblemConfig, SolverOptions
+from lac_casadi.runtime import RunSettings, simulate
+from lac_casadi.scenarios import list_scenarios, load_scenario
+
+
+@pytest.fixture(scope="module")
+def solver_cache(robot, tmp_path_factory):
+    """A generated sqp solver for the scenarios' N = 10, dt = 10 ms (so the horizon runs take seconds, not minutes)."""
+    out = tmp_path_factory.mktemp("scen-gen")
+    generate(
+        LacProblem(robot, ProblemConfig(horizon=10, dt=0.01)),
+        "sqp",
+        SolverOptions(),
+        out=out,
+        progress=False,
+        log=False,
+    )
+    return out
+
+
+def _run(robot, name, mode, cache):
+    sc = load_scenario(name)
+    settings = RunSettings(
+        duration=sc.duration, mode=mode, horizon=sc.horizon, lac_rate=sc.lac_rate, generated_dir=str(cache)
+    )
+    res = simulate(robot, sc.trajectory, sc.q_init, settings, weights=sc.weights, gains=sc.gains)
+    print(name, mode, {k: round(v, 4) for k, v in res.metrics.items()}, res.notices)
+    assert res.stopped_early is None and not res.notices
+    return res.metrics
+
+
+def test_collision_none_touches_horizon_keeps_clear(robot, solver_cache):
+    none = _run(robot, "collision", "none", solver_cache)
+    horizon = _run(robot, "collision", "horizon", solver_cache)
+    assert none["min_distance_m"] < 0.01
+    assert horizon["min_distance_m"] >= 0.05
+    assert horizon["position_max_m"] <= 0.01
+    assert horizon["limit_violations"] == 0
+
+
+def test_reach_horizon_tracks_better(robot, solver_cache):
+    none = _run(robot, "reach", "none", solver_cache)
+    horizon = _run(robot, "reach", "horizon", solver_cache)
+    assert horizon["position_rms_m"] < none["position_rms_m"]
+    assert horizon["limit_violations"] == 0
+
+
+def test_bundled_scenarios_and_errors(tmp_path):
+    assert {"collision", "reach"} <= set(list_scenarios())
+    with pytest.raises(LacError, match="unknown scenario 'colision'; valid names are: .*collision.*Did you mean"):
+        load_scenario("colision")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[scenario]\nduration = 1.0\n[initial]\nleft_deg = [0, 0]\nright_deg = [0]\n")
+    with pytest.raises(LacError, match="initial configuration has 3 finite angles, expected 14"):
+        load_scenario(bad)
+    bad.write_text(load_scenario("collision").path.read_text() + "\n[weights]\ncolision = 1.0\n")
+    with pytest.raises(LacError, match=r"\[weights\]: unknown key 'colision'"):
+        load_scenario(bad)
