@@ -140,7 +140,16 @@ def cmd_run(args: argparse.Namespace) -> int:
         n = int(30 * fraction)
         print(f"\r  [{'#' * n}{'.' * (30 - n)}] {100 * fraction:5.1f} %", end="", file=sys.stderr, flush=True)
 
-    res = simulate(robot, trajectory, q_init, settings, weights=scenario.weights, gains=scenario.gains, progress=bar)
+    res = simulate(
+        robot,
+        trajectory,
+        q_init,
+        settings,
+        weights=scenario.weights,
+        gains=scenario.gains,
+        progress=bar,
+        attach_bar=scenario.bar,
+    )
     bar(1.0)
     print(file=sys.stderr)
     for notice in res.notices:
@@ -149,6 +158,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     (out / "metrics.json").write_text(
         json.dumps({"scenario": scenario.name, "mode": args.mode, "metrics": res.metrics}, indent=2), encoding="utf-8"
     )
+    if len(res.log["t"]):
+        from .plots import plot_run
+
+        pngs = plot_run(res.log, out, robot.joint_names, title=f"{scenario.name} / {args.mode}")
+        print(f"plots: {', '.join(p.name for p in pngs)}")
     width = max(len(k) for k in res.metrics)
     for k, v in res.metrics.items():
         print(f"  {k:<{width}}  {v:.4g}" if isinstance(v, float) else f"  {k:<{width}}  {v}")

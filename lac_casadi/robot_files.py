@@ -197,7 +197,12 @@ def mjcf_text(desc: DualArmDescription) -> str:
             f'    <weld name="{mount.arm}_grasp" body1="{desc.flange_name(mount.arm)}" body2="bar" '
             f'relpose="0 0 {_f(centre)} {_quat_of_rpy((0.0, pitch, 0.0))}" active="false"/>'
         )
-    out += ["  </equality>", "  <actuator>"]
+    out.append("  </equality>")
+    # The grasped bar sits against the wrist links; their contact would fight the welds.
+    out.append("  <contact>")
+    for mount in desc.mounts:
+        out.append(f'    <exclude body1="bar" body2="{desc.link_name(mount.arm, arm.n_joints)}"/>')
+    out += ["  </contact>", "  <actuator>"]
     for mount in desc.mounts:
         for j in range(n):
             name = desc.joint_name(mount.arm, j + 1)

@@ -162,8 +162,12 @@ def simulate(
     d.qpos[qa] = q_init
     mujoco.mj_forward(m, d)
     ctrl = ImpedanceController(robot, gains)
+    bar_weld = bar_body = -1
     if attach_bar:
         _attach_bar(m, d, robot)
+        bar_weld = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, f"{robot.arms[0].name}_grasp")
+        bar_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "bar")
+    bar_force = []
 
     geom = {c.name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, c.name) for c in robot.capsules}
     pair_geoms = [(geom[p.names[0]], geom[p.names[1]]) for p in robot.pairs if min(geom[n] for n in p.names) >= 0]
@@ -191,13 +195,18 @@ def simulate(
     lo, hi = robot.lower, robot.upper
     min_margin = np.inf
     stopped = None
+    bad_qacc = int(mujoco.mjtWarning.mjWARN_BADQACC)
     wall0 = time.perf_counter()
     jac_arms = [(robot.frame_id(a.flange_frame), robot.v_index[robot.arm_slice(a.name)]) for a in robot.arms]
     for i in range(steps):
         t = i * dt_sim
         q, dq = d.qpos[qa].copy(), d.qvel[va].copy()
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
-            stopped = f"simulation became unstable (NaN state) at t = {t:.3f} s; the log up to there is saved"
+        # MuJoCo resets the state when its accelerations blow up; either way the run is over.
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))) or d.warning[bad_qacc].number > 0:
+            stopped = (
+                f"simulation became unstable (NaN or diverging state) at t = {t:.3f} s; the log up to "
+                "there is saved. Lower the gains or the time step"
+            )
             break
         if solver is not None and i % every == 0:
             history = history[1:] + [plan(t)]
@@ -224,6 +233,12 @@ def simulate(
         p_t, R_t, v_t = trajectory.sample(t)
         out = ctrl.compute(q, dq, p_t, R_t, q_d, v_t)
         tau = out.tau
+        if not np.all(np.isfinite(tau)):
+            stopped = (
+                f"the controller produced non-finite torques at t = {t:.3f} s (NaN in the state or the "
+                "targets); the log up to there is saved"
+            )
+            break
         d.ctrl[act] = tau
         d.xfrc_applied[:] = 0
         if external_force is not None:
@@ -255,12 +270,21 @@ def simulate(
             slow["min_distance"].append(dist)
             slow["mu"].append(mus)
         mujoco.mj_step(m, d)
+        if bar_weld >= 0:
+            # translational force of the left grasp weld, along the bar's axis: the squeeze between the arms
+            rows = np.flatnonzero(
+                (d.efc_type[: d.nefc] == mujoco.mjtConstraint.mjCNSTR_EQUALITY) & (d.efc_id[: d.nefc] == bar_weld)
+            )[:3]
+            axis = d.xmat[bar_body].reshape(3, 3)[:, 0]
+            bar_force.append(float(d.efc_force[rows] @ axis) if len(rows) == 3 else 0.0)
         if progress is not None and i % 100 == 0:
             progress(i / steps)
     wall = time.perf_counter() - wall0
     arrays = {k: np.array(v) for k, v in log.items()}
     arrays.update({f"sample_{k}": np.array(v) for k, v in slow.items()})
     arrays["solve_ms"] = np.array(solve_ms)
+    if bar_weld >= 0:
+        arrays["bar_force"] = np.array(bar_force)
     sim_time = len(log["t"]) * dt_sim
     pe = arrays["pos_err"] if len(log["t"]) else np.zeros((0, n_arms))
     metrics = {
@@ -277,6 +301,8 @@ def simulate(
         "failed_solves": len(failures),
         "real_time_factor": float(sim_time / wall) if wall > 0 else float("inf"),
     }
+    if bar_weld >= 0:
+        metrics["bar_internal_force_max_n"] = float(np.max(np.abs(bar_force))) if bar_force else 0.0
     return RunResult(metrics=metrics, log=arrays, notices=notices, stopped_early=stopped, failures=failures)
 
 

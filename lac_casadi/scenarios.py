@@ -3,7 +3,7 @@
 The bundled ones live in ``scenarios/`` beside the package (``collision`` is
 the default). A scenario file::
 
-    [scenario]   name, description, duration [s]
+    [scenario]   name, description, duration [s], bar (true: the flanges hold the bar)
     [initial]    left_deg, right_deg: joint angles [deg] (or q_deg: all of them)
     [trajectory] type = "min-jerk" with [[trajectory.waypoints]] t, left, right
                  (x, y, z [m], qw, qx, qy, qz), or type = "csv" with file = "path"
@@ -54,6 +54,7 @@ class Scenario:
     lac_rate: float  # [Hz]
     horizon: int
     path: Path
+    bar: bool = False  # both flanges hold the bar (grasp welds active)
 
 
 def _override(cls, defaults, table: dict, where: str):
@@ -150,4 +151,5 @@ def load_scenario(name_or_path: str | Path = "collision", nq: int = 14) -> Scena
         lac_rate=float(planner.get("lac_rate", 100.0)),
         horizon=int(planner.get("horizon", 10)),
         path=path,
+        bar=bool(sc.get("bar", False)),
     )

@@ -110,6 +110,10 @@
     <weld name="left_grasp" body1="left_flange" body2="bar" relpose="0 0 0.32 0.7071067811865476 0 -0.7071067811865475 0" active="false"/>
     <weld name="right_grasp" body1="right_flange" body2="bar" relpose="0 0 0.32 0.7071067811865476 0 0.7071067811865475 0" active="false"/>
   </equality>
+  <contact>
+    <exclude body1="bar" body2="left_link_7"/>
+    <exclude body1="bar" body2="right_link_7"/>
+  </contact>
   <actuator>
     <motor name="left_joint_1" joint="left_joint_1" ctrlrange="-320.0 320.0"/>
     <motor name="left_joint_2" joint="left_joint_2" ctrlrange="-320.0 320.0"/>

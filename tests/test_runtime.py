@@ -70,3 +70,19 @@ def test_bad_settings():
         RunSettings(mode="fast")
     with pytest.raises(LacError, match="duration"):
         RunSettings(duration=0.0)
+
+
+def test_nan_stops_with_a_message_and_keeps_the_log(robot, reach):
+    """A target stream that turns NaN at 0.2 s: the run stops there, says why, and keeps what it logged."""
+    q0, traj = reach
+
+    class Broken:
+        duration = traj.duration
+
+        def sample(self, t):
+            p, R, v = traj.sample(t)
+            return (p * np.nan, R, v) if t >= 0.2 else (p, R, v)
+
+    res = simulate(robot, Broken(), q0, RunSettings(duration=1.0, mode="none"))
+    assert res.stopped_early is not None and "non-finite" in res.stopped_early and "t = 0.200" in res.stopped_early
+    assert len(res.log["t"]) == 200 and np.all(np.isfinite(res.log["q"]))

@@ -54,7 +54,7 @@ def test_reach_horizon_tracks_better(robot, solver_cache):
 
 
 def test_bundled_scenarios_and_errors(tmp_path):
-    assert {"collision", "reach"} <= set(list_scenarios())
+    assert {"bar", "collision", "reach"} <= set(list_scenarios())
     with pytest.raises(LacError, match="unknown scenario 'colision'; valid names are: .*collision.*Did you mean"):
         load_scenario("colision")
     bad = tmp_path / "bad.toml"
@@ -64,3 +64,15 @@ def test_bundled_scenarios_and_errors(tmp_path):
     bad.write_text(load_scenario("collision").path.read_text() + "\n[weights]\ncolision = 1.0\n")
     with pytest.raises(LacError, match=r"\[weights\]: unknown key 'colision'"):
         load_scenario(bad)
+
+
+def test_bar_is_carried_without_contact_and_bounded_force(robot, solver_cache):
+    sc = load_scenario("bar")
+    settings = RunSettings(duration=sc.duration, mode="horizon", generated_dir=str(solver_cache))
+    res = simulate(robot, sc.trajectory, sc.q_init, settings, weights=sc.weights, gains=sc.gains, attach_bar=True)
+    m = res.metrics
+    print("bar horizon", {k: round(v, 4) for k, v in m.items()})
+    assert res.stopped_early is None
+    assert m["min_distance_m"] > 0.05  # no inter-arm contact
+    assert m["bar_internal_force_max_n"] < 20.0  # a 1 kg bar; the squeeze stays a few newtons
+    assert m["position_max_m"] < 0.01
