@@ -107,6 +107,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 def cmd_run(args: argparse.Namespace) -> int:
     import json
+    import os
+
+    if args.video:  # MuJoCo picks its GL backend when it is first imported
+        os.environ.setdefault("MUJOCO_GL", "egl")
 
     import numpy as np
 
@@ -140,6 +144,22 @@ def cmd_run(args: argparse.Namespace) -> int:
         n = int(30 * fraction)
         print(f"\r  [{'#' * n}{'.' * (30 - n)}] {100 * fraction:5.1f} %", end="", file=sys.stderr, flush=True)
 
+    hooks = []
+    if args.video:
+        import mujoco
+
+        from .visual import VideoWriter
+
+        hooks.append(VideoWriter(mujoco.MjModel.from_xml_path(str(robot.mjcf_path)), args.video))
+    if args.viewer:
+        from .visual import Viewer
+
+        hooks.append(Viewer())
+
+    def on_sample(m, d, t, segments):
+        for hook in hooks:
+            hook(m, d, t, segments)
+
     res = simulate(
         robot,
         trajectory,
@@ -149,7 +169,12 @@ def cmd_run(args: argparse.Namespace) -> int:
         gains=scenario.gains,
         progress=bar,
         attach_bar=scenario.bar,
+        on_sample=on_sample if hooks else None,
     )
+    for hook in hooks:
+        written = hook.close()
+        if written:
+            print(f"video: {written}")
     bar(1.0)
     print(file=sys.stderr)
     for notice in res.notices:
@@ -241,6 +266,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", help="output folder (default runs/<scenario>-<mode>)")
     run.add_argument("--generated", default="generated", help="cache folder of generated solvers")
     run.add_argument("--no-generated", action="store_true", help="always use the in-process solver")
+    run.add_argument("--viewer", action="store_true", help="show MuJoCo's viewer with the closest capsule segments")
+    run.add_argument("--video", metavar="FILE.gif", help="render offscreen into an animated GIF (MUJOCO_GL)")
     run.set_defaults(func=cmd_run)
     return parser
 

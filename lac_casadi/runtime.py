@@ -131,6 +131,7 @@ def simulate(
     external_force=None,
     attach_bar: bool = False,
     progress=None,
+    on_sample=None,
 ) -> RunResult:
     """Run the closed loop.
 
@@ -145,6 +146,9 @@ def simulate(
         external_force: ``f(t) -> (body_name, force (3,) [N]) or None``: a disturbance.
         attach_bar: Place the bar between the flanges and activate the grasp welds.
         progress: ``f(fraction)`` called every simulated 0.1 s.
+        on_sample: ``f(model, data, t, segments)`` called at every distance
+            sample with the closest segment (6,) of each capsule pair: for a
+            viewer or a video.
     """
     if robot.mjcf_path is None:
         raise LacError("the robot has no MuJoCo scene (mjcf_path); give a robot loaded from a description")
@@ -260,7 +264,12 @@ def simulate(
         ):
             log[k].append(v)
         if i % settings.distance_every == 0:
-            dist = min((mujoco.mj_geomDistance(m, d, g1, g2, 1.0, fromto) for g1, g2 in pair_geoms), default=np.inf)
+            dist, segments = np.inf, []
+            for g1, g2 in pair_geoms:
+                dist = min(dist, mujoco.mj_geomDistance(m, d, g1, g2, 1.0, fromto))
+                segments.append(fromto.copy())
+            if on_sample is not None:
+                on_sample(m, d, t, segments)
             mus = []
             for fid, cols in jac_arms:  # the controller has just updated the kinematics at q
                 J = pin.getFrameJacobian(ctrl.model, ctrl.data, fid, pin.LOCAL_WORLD_ALIGNED)[:, cols]

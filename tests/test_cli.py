@@ -47,3 +47,60 @@ def test_console_script_is_installed():
 def test_module_entry_point():
     res = subprocess.run([sys.executable, "-m", "lac_casadi.cli", "info"], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0 and "flange frame right_flange" in res.stdout
+
+
+def test_run_writes_metrics_log_and_plots(tmp_path):
+    import json
+
+    out = tmp_path / "run"
+    assert main(["run", "--mode", "none", "--duration", "0.3", "--out", str(out)]) == 0
+    data = json.loads((out / "metrics.json").read_text())
+    assert data["scenario"] == "collision" and data["mode"] == "none"
+    assert {"min_distance_m", "position_max_m", "failed_solves", "real_time_factor"} <= set(data["metrics"])
+    assert (out / "log.npz").is_file() and (out / "min_distance.png").is_file()
+
+
+def test_video_renders_offscreen_or_names_the_gl_backend(tmp_path):
+    """With EGL available the GIF is written; without a GL backend the error names MUJOCO_GL and the package."""
+    import os
+
+    gif = tmp_path / "run.gif"
+    env = {**os.environ, "MUJOCO_GL": "egl"}
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "lac_casadi.cli",
+            "run",
+            "--mode",
+            "none",
+            "--duration",
+            "0.2",
+            "--out",
+            str(tmp_path / "o"),
+            "--video",
+            str(gif),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
+    if res.returncode == 0:
+        assert gif.is_file() and gif.stat().st_size > 1000
+    else:
+        assert "MUJOCO_GL" in res.stderr and "apt-get install" in res.stderr
+    assert main(["run", "--duration", "0.1", "--out", str(tmp_path / "o"), "--video", str(tmp_path / "x.mp4")]) == 2
+
+
+def test_viewer_without_display_is_a_clear_error(tmp_path, monkeypatch, capsys):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert main(["run", "--duration", "0.1", "--out", str(tmp_path / "o"), "--viewer"]) == 2
+    assert "--viewer needs a display" in capsys.readouterr().err
+
+
+def test_unknown_scenario_lists_the_valid_ones(capsys):
+    assert main(["run", "--scenario", "dance"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown scenario 'dance'" in err and "collision" in err and "reach" in err
