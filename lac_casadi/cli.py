@@ -181,15 +181,17 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"notice: {notice}")
     np.savez_compressed(out / "log.npz", **res.log)
     (out / "metrics.json").write_text(
-        json.dumps({"scenario": scenario.name, "mode": args.mode, "metrics": res.metrics}, indent=2), encoding="utf-8"
+        json.dumps({"scenario": scenario.name, "mode": args.mode, "metrics": res.metrics, **res.extra}, indent=2),
+        encoding="utf-8",
     )
     if len(res.log["t"]):
         from .plots import plot_run
 
         pngs = plot_run(res.log, out, robot.joint_names, title=f"{scenario.name} / {args.mode}")
         print(f"plots: {', '.join(p.name for p in pngs)}")
-    width = max(len(k) for k in res.metrics)
-    for k, v in res.metrics.items():
+    table = {**res.metrics, **res.extra}
+    width = max(len(k) for k in table)
+    for k, v in table.items():
         print(f"  {k:<{width}}  {v:.4g}" if isinstance(v, float) else f"  {k:<{width}}  {v}")
     print(f"wrote {out / 'metrics.json'} and {out / 'log.npz'}")
     if res.stopped_early:

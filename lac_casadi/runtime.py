@@ -11,7 +11,8 @@ controller), ``sequential`` (Algorithm 1), ``horizon`` (one NLP; the
 generated solver when one is built, else in-process, with a notice) and
 ``rti``. With ``realtime`` a new plan takes effect only after its measured
 solve time has passed in simulation time; until then the previous plan is
-used. A failed solve, or one over the time budget, keeps the last good plan
+used, and a planner still busy at the next update skips it. A failed solve,
+or one over the time budget, keeps the last good plan
 (it is a function of time, so it carries on shifted) and is counted; the loop
 never stops because of the solver.
 """
@@ -100,6 +101,7 @@ class RunResult:
     notices: list = field(default_factory=list)
     stopped_early: str | None = None
     failures: list = field(default_factory=list)  # (t [s], status) of every discarded solve
+    extra: dict = field(default_factory=dict)  # scenario-specific figures, e.g. the bar's internal force
 
 
 def _pick_solver(problem: LacProblem, settings: RunSettings, notices: list):
@@ -212,7 +214,10 @@ def simulate(
                 "there is saved. Lower the gains or the time step"
             )
             break
-        if solver is not None and i % every == 0:
+        if pending is not None and t >= pending[0]:
+            plan, pending = pending[1], None
+        # With realtime, a planner still busy with the last solve skips this update (one planner thread).
+        if solver is not None and i % every == 0 and pending is None:
             history = history[1:] + [plan(t)]
             N = problem.horizon
             steps_t = [trajectory.sample(t + (k + 1) * dt_lac) for k in range(N)]
@@ -231,8 +236,6 @@ def simulate(
                     plan = new
             else:
                 failures.append((t, f"over budget ({1e3 * res.wall_time:.2f} ms)" if over else res.status))
-        if pending is not None and t >= pending[0]:
-            plan, pending = pending[1], None
         q_d = plan(t)
         p_t, R_t, v_t = trajectory.sample(t)
         out = ctrl.compute(q, dq, p_t, R_t, q_d, v_t)
@@ -310,9 +313,12 @@ def simulate(
         "failed_solves": len(failures),
         "real_time_factor": float(sim_time / wall) if wall > 0 else float("inf"),
     }
+    extra = {}
     if bar_weld >= 0:
-        metrics["bar_internal_force_max_n"] = float(np.max(np.abs(bar_force))) if bar_force else 0.0
-    return RunResult(metrics=metrics, log=arrays, notices=notices, stopped_early=stopped, failures=failures)
+        extra["bar_internal_force_max_n"] = float(np.max(np.abs(bar_force))) if bar_force else 0.0
+    return RunResult(
+        metrics=metrics, log=arrays, notices=notices, stopped_early=stopped, failures=failures, extra=extra
+    )
 
 
 def _attach_bar(m, d, robot: RobotModel) -> None:

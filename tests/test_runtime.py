@@ -86,3 +86,23 @@ def test_nan_stops_with_a_message_and_keeps_the_log(robot, reach):
     res = simulate(robot, Broken(), q0, RunSettings(duration=1.0, mode="none"))
     assert res.stopped_early is not None and "non-finite" in res.stopped_early and "t = 0.200" in res.stopped_early
     assert len(res.log["t"]) == 200 and np.all(np.isfinite(res.log["q"]))
+
+
+def test_realtime_applies_each_plan_after_its_solve_time(robot, reach):
+    q0, traj = reach
+    settings = RunSettings(duration=0.2, mode="rti", use_generated=False, realtime=True)
+    res = simulate(robot, traj, q0, settings)
+    moved = np.flatnonzero(np.abs(res.log["q_d"] - q0).max(axis=1) > 1e-12)
+    assert moved.size, "the planner changed q_d at some point"
+    first = res.log["t"][moved[0]]
+    assert first >= res.log["solve_ms"][0] / 1e3 - 1e-9  # not before the first plan could have been ready
+    instant = simulate(robot, traj, q0, RunSettings(duration=0.2, mode="rti", use_generated=False))
+    first_instant = instant.log["t"][np.flatnonzero(np.abs(instant.log["q_d"] - q0).max(axis=1) > 1e-12)[0]]
+    assert first_instant < first
+
+
+def test_sequential_mode_runs_algorithm_1_in_the_loop(robot, reach):
+    q0, traj = reach
+    res = simulate(robot, traj, q0, RunSettings(duration=0.05, mode="sequential"))
+    assert len(res.log["solve_ms"]) == 5 and res.stopped_early is None
+    assert np.all(np.isfinite(res.log["q_d"]))

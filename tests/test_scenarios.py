@@ -10,6 +10,21 @@ from lac_casadi.nlp import LacProblem, ProblemConfig, SolverOptions
 from lac_casadi.runtime import RunSettings, simulate
 from lac_casadi.scenarios import list_scenarios, load_scenario
 
+KEYS = (
+    "min_distance_m",
+    "position_rms_m",
+    "position_max_m",
+    "orientation_max_rad",
+    "min_mu",
+    "min_limit_margin_rad",
+    "limit_violations",
+    "torque_clip_steps",
+    "solve_ms_median",
+    "solve_ms_p99",
+    "failed_solves",
+    "real_time_factor",
+)
+
 
 @pytest.fixture(scope="module")
 def solver_cache(robot, tmp_path_factory):
@@ -70,9 +85,44 @@ def test_bar_is_carried_without_contact_and_bounded_force(robot, solver_cache):
     sc = load_scenario("bar")
     settings = RunSettings(duration=sc.duration, mode="horizon", generated_dir=str(solver_cache))
     res = simulate(robot, sc.trajectory, sc.q_init, settings, weights=sc.weights, gains=sc.gains, attach_bar=True)
-    m = res.metrics
+    m = {**res.metrics, **res.extra}
     print("bar horizon", {k: round(v, 4) for k, v in m.items()})
+    assert set(res.metrics) == set(KEYS)  # the bar's figure is reported beside the fixed metric keys
     assert res.stopped_early is None
     assert m["min_distance_m"] > 0.05  # no inter-arm contact
     assert m["bar_internal_force_max_n"] < 20.0  # a 1 kg bar; the squeeze stays a few newtons
     assert m["position_max_m"] < 0.01
+
+
+def test_compliance_with_the_planner_running(robot):
+    """Hold a pose with the look-ahead planner (rti) in the nullspace and push the left flange with 20 N for 1 s."""
+    import numpy as np
+    from conftest import HOME, mirrored
+
+    from lac_casadi.controller import ControllerGains, ImpedanceController
+    from lac_casadi.trajectory import min_jerk
+
+    q0 = mirrored(HOME)
+    p0, R0 = ImpedanceController(robot).flange_poses(q0)
+    hold = min_jerk([0.0], [p0], rotations=[R0])
+    push = lambda t: ("left_flange", np.array([0.0, 0.0, -20.0])) if t >= 0.5 else None  # noqa: E731
+    res = simulate(robot, hold, q0, RunSettings(duration=1.5, mode="rti", use_generated=False), external_force=push)
+    with_lac = res.log["pos_err"][-1, 0]
+    # the same push with no nullspace torques at all (controller level)
+    ctrl_free = simulate(
+        robot,
+        hold,
+        q0,
+        RunSettings(duration=1.5, mode="none"),
+        external_force=push,
+        gains=ControllerGains(k_null=0.0, d_null=0.0, k_limit=0.0),
+    )
+    without = ctrl_free.log["pos_err"][-1, 0]
+    expected = 20.0 / ControllerGains().k_pos
+    print(
+        f"20 N push: with LAC {with_lac * 1e3:.2f} mm, without nullspace torques {without * 1e3:.2f} mm, "
+        f"F/K {expected * 1e3:.2f} mm"
+    )
+    assert res.metrics["failed_solves"] == 0
+    assert abs(with_lac - without) <= 0.05 * without
+    assert abs(with_lac - expected) <= 0.10 * expected
