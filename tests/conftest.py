@@ -43,6 +43,24 @@ def problem(sym):
     return LacProblem(sym, ProblemConfig())
 
 
+# The metric keys of a run, as the runtime issue lists them.
+METRIC_KEYS = frozenset(
+    {
+        "min_distance_m",
+        "position_rms_m",
+        "position_max_m",
+        "orientation_max_rad",
+        "min_mu",
+        "min_limit_margin_rad",
+        "limit_violations",
+        "torque_clip_steps",
+        "solve_ms_median",
+        "solve_ms_p99",
+        "failed_solves",
+        "real_time_factor",
+    }
+)
+
 # Test instances (arm-local joint vectors; the right arm mirrors the left).
 HOME = np.radians([0.0, 30.0, 0.0, -60.0, 0.0, 90.0, 0.0])
 # Flanges in front of the torso, elbows swung inward until the upper arms are

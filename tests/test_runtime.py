@@ -4,27 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import HOME, mirrored
+from conftest import HOME, METRIC_KEYS, mirrored
 
 from lac_casadi import LacError
 from lac_casadi.controller import ImpedanceController
 from lac_casadi.runtime import Plan, RunSettings, simulate
 from lac_casadi.trajectory import min_jerk
-
-KEYS = {
-    "min_distance_m",
-    "position_rms_m",
-    "position_max_m",
-    "orientation_max_rad",
-    "min_mu",
-    "min_limit_margin_rad",
-    "limit_violations",
-    "torque_clip_steps",
-    "solve_ms_median",
-    "solve_ms_p99",
-    "failed_solves",
-    "real_time_factor",
-}
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +22,7 @@ def reach(robot):
 def test_none_mode_tracks_and_reports_every_metric(robot, reach):
     q0, traj = reach
     res = simulate(robot, traj, q0, RunSettings(duration=0.8, mode="none"))
-    assert set(res.metrics) == KEYS and res.stopped_early is None
+    assert set(res.metrics) == METRIC_KEYS and res.stopped_early is None
     m = res.metrics
     assert m["position_max_m"] < 0.01 and m["limit_violations"] == 0 and m["failed_solves"] == 0
     assert m["min_distance_m"] > 0.1 and 0 < m["min_mu"] <= 1

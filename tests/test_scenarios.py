@@ -3,27 +3,13 @@
 from __future__ import annotations
 
 import pytest
+from conftest import METRIC_KEYS
 
 from lac_casadi import LacError
 from lac_casadi.codegen import generate
 from lac_casadi.nlp import LacProblem, ProblemConfig, SolverOptions
 from lac_casadi.runtime import RunSettings, simulate
 from lac_casadi.scenarios import list_scenarios, load_scenario
-
-KEYS = (
-    "min_distance_m",
-    "position_rms_m",
-    "position_max_m",
-    "orientation_max_rad",
-    "min_mu",
-    "min_limit_margin_rad",
-    "limit_violations",
-    "torque_clip_steps",
-    "solve_ms_median",
-    "solve_ms_p99",
-    "failed_solves",
-    "real_time_factor",
-)
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +73,7 @@ def test_bar_is_carried_without_contact_and_bounded_force(robot, solver_cache):
     res = simulate(robot, sc.trajectory, sc.q_init, settings, weights=sc.weights, gains=sc.gains, attach_bar=True)
     m = {**res.metrics, **res.extra}
     print("bar horizon", {k: round(v, 4) for k, v in m.items()})
-    assert set(res.metrics) == set(KEYS)  # the bar's figure is reported beside the fixed metric keys
+    assert set(res.metrics) == METRIC_KEYS  # the bar's figure is reported beside the fixed metric keys
     assert res.stopped_early is None
     assert m["min_distance_m"] > 0.05  # no inter-arm contact
     assert m["bar_internal_force_max_n"] < 20.0  # a 1 kg bar; the squeeze stays a few newtons
