@@ -266,7 +266,8 @@ class RobotModel:
 
     # --- collision pairs -----------------------------------------------------
 
-    def _ancestors(self, joint_id: int) -> set[int]:
+    def joint_ancestors(self, joint_id: int) -> set[int]:
+        """Pinocchio joint ids from ``joint_id`` up to (not including) the universe."""
         out = set()
         while joint_id > 0:
             out.add(joint_id)
@@ -290,7 +291,7 @@ class RobotModel:
             for j, cj in enumerate(self.capsules):
                 if self.capsule_arm[i] >= self.capsule_arm[j]:
                     continue
-                path = self._ancestors(parent_joint[i]) ^ self._ancestors(parent_joint[j])
+                path = self.joint_ancestors(parent_joint[i]) ^ self.joint_ancestors(parent_joint[j])
                 moving = sorted(path & arm_joints)
                 if not moving:
                     excluded.append((ci.name, cj.name, "fixed to each other"))

@@ -218,7 +218,7 @@ class SymbolicModel:
         joints = robot.joint_names if joints is None else joints
         p, _ = self.frame_pose_expr(frame)
         f = robot.pin_model.frames[robot.frame_id(frame)]
-        ancestors = robot._ancestors(f.parentJoint)
+        ancestors = robot.joint_ancestors(f.parentJoint)
         cols = []
         for jn in joints:
             if jn not in robot.joint_names:
