@@ -115,6 +115,10 @@ class ImpedanceController:
         self._c1 = lo + self.gains.limit_margin
         self._c2 = hi - self.gains.limit_margin
         self._tau_max = robot.effort_limit.copy()
+        d_pos, d_rot, self._d_null = self.gains.damping()
+        g = self.gains
+        self._K = np.diag([g.k_pos] * 3 + [g.k_rot] * 3)
+        self._D = np.diag([d_pos] * 3 + [d_rot] * 3)
 
     def flange_poses(self, q: np.ndarray):
         """World positions (n_arms, 3) and rotations (n_arms, 3, 3) of the flanges."""
@@ -160,17 +164,15 @@ class ImpedanceController:
         q_full = self.robot.full_q(q)
         v_full = np.zeros(model.nv)
         v_full[self._v] = dq
-        pin.computeJointJacobians(model, data, q_full)
-        pin.framesForwardKinematics(model, data, q_full)
+        pin.computeJointJacobians(model, data, q_full)  # also the joint placements
+        pin.updateFramePlacements(model, data)
         comp = pin.nonLinearEffects(model, data, q_full, v_full)[self._v]
         n_arms = len(self._fids)
         pos_err, rot_err = np.zeros(n_arms), np.zeros(n_arms)
         tau_task = np.zeros(self.robot.nq)
         tau_ns = np.zeros(self.robot.nq)
         if not gravity_only:
-            d_pos, d_rot, d_null = g.damping()
-            K = np.diag([g.k_pos] * 3 + [g.k_rot] * 3)
-            D = np.diag([d_pos] * 3 + [d_rot] * 3)
+            K, D, d_null = self._K, self._D, self._d_null
             M = None
             if g.projector == "dynamic" and use_nullspace:
                 M = pin.crba(model, data, q_full)

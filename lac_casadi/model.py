@@ -202,6 +202,10 @@ class RobotModel:
         self.capsules = tuple(caps)
         self.capsule_arm = tuple(owner)
         self.pairs, self.excluded = self._collision_pairs(exclude)
+        # For each capsule, the indices of the pairs it is in (its distances to the other arm).
+        self.capsule_pairs = tuple(
+            tuple(k for k, p in enumerate(self.pairs) if c in (p.first, p.second)) for c in range(len(self.capsules))
+        )
 
     # --- names and lookups -------------------------------------------------
 

@@ -221,12 +221,18 @@ def lookup(
 ) -> Path | None:
     """The folder of a valid cache entry for these settings, or ``None`` (nothing is built)."""
     try:
-        cc = find_compiler(compiler)
+        _, digest, _, _, entry = _entry(problem, kind, options or SolverOptions(), out, flags, compiler)
     except LacError:
         return None
-    digest, _ = settings_hash(problem, kind, options or SolverOptions(), _compiler_identity(cc), tuple(flags))
-    entry = Path(out) / f"lac_{kind}_n{problem.horizon}-{digest}"
     return entry if entry.exists() and validate_entry(entry, digest)[0] is not None else None
+
+
+def _entry(problem, kind, options, out, flags, compiler):
+    """(compiler, hash, settings, name, folder) of the cache entry for these settings."""
+    cc = find_compiler(compiler)
+    digest, settings = settings_hash(problem, kind, options, _compiler_identity(cc), tuple(flags))
+    name = f"lac_{kind}_n{problem.horizon}"
+    return cc, digest, settings, name, Path(out) / f"{name}-{digest}"
 
 
 def generate(
@@ -260,12 +266,9 @@ def generate(
         raise LacError(f"unknown solver kind {kind!r}; valid kinds are: {', '.join(KINDS)}")
     options = options or SolverOptions()
     say = (lambda *a: None) if log is False else (lambda *a: print(*a, file=log or sys.stderr, flush=True))
-    cc = find_compiler(compiler)
     flags = tuple(flags)
-    digest, settings = settings_hash(problem, kind, options, _compiler_identity(cc), flags)
-    name = f"lac_{kind}_n{problem.horizon}"
+    cc, digest, settings, name, final = _entry(problem, kind, options, out, flags, compiler)
     out = Path(out)
-    final = out / f"{name}-{digest}"
     if final.exists():
         meta, why = validate_entry(final, digest)
         if meta is not None:

@@ -246,8 +246,7 @@ def build_stage(sym: SymbolicModel, config: ProblemConfig) -> StageFunctions:
     pairs = robot.pairs
     ds = ca.SX.sym("d", len(pairs))
     clear = []
-    for c in range(len(robot.capsules)):
-        mine = [k for k, p in enumerate(pairs) if c in (p.first, p.second)]
+    for mine in robot.capsule_pairs:
         if mine:
             m = soft_min(ca.vertcat(*[ds[k] for k in mine]), config.softmin_beta)
             clear.append(smooth_clearance(m, config.distance_floor, config.collision_range))

@@ -355,10 +355,6 @@ class LacProblem:
 
     def _paper_collision(self, d: np.ndarray) -> float:
         """Eq. 10 with the hard min, each capsule against the other arm, summed over both arms."""
-        mins = []
-        for c in range(len(self.robot.capsules)):
-            mine = [k for k, p in enumerate(self.robot.pairs) if c in (p.first, p.second)]
-            if mine:
-                mins.append(d[mine].min())
+        mins = [d[list(mine)].min() for mine in self.robot.capsule_pairs if mine]
         s = float(np.sum(np.square(mins)))
         return self.config.collision_k / s if s > 0 else float("inf")
