@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from pathlib import Path
 
 from .errors import LacError
+from .runtime import MODES
 
 __all__ = ["main"]
 
@@ -200,6 +202,52 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_compare(args: argparse.Namespace) -> int:
+    import importlib.util
+    import platform
+
+    from .compare import expand_jobs, format_table, parse_horizons, prepare_solvers, run_sweep, write_outputs
+
+    modes = [m.strip() for m in args.modes.split(",") if m.strip()]
+    if "mink" in modes and importlib.util.find_spec("mink") is None:
+        from .peers import INSTALL_PEERS
+
+        modes.remove("mink")
+        print(f"skipping mode mink: it needs the optional extra [peers]: {INSTALL_PEERS}")
+    jobs = expand_jobs(
+        [s.strip() for s in args.scenarios.split(",") if s.strip()],
+        modes,
+        parse_horizons(args.horizons),
+        ablate=args.ablate,
+        weights_file=args.weights,
+        realtime=args.realtime,
+        duration=args.duration,
+        generated_dir=args.generated,
+        use_generated=not args.no_generated,
+    )
+    where = f"Dask scheduler {args.scheduler}" if args.scheduler else f"{args.workers or os.cpu_count()} processes"
+    print(f"compare: {len(jobs)} runs on {where}", flush=True)
+    prepare_solvers(jobs, say=lambda line: print(line, flush=True))
+    rows = run_sweep(jobs, workers=args.workers, scheduler=args.scheduler, progress=lambda m: print(m, flush=True))
+    out = Path(args.out)
+    files = write_outputs(rows, out)
+    print()
+    print(format_table(rows))
+    print(
+        f"\nmachine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
+        f"Python {platform.python_version()}"
+    )
+    print("wrote " + ", ".join(_rel(f) for f in files))
+    failed = [r for r in rows if r["status"] != "ok"]
+    if failed:
+        print(
+            f"lac-casadi: {len(failed)} of {len(rows)} runs did not finish cleanly (see the status column)",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
+
+
 def _positive_int(text: str) -> int:
     try:
         value = int(text)
@@ -261,7 +309,7 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="simulate the closed loop on a scenario (default: collision)")
     run.add_argument("--scenario", default="collision", help="bundled scenario name or a scenario .toml path")
     run.add_argument("--trajectory", metavar="FILE", help="a trajectory CSV instead of the scenario's")
-    run.add_argument("--mode", choices=("none", "sequential", "horizon", "rti"), default="horizon")
+    run.add_argument("--mode", choices=MODES, default="horizon")
     run.add_argument("--realtime", action="store_true", help="apply each plan only after its measured solve time")
     run.add_argument("--budget-ms", type=_positive_float, default=None, help="discard slower solves [ms]")
     run.add_argument("--duration", type=_positive_float, default=None, help="simulated time [s]")
@@ -271,6 +319,25 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--viewer", action="store_true", help="show MuJoCo's viewer with the closest capsule segments")
     run.add_argument("--video", metavar="FILE.gif", help="render offscreen into an animated GIF (MUJOCO_GL)")
     run.set_defaults(func=cmd_run)
+
+    cmp = sub.add_parser("compare", help="closed-loop runs of scenarios x modes x horizons, tabulated and plotted")
+    cmp.add_argument("--scenarios", default="reach,collision,bar", help="comma-separated scenario names or .toml paths")
+    cmp.add_argument("--modes", default=",".join(MODES), help=f"comma-separated, of: {', '.join(MODES)}")
+    cmp.add_argument("--horizons", default="1,5,10,20", help="comma-separated horizons N (default 1,5,10,20)")
+    cmp.add_argument("--weights", metavar="FILE", help="TOML with a [weights] table overriding the scenarios' weights")
+    cmp.add_argument(
+        "--ablate", action="store_true", help="also run each planner with f2, f3, f4, f5 switched off in turn"
+    )
+    cmp.add_argument("--realtime", action="store_true", help="apply each plan only after its measured solve time")
+    cmp.add_argument("--duration", type=_positive_float, default=None, help="simulated time per run [s]")
+    cmp.add_argument("--workers", type=_positive_int, default=None, help="processes (default: the CPU count)")
+    cmp.add_argument(
+        "--scheduler", metavar="ADDRESS", help="run on a Dask cluster at ADDRESS, or 'local' for a LocalCluster"
+    )
+    cmp.add_argument("--out", default="runs/compare", help="output folder (default runs/compare)")
+    cmp.add_argument("--generated", default="generated", help="cache folder of generated solvers")
+    cmp.add_argument("--no-generated", action="store_true", help="always use the in-process solvers")
+    cmp.set_defaults(func=cmd_compare)
     return parser
 
 

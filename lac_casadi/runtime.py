@@ -7,14 +7,15 @@ desired configurations (its horizon step equals its period); q_d(t) is the
 plan interpolated linearly between its knots at the control rate.
 
 Modes: ``none`` (q_d held at the initial configuration: a plain impedance
-controller), ``sequential`` (Algorithm 1), ``horizon`` (one NLP; the
-generated solver when one is built, else in-process, with a notice) and
-``rti``. With ``realtime`` a new plan takes effect only after its measured
-solve time has passed in simulation time; until then the previous plan is
-used, and a planner still busy at the next update skips it. A failed solve,
-or one over the time budget, keeps the last good plan
-(it is a function of time, so it carries on shifted) and is counted; the loop
-never stops because of the solver.
+controller), ``sequential`` (Algorithm 1), ``horizon`` (one NLP; the generated
+solver when one is built, else in-process, with a notice), ``rti``, and
+``mink`` (the peer baseline of :mod:`lac_casadi.peers`: one differential-IK
+step per update, with the same controller and metrics). With ``realtime`` a
+new plan takes effect only after its measured solve time has passed in
+simulation time; until then the previous plan is used, and a planner still
+busy at the next update skips it. A failed solve, or one over the time budget,
+keeps the last good plan (it is a function of time, so it carries on shifted)
+and is counted; the loop never stops because of the solver.
 """
 
 from __future__ import annotations
@@ -33,9 +34,9 @@ from .model import RobotModel
 from .nlp import LacProblem, ProblemConfig, SolverOptions, Weights
 from .trajectory import PoseTrajectory
 
-__all__ = ["MODES", "Plan", "RunResult", "RunSettings", "simulate"]
+__all__ = ["MODES", "Plan", "RunResult", "RunSettings", "planner_problem", "simulate"]
 
-MODES = ("none", "sequential", "horizon", "rti")
+MODES = ("none", "sequential", "horizon", "rti", "mink")
 
 
 @dataclass(frozen=True)
@@ -102,6 +103,21 @@ class RunResult:
     stopped_early: str | None = None
     failures: list = field(default_factory=list)  # (t [s], status) of every discarded solve
     extra: dict = field(default_factory=dict)  # scenario-specific figures, e.g. the bar's internal force
+
+
+def planner_problem(
+    robot: RobotModel, settings: RunSettings, problem_config: ProblemConfig | None = None, timestep: float | None = None
+) -> LacProblem:
+    """The NLP that :func:`simulate` solves for these settings (its horizon step is the update period).
+
+    Args:
+        timestep: The simulation step [s]; default: read from the robot's MJCF.
+    """
+    if timestep is None:
+        timestep = float(mujoco.MjModel.from_xml_path(str(robot.mjcf_path)).opt.timestep)
+    every = max(1, int(round(1.0 / (settings.lac_rate * timestep))))
+    cfg = problem_config or ProblemConfig()
+    return LacProblem(robot, ProblemConfig(**{**cfg.__dict__, "horizon": settings.horizon, "dt": every * timestep}))
 
 
 def _pick_solver(problem: LacProblem, settings: RunSettings, notices: list):
@@ -183,11 +199,13 @@ def simulate(
     steps = int(round(settings.duration / dt_sim))
     every = max(1, int(round(1.0 / (settings.lac_rate * dt_sim))))
     dt_lac = every * dt_sim
-    problem = solver = None
-    if settings.mode != "none":
-        cfg = problem_config or ProblemConfig()
-        cfg = ProblemConfig(**{**cfg.__dict__, "horizon": settings.horizon, "dt": dt_lac})
-        problem = LacProblem(robot, cfg)
+    problem = solver = peer = None
+    if settings.mode == "mink":
+        from .peers import MinkPlanner
+
+        peer = MinkPlanner(robot, q_init)
+    elif settings.mode != "none":
+        problem = planner_problem(robot, settings, problem_config, dt_sim)
         solver = _pick_solver(problem, settings, notices)
     plan = Plan([0.0], [q_init])
     pending: tuple[float, Plan] | None = None
@@ -217,14 +235,17 @@ def simulate(
         if pending is not None and t >= pending[0]:
             plan, pending = pending[1], None
         # With realtime, a planner still busy with the last solve skips this update (one planner thread).
-        if solver is not None and i % every == 0 and pending is None:
+        if (solver is not None or peer is not None) and i % every == 0 and pending is None:
             history = history[1:] + [plan(t)]
-            N = problem.horizon
+            N = problem.horizon if problem is not None else peer.horizon
             steps_t = [trajectory.sample(t + (k + 1) * dt_lac) for k in range(N)]
-            req = problem.request(
-                q, np.array(history), np.array([s[0] for s in steps_t]), np.array([s[1] for s in steps_t])
-            )
-            res = solver.solve(req, weights, warm=last_good, skip_checks=True)
+            if peer is not None:
+                res = peer.solve(q, steps_t, dt_lac)
+            else:
+                req = problem.request(
+                    q, np.array(history), np.array([s[0] for s in steps_t]), np.array([s[1] for s in steps_t])
+                )
+                res = solver.solve(req, weights, warm=last_good, skip_checks=True)
             solve_ms.append(1e3 * res.wall_time)
             over = settings.budget_ms is not None and 1e3 * res.wall_time > settings.budget_ms
             if res.success and not over and np.all(np.isfinite(res.q_traj)):

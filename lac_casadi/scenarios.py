@@ -27,7 +27,7 @@ from .errors import LacError, closest_names
 from .nlp import Weights
 from .trajectory import PoseTrajectory, load_csv, min_jerk
 
-__all__ = ["Scenario", "list_scenarios", "load_scenario", "scenario_dir"]
+__all__ = ["Scenario", "list_scenarios", "load_scenario", "load_weights", "scenario_dir"]
 
 
 def scenario_dir() -> Path:
@@ -63,6 +63,24 @@ def _override(cls, defaults, table: dict, where: str):
         if key not in names:
             raise LacError(f"{where}: unknown key '{key}'; " + closest_names(key, sorted(names)))
     return dataclasses.replace(defaults, **table)
+
+
+def load_weights(path: str | Path, base: Weights | None = None) -> Weights:
+    """Objective weights from a TOML file: a ``[weights]`` table (or top-level keys) of :class:`Weights` fields.
+
+    Keys not given keep their value in ``base`` (default: :class:`Weights`'s defaults).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise LacError(f"weights file not found: {path}")
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise LacError(f"{path}: not valid TOML ({exc})") from None
+    table = data.get("weights", data)
+    if not isinstance(table, dict):
+        raise LacError(f"{path}: 'weights' must be a table")
+    return _override(Weights, base or Weights(), table, f"{path} [weights]")
 
 
 def load_scenario(name_or_path: str | Path = "collision", nq: int = 14) -> Scenario:

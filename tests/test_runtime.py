@@ -51,7 +51,7 @@ def test_plan_interpolates_between_knots():
 
 
 def test_bad_settings():
-    with pytest.raises(LacError, match="unknown mode 'fast'; valid modes are: none, sequential, horizon, rti"):
+    with pytest.raises(LacError, match="unknown mode 'fast'; valid modes are: none, sequential, horizon, rti, mink"):
         RunSettings(mode="fast")
     with pytest.raises(LacError, match="duration"):
         RunSettings(duration=0.0)

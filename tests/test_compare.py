@@ -1,0 +1,176 @@
+"""`lac-casadi compare`: the sweep, its outputs, parallel and Dask execution, bad input."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+
+from lac_casadi import LacError
+from lac_casadi.cli import main
+from lac_casadi.compare import (
+    TIMING_KEYS,
+    expand_jobs,
+    format_table,
+    parse_horizons,
+    prepare_solvers,
+    run_sweep,
+    write_outputs,
+)
+
+
+def _comparable(rows):
+    """Rows without the timing figures, which differ between any two runs."""
+    out = []
+    for r in rows:
+        metrics = {k: v for k, v in r["metrics"].items() if k not in TIMING_KEYS}
+        out.append((r["scenario"], r["mode"], r["horizon"], r["ablation"], r["status"], metrics, r["extra"]))
+    return out
+
+
+@pytest.fixture(scope="module")
+def tiny_jobs():
+    return expand_jobs(["collision"], ["none", "horizon"], [1, 3], duration=0.3, use_generated=False)
+
+
+@pytest.fixture(scope="module")
+def tiny_rows(tiny_jobs):
+    return run_sweep(tiny_jobs, workers=1, progress=lambda m: None)
+
+
+def test_tiny_sweep_writes_table_csv_json_and_plots(tiny_jobs, tiny_rows, tmp_path):
+    assert [(j.mode, j.horizon) for j in tiny_jobs] == [("none", None), ("horizon", 1), ("horizon", 3)]
+    assert all(r["status"] == "ok" for r in tiny_rows), [r["status"] for r in tiny_rows]
+    table = format_table(tiny_rows)
+    lines = table.splitlines()
+    assert len(lines) == 2 + 3 and "min dist [mm]" in lines[0] and "closed-loop cost" in lines[0]
+    assert lines[2].startswith("| collision | none | - | all |") and lines[4].startswith("| collision | horizon | 3 |")
+    files = write_outputs(tiny_rows, tmp_path)
+    names = {f.name for f in files}
+    assert {"compare.md", "compare.csv", "compare.json"} <= names
+    assert {"metrics.png", "scaling.png", "min_distance_collision.png"} <= names
+    for f in files:
+        assert f.stat().st_size > 0
+        if f.suffix == ".png":
+            assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with open(tmp_path / "compare.csv", newline="") as fh:
+        csv_rows = list(csv.DictReader(fh))
+    assert [(r["mode"], r["horizon"]) for r in csv_rows] == [("none", ""), ("horizon", "1"), ("horizon", "3")]
+    assert all(float(r["min_distance_m"]) > 0 and float(r["closed_loop_cost"]) > 0 for r in csv_rows)
+    data = json.loads((tmp_path / "compare.json").read_text())["rows"]
+    assert len(data) == 3 and data[2]["metrics"]["failed_solves"] == 0
+    assert len(data[0]["series"]["t"]) == len(data[0]["series"]["min_distance"]) == 30
+    # the planner ran: solve times logged for horizon rows only
+    assert data[0]["metrics"]["solve_ms_median"] == 0 and data[1]["metrics"]["solve_ms_median"] > 0
+
+
+def test_closed_loop_cost_terms_add_up(tiny_rows):
+    for r in tiny_rows:
+        e = r["extra"]
+        parts = sum(e[f"cost_{k}"] for k in ("pose", "manipulability", "joint_limits", "collision", "jerk"))
+        assert e["closed_loop_cost"] == pytest.approx(parts, rel=1e-12)
+        assert e["cost_pose"] >= 0 and e["cost_collision"] > 0
+
+
+def test_parallel_equals_sequential(tiny_jobs, tiny_rows):
+    parallel = run_sweep(tiny_jobs, workers=2, progress=lambda m: None)
+    assert _comparable(parallel) == _comparable(tiny_rows)
+
+
+def test_dask_local_cluster_equals_sequential(tiny_jobs, tiny_rows):
+    pytest.importorskip("distributed", reason="the Dask path needs the optional extra [cluster]")
+    rows = run_sweep(tiny_jobs, workers=2, scheduler="local", progress=lambda m: None)
+    assert _comparable(rows) == _comparable(tiny_rows)
+
+
+def test_unreachable_scheduler_names_the_address(tiny_jobs):
+    pytest.importorskip("distributed", reason="the Dask path needs the optional extra [cluster]")
+    with pytest.raises(LacError, match="could not reach the Dask scheduler at 'tcp://127.0.0.1:9'"):
+        run_sweep(tiny_jobs[:1], scheduler="tcp://127.0.0.1:9", progress=lambda m: None)
+
+
+def test_missing_dask_names_the_install_command(tiny_jobs, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "dask.distributed", None)
+    with pytest.raises(LacError, match=r"optional extra \[cluster\]: pip install"):
+        run_sweep(tiny_jobs[:1], scheduler="local", progress=lambda m: None)
+
+
+def test_a_failing_run_is_reported_and_the_others_finish(tmp_path):
+    bad = tmp_path / "broken.toml"
+    bad.write_text("[scenario]\nduration = 1.0\n[trajectory\n", encoding="utf-8")
+    jobs = expand_jobs([str(bad), "collision"], ["none"], [], duration=0.2)
+    rows = run_sweep(jobs, workers=1, progress=lambda m: None)
+    assert rows[0]["status"].startswith("error: LacError:") and "not valid TOML" in rows[0]["status"]
+    assert rows[1]["status"] == "ok" and rows[1]["metrics"]["min_distance_m"] > 0
+    table = format_table(rows)
+    assert "error: LacError" in table and "| collision | none | - | all |" in table
+
+
+def test_ablation_switches_off_one_objective_per_row():
+    jobs = expand_jobs(["collision"], ["none", "horizon"], [3], ablate=True, duration=0.05, use_generated=False)
+    assert [j.ablation for j in jobs] == [
+        "all",
+        "all",
+        "no f2 manipulability",
+        "no f3 joint limits",
+        "no f4 collision",
+        "no f5 jerk",
+    ]
+    rows = run_sweep(jobs[:1] + jobs[4:5], workers=1, progress=lambda m: None)
+    assert rows[1]["weights"]["collision"] == 0 and rows[0]["weights"]["collision"] > 0
+    assert rows[1]["weights"]["pose"] == rows[0]["weights"]["pose"]
+
+
+def test_weights_file_overrides_the_scenario(tmp_path):
+    f = tmp_path / "w.toml"
+    f.write_text("[weights]\nmanipulability = 0.5\n", encoding="utf-8")
+    rows = run_sweep(expand_jobs(["collision"], ["none"], [], weights_file=str(f), duration=0.05), workers=1)
+    assert rows[0]["weights"]["manipulability"] == 0.5
+    f.write_text("[weights]\nmanipulabilty = 0.5\n", encoding="utf-8")
+    with pytest.raises(LacError, match="unknown key 'manipulabilty'.*Did you mean 'manipulability'"):
+        expand_jobs(["collision"], ["none"], [], weights_file=str(f))
+
+
+def test_generated_solvers_are_built_once_and_shared(tmp_path):
+    jobs = expand_jobs(["collision"], ["horizon"], [1], duration=0.05, generated_dir=str(tmp_path / "gen"))
+    jobs += expand_jobs(["reach"], ["horizon"], [1], duration=0.05, generated_dir=str(tmp_path / "gen"))
+    first = prepare_solvers(jobs, say=lambda line: None)
+    assert len(first) == 1 and "built" in first[0]  # both scenarios plan at 100 Hz with N = 1: one solver
+    assert "cached" in prepare_solvers(jobs, say=lambda line: None)[0]
+    rows = run_sweep(jobs, workers=2, progress=lambda m: None)
+    assert all(r["status"] == "ok" and r["notices"] == [] for r in rows)  # no "no generated solver" notice
+
+
+def test_bad_input_lists_the_valid_values():
+    with pytest.raises(LacError, match="unknown mode 'fast'; valid modes are: none, sequential, horizon, rti, mink"):
+        expand_jobs(["collision"], ["fast"], [1])
+    with pytest.raises(LacError, match="unknown scenario 'colision'.*bar, collision, reach.*'collision'"):
+        expand_jobs(["colision"], ["none"], [1])
+    for bad in ("0", "-3", "1.5", "ten", "1,,2"):
+        with pytest.raises(LacError, match="horizon"):
+            parse_horizons(bad)
+    assert parse_horizons("1, 5,10") == [1, 5, 10]
+    for bad in ([0], [-2], [1.5], [True]):
+        with pytest.raises(LacError, match="horizon"):
+            expand_jobs(["collision"], ["horizon"], bad)
+
+
+def test_cli_errors_and_mink_skip(capsys, monkeypatch, tmp_path):
+    assert main(["compare", "--modes", "none,warp", "--out", str(tmp_path)]) == 2
+    assert "unknown mode 'warp'; valid modes are: none" in capsys.readouterr().err
+    assert main(["compare", "--horizons", "0", "--out", str(tmp_path)]) == 2
+    assert "horizon 0 must be >= 1" in capsys.readouterr().err
+
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "mink" else real(name, *a))
+    args = ["compare", "--scenarios", "collision", "--modes", "none,mink", "--duration", "0.05", "--workers", "1"]
+    assert main([*args, "--out", str(tmp_path / "c")]) == 0
+    out = capsys.readouterr().out
+    assert "skipping mode mink: it needs the optional extra [peers]: pip install" in out
+    assert "| collision | none | - | all |" in out and "| collision | mink |" not in out
+    assert (tmp_path / "c" / "compare.csv").is_file()
