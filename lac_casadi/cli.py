@@ -32,6 +32,8 @@ def cmd_info(args: argparse.Namespace) -> int:
 
     robot = load_robot(args.robot, from_mjcf=args.from_mjcf)
     print(f"robot {robot.name}: {robot.nq} arm joints in {len(robot.arms)} arms")
+    dims = ", ".join(f"{a.name} {len(a.joints) - 6}" for a in robot.arms)
+    print(f"  nullspace dimensions (joints - 6): {dims}")
     print(f"  model file: {_rel(robot.source)}   MuJoCo scene: {_rel(robot.mjcf_path)}")
     print("  joint order of q: " + ", ".join(a.name for a in robot.arms) + " (each arm base to flange)")
     for arm in robot.arms:
@@ -49,6 +51,24 @@ def cmd_info(args: argparse.Namespace) -> int:
     print(f"\ncapsules ({len(robot.capsules)}), endpoints a, b in the link frame [m]:")
     for cap in robot.capsules:
         print(f"  {cap.name:<14} on {cap.link:<14} a={_fmt_vec(cap.a)} b={_fmt_vec(cap.b)} r={cap.radius:.3f}")
+    if robot.capsule_report:
+        fitted = [f for f in robot.capsule_report if f.status == "fitted"]
+        if fitted:
+            print("\nfitted capsules, volume of capsule / convex hull of the link's collision geometry:")
+            for f in fitted:
+                print(f"  {f.link:<28} {f.volume_ratio:6.2f}")
+        others = [f for f in robot.capsule_report if f.status not in ("fitted", "explicit")]
+        if others:
+            print(f"\nlinks without a capsule ({len(others)}):")
+            for f in others:
+                print(f"  {f.link:<28} {f.status}")
+    for arm in robot.arms:
+        n = len(arm.joints)
+        if n == 6:
+            print(
+                f"\nnote: arm {arm.name} has 6 joints for the 6-D flange task: its nullspace is empty, so the "
+                "look-ahead planner has nothing to optimise for it (q_d follows the pose)"
+            )
     print(f"\ncollision pairs: {len(robot.pairs)} used, {len(robot.excluded)} excluded")
     for pair in robot.pairs:
         print(f"  {pair.names[0]} - {pair.names[1]}")
@@ -120,8 +140,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .runtime import RunSettings, simulate
     from .scenarios import load_scenario
 
-    robot = load_robot()
-    scenario = load_scenario(args.scenario)
+    robot = load_robot(args.robot)
+    scenario = load_scenario(args.scenario, robot=robot)
     trajectory, q_init = scenario.trajectory, scenario.q_init
     if args.trajectory:
         from .trajectory import load_csv
@@ -224,6 +244,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         duration=args.duration,
         generated_dir=args.generated,
         use_generated=not args.no_generated,
+        robot=args.robot,
     )
     where = f"Dask scheduler {args.scheduler}" if args.scheduler else f"{args.workers or os.cpu_count()} processes"
     print(f"compare: {len(jobs)} runs on {where}", flush=True)
@@ -308,6 +329,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="simulate the closed loop on a scenario (default: collision)")
     run.add_argument("--scenario", default="collision", help="bundled scenario name or a scenario .toml path")
+    run.add_argument("--robot", metavar="SPEC", help="robot spec TOML (default: the bundled dual iiwa 14)")
     run.add_argument("--trajectory", metavar="FILE", help="a trajectory CSV instead of the scenario's")
     run.add_argument("--mode", choices=MODES, default="horizon")
     run.add_argument("--realtime", action="store_true", help="apply each plan only after its measured solve time")
@@ -324,6 +346,7 @@ def build_parser() -> argparse.ArgumentParser:
     cmp.add_argument("--scenarios", default="reach,collision,bar", help="comma-separated scenario names or .toml paths")
     cmp.add_argument("--modes", default=",".join(MODES), help=f"comma-separated, of: {', '.join(MODES)}")
     cmp.add_argument("--horizons", default="1,5,10,20", help="comma-separated horizons N (default 1,5,10,20)")
+    cmp.add_argument("--robot", metavar="SPEC", help="robot spec TOML (default: the bundled dual iiwa 14)")
     cmp.add_argument("--weights", metavar="FILE", help="TOML with a [weights] table overriding the scenarios' weights")
     cmp.add_argument(
         "--ablate", action="store_true", help="also run each planner with f2, f3, f4, f5 switched off in turn"

@@ -71,6 +71,7 @@ class CompareJob:
     duration: float | None = None  # None: the scenario's
     generated_dir: str = "generated"
     use_generated: bool = True
+    robot: str | None = None  # a robot spec path; None: the bundled dual iiwa 14
 
     @property
     def label(self) -> str:
@@ -106,6 +107,7 @@ def expand_jobs(
     duration: float | None = None,
     generated_dir: str = "generated",
     use_generated: bool = True,
+    robot: str | None = None,
 ) -> list[CompareJob]:
     """Every run of the sweep, validated.
 
@@ -144,6 +146,11 @@ def expand_jobs(
         load_weights(weights_file)  # fail before the sweep, not in every worker
         weights_file = str(Path(weights_file).resolve())
     gen = str(Path(generated_dir).resolve())
+    if robot is not None:
+        from .model import load_robot
+
+        load_robot(robot)  # fail before the sweep
+        robot = str(Path(robot).resolve())
     ablations = ABLATIONS if ablate else ABLATIONS[:1]
     jobs = []
     for s in scenarios:
@@ -151,7 +158,9 @@ def expand_jobs(
             for h in [None] if m in HORIZONLESS else hs:
                 for label, _ in ablations if m in PLANNER_MODES else ABLATIONS[:1]:
                     jobs.append(
-                        CompareJob(len(jobs), s, m, h, label, weights_file, realtime, duration, gen, use_generated)
+                        CompareJob(
+                            len(jobs), s, m, h, label, weights_file, realtime, duration, gen, use_generated, robot
+                        )
                     )
     return jobs
 
@@ -178,13 +187,15 @@ def prepare_solvers(jobs: list[CompareJob], say=print) -> list[str]:
     from .runtime import planner_problem
     from .scenarios import load_scenario
 
-    robot = load_robot()
-    done, lines = set(), []
+    done, lines, robots = set(), [], {}
     for job in jobs:
         if job.mode not in ("horizon", "rti") or not job.use_generated:
             continue
-        settings = _settings(job, load_scenario(job.scenario))
-        key = (job.mode, settings.horizon, settings.lac_rate, job.generated_dir)
+        if job.robot not in robots:
+            robots[job.robot] = load_robot(job.robot)
+        robot = robots[job.robot]
+        settings = _settings(job, load_scenario(job.scenario, robot=robot))
+        key = (job.robot, job.mode, settings.horizon, settings.lac_rate, job.generated_dir)
         if key in done:
             continue
         done.add(key)
@@ -243,8 +254,8 @@ def run_job(job: CompareJob) -> dict:
         from .runtime import simulate
         from .scenarios import load_scenario, load_weights
 
-        robot = load_robot()
-        scenario = load_scenario(job.scenario)
+        robot = load_robot(job.robot)
+        scenario = load_scenario(job.scenario, robot=robot)
         full = load_weights(job.weights_file, scenario.weights) if job.weights_file else scenario.weights
         weights = full
         off = dict(ABLATIONS)[job.ablation]
@@ -387,6 +398,7 @@ COLUMNS = (
     ("solve_ms_median", "solve med [ms]", 1.0, ".2f"),
     ("solve_ms_p99", "solve p99 [ms]", 1.0, ".2f"),
     ("failed_solves", "failed", 1, "d"),
+    ("best_effort_solves", "best effort", 1, "d"),
     ("real_time_factor", "RTF", 1.0, ".2f"),
 )
 

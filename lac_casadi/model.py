@@ -202,6 +202,12 @@ class RobotModel:
         self.capsules = tuple(caps)
         self.capsule_arm = tuple(owner)
         self.pairs, self.excluded = self._collision_pairs(exclude)
+        # Set by robot specs (lac_casadi.robot_import): how each link's capsule came about, the
+        # home configuration, default controller gains (ControllerGains fields) and the parsed spec.
+        self.capsule_report: list = []
+        self.home: np.ndarray | None = None
+        self.default_gains: dict = {}
+        self.spec = None
         # For each capsule, the indices of the pairs it is in (its distances to the other arm).
         self.capsule_pairs = tuple(
             tuple(k for k, p in enumerate(self.pairs) if c in (p.first, p.second)) for c in range(len(self.capsules))
@@ -356,13 +362,25 @@ class RobotModel:
         return cls(pin_model, arms, **kwargs)
 
 
-def load_robot(spec: str | Path | None = None, *, from_mjcf: bool = False) -> RobotModel:
-    """Load a dual-arm robot from its description TOML (by default the bundled dual iiwa 14).
+def load_robot(
+    spec: str | Path | None = None, *, from_mjcf: bool = False, cache: str | Path = "generated"
+) -> RobotModel:
+    """Load a robot from a robot spec (``specs/*.toml``) or a description TOML (``models/*.toml``).
 
     Args:
-        spec: The description file; ``None`` for ``models/dual_iiwa14.toml``.
-        from_mjcf: Build the Pinocchio model from the MJCF instead of the URDF.
+        spec: The file; ``None`` for the bundled dual iiwa 14 (``specs/dual_iiwa14.toml``).
+        from_mjcf: For a description: build the Pinocchio model from its MJCF instead of its URDF.
+        cache: Where a spec's MuJoCo scene is built when the spec names none.
     """
+    from .robot_files import bundled_robot_spec
+    from .robot_import import is_robot_spec, load_robot_spec
+
+    if spec is None and not from_mjcf and bundled_robot_spec().is_file():
+        spec = bundled_robot_spec()
+    if spec is not None and Path(spec).suffix == ".toml" and Path(spec).is_file() and is_robot_spec(spec):
+        if from_mjcf:
+            raise LacError("from_mjcf applies to a description (models/*.toml); a robot spec names its model file")
+        return load_robot_spec(spec, cache=cache)
     desc = load_description(spec)
     arms = desc.arm_specs()
     armature = {jn: a for arm in arms for jn, a in zip(arm.joints, desc.arm.armature)}

@@ -213,6 +213,61 @@ def mjcf_text(desc: DualArmDescription) -> str:
     return "\n".join(out) + "\n"
 
 
+def spec_text(desc: DualArmDescription) -> str:
+    """The robot spec (``specs/<name>.toml``) of the generated model: its URDF, MJCF scene and capsules."""
+    arms = desc.arm_specs()
+    import os
+
+    where = desc.spec.parent if desc.spec is not None else desc.urdf.parent
+    rel = Path(os.path.relpath(desc.urdf.parent, where))
+    out = [
+        _header(desc, "#", "").rstrip(),
+        "# The bundled robot as a robot spec, like any other robot (see specs/baxter.toml).",
+        "[robot]",
+        f'name = "{desc.name}"',
+        f'model = "{(rel / desc.urdf.name).as_posix()}"',
+        f'mjcf = "{(rel / desc.mjcf.name).as_posix()}"',
+        "",
+    ]
+    for arm in arms:
+        out += [
+            "[[arms]]",
+            f'name = "{arm.name}"',
+            "joints = [" + ", ".join(f'"{j}"' for j in arm.joints) + "]",
+            f'base_frame = "{arm.base_frame}"',
+            f'flange_frame = "{arm.flange_frame}"',
+            "",
+        ]
+    out += ["[capsules]", 'mode = "explicit"']
+    for arm in arms:
+        for c in arm.capsules:
+            out += [
+                "[[capsules.explicit]]",
+                f'name = "{c.name}"',
+                f'link = "{c.link}"',
+                f'arm = "{arm.name}"',
+                f"a = [{_v(c.a).replace(' ', ', ')}]",
+                f"b = [{_v(c.b).replace(' ', ', ')}]",
+                f"radius = {_f(c.radius)}",
+            ]
+    out += ["", "[collision]", "exclude = [" + ", ".join(f'["{a}", "{b}"]' for a, b in desc.exclude) + "]", ""]
+    out += [
+        "[dynamics]",
+        "# per joint of one arm, base to flange; both arms alike",
+        f"armature = [{', '.join(_f(a) for a in desc.arm.armature)}]",
+        f"damping = [{', '.join(_f(a) for a in desc.arm.damping)}]",
+        "",
+    ]
+    if all(m.home_deg is not None for m in desc.mounts):
+        out += ["[home]"] + [f"{m.arm}_deg = [{', '.join(_f(a) for a in m.home_deg)}]" for m in desc.mounts] + [""]
+    return "\n".join(out) + "\n"
+
+
+def bundled_robot_spec() -> Path:
+    """``specs/dual_iiwa14.toml``, the bundled robot's spec (written by ``lac-casadi build-model``)."""
+    return Path(__file__).resolve().parent.parent / "specs" / "dual_iiwa14.toml"
+
+
 def write_model_files(spec: str | Path | None = None, *, check: bool = False) -> list[Path]:
     """Write (or with ``check=True`` verify) the URDF and MJCF generated from a description.
 
@@ -225,7 +280,10 @@ def write_model_files(spec: str | Path | None = None, *, check: bool = False) ->
     """
     desc = load_description(spec)
     changed = []
-    for path, text in ((desc.urdf, urdf_text(desc)), (desc.mjcf, mjcf_text(desc))):
+    outputs = [(desc.urdf, urdf_text(desc)), (desc.mjcf, mjcf_text(desc))]
+    if desc.spec is not None:
+        outputs.append((desc.spec, spec_text(desc)))
+    for path, text in outputs:
         current = path.read_text(encoding="utf-8") if path.is_file() else None
         if current != text:
             changed.append(path)

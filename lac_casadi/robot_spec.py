@@ -113,6 +113,7 @@ class Mount:
     arm: str
     xyz: Vec3  # [m]
     rpy: Vec3  # [rad]
+    home_deg: tuple[float, ...] | None = None  # the arm's home configuration [deg]
 
 
 @dataclass(frozen=True)
@@ -132,6 +133,7 @@ class DualArmDescription:
     bar_position: Vec3  # [m]
     bar_grasp_offset: float  # [m]
     exclude: tuple[tuple[str, str], ...]
+    spec: Path | None = None  # the robot spec build-model writes (None: none)
 
     def joint_name(self, arm: str, i: int) -> str:
         """Name of joint ``i`` (1-based) of ``arm``."""
@@ -351,6 +353,7 @@ def load_description(path: str | Path | None = None) -> DualArmDescription:
                 arm=mr.string("arm"),
                 xyz=mr.vector("xyz", 3),
                 rpy=tuple(math.radians(v) for v in mr.vector("rpy_deg", 3)),
+                home_deg=mr.vector("home_deg", n) if "home_deg" in raw else None,
             )
         )
     if mounts[0].arm == mounts[1].arm:
@@ -369,6 +372,7 @@ def load_description(path: str | Path | None = None) -> DualArmDescription:
         name=robot.string("name"),
         urdf=path.parent / robot.string("urdf"),
         mjcf=path.parent / robot.string("mjcf"),
+        spec=(path.parent / robot.string("spec")) if "spec" in data.get("robot", {}) else None,
         arm=arm_desc,
         mounts=tuple(mounts),
         torso_size=torso.vector("size", 3),

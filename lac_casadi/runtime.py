@@ -13,7 +13,8 @@ solver when one is built, else in-process, with a notice), ``rti``, and
 step per update, with the same controller and metrics). With ``realtime`` a
 new plan takes effect only after its measured solve time has passed in
 simulation time; until then the previous plan is used, and a planner still
-busy at the next update skips it. A failed solve, or one over the time budget,
+busy at the next update skips it. A best-effort plan (converged, but the
+targets are out of reach) is applied and counted. A failed solve, or one over the time budget,
 keeps the last good plan (it is a function of time, so it carries on shifted)
 and is counted; the loop never stops because of the solver.
 """
@@ -173,6 +174,12 @@ def simulate(
     q_init = robot.check_q(q_init, "q_init")
     weights = weights or Weights()
     notices: list[str] = []
+    for arm in robot.arms:
+        if len(arm.joints) == 6 and settings.mode != "none":
+            notices.append(
+                f"arm {arm.name} has 6 joints: its nullspace is empty, so the planner cannot move it "
+                "without leaving the flange pose; its q_d only follows the pose"
+            )
     m = mujoco.MjModel.from_xml_path(str(robot.mjcf_path))
     d = mujoco.MjData(m)
     jids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in robot.joint_names]
@@ -215,7 +222,7 @@ def simulate(
     n_arms = len(robot.arms)
     log = {k: [] for k in ("t", "q", "q_d", "tau", "tau_null", "pos_err", "rot_err")}
     slow = {k: [] for k in ("t", "min_distance", "mu")}
-    solve_ms, failures, clip_steps, violations = [], [], 0, 0
+    solve_ms, failures, clip_steps, violations, best_effort = [], [], 0, 0, 0
     lo, hi = robot.lower, robot.upper
     min_margin = np.inf
     stopped = None
@@ -248,7 +255,11 @@ def simulate(
                 res = solver.solve(req, weights, warm=last_good, skip_checks=True)
             solve_ms.append(1e3 * res.wall_time)
             over = settings.budget_ms is not None and 1e3 * res.wall_time > settings.budget_ms
-            if res.success and not over and np.all(np.isfinite(res.q_traj)):
+            # A best-effort plan (converged, but the targets are out of reach) is still the best
+            # nullspace reference there is: it is applied, and counted.
+            usable = res.success or getattr(res, "best_effort", False)
+            best_effort += bool(getattr(res, "best_effort", False)) and usable and not over
+            if usable and not over and np.all(np.isfinite(res.q_traj)):
                 new = Plan(t + dt_lac * np.arange(N + 1), np.vstack([history[-1], res.q_traj]))
                 last_good = res
                 if settings.realtime:
@@ -332,6 +343,7 @@ def simulate(
         "solve_ms_median": float(np.median(solve_ms)) if solve_ms else 0.0,
         "solve_ms_p99": float(np.percentile(solve_ms, 99)) if solve_ms else 0.0,
         "failed_solves": len(failures),
+        "best_effort_solves": int(best_effort),
         "real_time_factor": float(sim_time / wall) if wall > 0 else float("inf"),
     }
     extra = {}

@@ -3,10 +3,15 @@
 The bundled ones live in ``scenarios/`` beside the package (``collision`` is
 the default). A scenario file::
 
-    [scenario]   name, description, duration [s], bar (true: the flanges hold the bar)
-    [initial]    left_deg, right_deg: joint angles [deg] (or q_deg: all of them)
-    [trajectory] type = "min-jerk" with [[trajectory.waypoints]] t, left, right
-                 (x, y, z [m], qw, qx, qy, qz), or type = "csv" with file = "path"
+    [scenario]   name, description, duration [s], bar (true: the flanges hold the bar),
+                 robot (optional: the robot it is written for)
+    [initial]    <arm>_deg per arm: joint angles [deg] (or q_deg: all of them),
+                 or from = "home": the robot spec's home configuration
+    [trajectory] type = "min-jerk" with [[trajectory.waypoints]] t, <arm> per arm
+                 (x, y, z [m], qw, qx, qy, qz), type = "relative" with waypoints
+                 t, <arm> = [dx, dy, dz] [m]: world-frame offsets of each flange from
+                 its start pose, orientation held (robot-agnostic), or type = "csv"
+                 with file = "path"
     [controller] overrides of ControllerGains fields (optional)
     [weights]    overrides of Weights fields (optional)
     [planner]    lac_rate [Hz], horizon (optional)
@@ -65,6 +70,14 @@ def _override(cls, defaults, table: dict, where: str):
     return dataclasses.replace(defaults, **table)
 
 
+def _robot_gains(robot) -> ControllerGains:
+    """The controller gains a robot spec sets (its [gains] table), else the defaults."""
+    if robot is None or not robot.default_gains:
+        return ControllerGains()
+    where = f"{robot.spec.path if robot.spec is not None else robot.name} [gains]"
+    return _override(ControllerGains, ControllerGains(), robot.default_gains, where)
+
+
 def load_weights(path: str | Path, base: Weights | None = None) -> Weights:
     """Objective weights from a TOML file: a ``[weights]`` table (or top-level keys) of :class:`Weights` fields.
 
@@ -83,12 +96,19 @@ def load_weights(path: str | Path, base: Weights | None = None) -> Weights:
     return _override(Weights, base or Weights(), table, f"{path} [weights]")
 
 
-def load_scenario(name_or_path: str | Path = "collision", nq: int = 14) -> Scenario:
+def load_scenario(name_or_path: str | Path = "collision", nq: int | None = None, robot=None) -> Scenario:
     """Load a bundled scenario by name, or a scenario TOML by path.
+
+    Args:
+        nq: Number of arm joints expected (default: the robot's, else 14).
+        robot: The robot it runs on (default: the bundled dual iiwa 14 where
+            one is needed); gives the arm names, the home configuration, the
+            start flange poses of ``relative`` trajectories and the default gains.
 
     Raises:
         LacError: for an unknown name (listing the valid ones), a missing file,
-            invalid TOML, or a missing or malformed value (naming file and key).
+            invalid TOML, a scenario written for another robot, or a missing or
+            malformed value (naming file and key).
     """
     path = Path(name_or_path)
     if path.suffix != ".toml":
@@ -114,17 +134,39 @@ def load_scenario(name_or_path: str | Path = "collision", nq: int = 14) -> Scena
         return value
 
     sc, init, traj = table("scenario"), table("initial"), table("trajectory")
+    needs_robot = robot is None and (init.get("from") == "home" or traj.get("type") == "relative")
+    if needs_robot:
+        from .model import load_robot
+
+        robot = load_robot()
+    if robot is not None:
+        nq = robot.nq
+    nq = 14 if nq is None else nq
+    arm_names = [a.name for a in robot.arms] if robot is not None else ["left", "right"]
+    written_for = sc.get("robot")
+    if written_for is not None and robot is not None and written_for != robot.name:
+        raise LacError(
+            f"{path}: scenario written for robot '{written_for}', not '{robot.name}'; its joint angles and "
+            "poses do not carry over. Use the robot-agnostic scenario 'generic' (or write one for this robot)"
+        )
     duration = sc.get("duration")
     if not isinstance(duration, (int, float)) or not math.isfinite(duration) or duration <= 0:
         raise LacError(f"{path}: 'scenario.duration' must be a positive number of seconds, got {duration!r}")
-    if "q_deg" in init:
+    if init.get("from") is not None:
+        if init["from"] != "home":
+            raise LacError(f"{path}: 'initial.from' can only be \"home\", got {init['from']!r}")
+        if robot is None or robot.home is None:
+            raise LacError(f"{path}: 'initial.from = \"home\"' needs a robot spec with a [home] table")
+        q = np.degrees(robot.home)
+    elif "q_deg" in init:
         q = np.asarray(init["q_deg"], dtype=float)
     else:
         try:
-            q = np.concatenate([np.asarray(init["left_deg"], dtype=float), np.asarray(init["right_deg"], dtype=float)])
+            q = np.concatenate([np.asarray(init[f"{a}_deg"], dtype=float) for a in arm_names])
         except KeyError as exc:
             raise LacError(
-                f"{path}: 'initial' needs left_deg and right_deg (or q_deg); {exc.args[0]} is missing"
+                f"{path}: 'initial' needs {' and '.join(a + '_deg' for a in arm_names)} (or q_deg, or "
+                f'from = "home"); {exc.args[0]} is missing'
             ) from None
         except (TypeError, ValueError):
             raise LacError(f"{path}: 'initial' angles must be lists of numbers [deg]") from None
@@ -136,6 +178,27 @@ def load_scenario(name_or_path: str | Path = "collision", nq: int = 14) -> Scena
         if not isinstance(f, str):
             raise LacError(f"{path}: 'trajectory.file' must name the CSV file")
         trajectory = load_csv((path.parent / f) if not Path(f).is_absolute() else Path(f))
+    elif kind == "relative":
+        wps = traj.get("waypoints")
+        if not isinstance(wps, list) or not wps:
+            raise LacError(f"{path}: 'trajectory.waypoints' must list at least one waypoint")
+        from .controller import ImpedanceController
+
+        p0, R0 = ImpedanceController(robot).flange_poses(np.radians(q))
+        times, pos = [], []
+        for i, wp in enumerate(wps):
+            try:
+                t = float(wp["t"])
+                offs = [np.asarray(wp[a], dtype=float) for a in arm_names]
+            except (KeyError, TypeError, ValueError) as exc:
+                raise LacError(
+                    f"{path}: waypoint {i + 1} needs t and {', '.join(arm_names)} (dx, dy, dz [m]): {exc}"
+                ) from None
+            if any(o.shape != (3,) or not np.all(np.isfinite(o)) for o in offs):
+                raise LacError(f"{path}: waypoint {i + 1}: each arm takes 3 finite offsets (dx, dy, dz) [m]")
+            times.append(t)
+            pos.append(p0 + np.array(offs))
+        trajectory = min_jerk(times, pos, rotations=[R0] * len(times))
     elif kind == "min-jerk":
         wps = traj.get("waypoints")
         if not isinstance(wps, list) or not wps:
@@ -144,19 +207,21 @@ def load_scenario(name_or_path: str | Path = "collision", nq: int = 14) -> Scena
         for i, wp in enumerate(wps):
             try:
                 t = float(wp["t"])
-                arms = [np.asarray(wp[a], dtype=float) for a in ("left", "right")]
+                arms = [np.asarray(wp[a], dtype=float) for a in arm_names]
             except (KeyError, TypeError, ValueError) as exc:
                 raise LacError(
-                    f"{path}: waypoint {i + 1} needs t, left and right (x, y, z, qw, qx, qy, qz): {exc}"
+                    f"{path}: waypoint {i + 1} needs t, {', '.join(arm_names)} (x, y, z, qw, qx, qy, qz): {exc}"
                 ) from None
             if any(a.shape != (7,) for a in arms):
-                raise LacError(f"{path}: waypoint {i + 1}: left and right take 7 numbers (x, y, z, qw, qx, qy, qz)")
+                raise LacError(
+                    f"{path}: waypoint {i + 1}: {', '.join(arm_names)} take 7 numbers (x, y, z, qw, qx, qy, qz)"
+                )
             times.append(t)
             pos.append([a[:3] for a in arms])
             quat.append([a[3:] for a in arms])
         trajectory = min_jerk(times, pos, quats=np.array(quat))
     else:
-        raise LacError(f"{path}: 'trajectory.type' must be 'min-jerk' or 'csv', got {kind!r}")
+        raise LacError(f"{path}: 'trajectory.type' must be 'min-jerk', 'relative' or 'csv', got {kind!r}")
     planner = table("planner")
     return Scenario(
         name=str(sc.get("name", path.stem)),
@@ -164,7 +229,7 @@ def load_scenario(name_or_path: str | Path = "collision", nq: int = 14) -> Scena
         duration=float(duration),
         q_init=np.radians(q),
         trajectory=trajectory,
-        gains=_override(ControllerGains, ControllerGains(), table("controller"), f"{path} [controller]"),
+        gains=_override(ControllerGains, _robot_gains(robot), table("controller"), f"{path} [controller]"),
         weights=_override(Weights, Weights(), table("weights"), f"{path} [weights]"),
         lac_rate=float(planner.get("lac_rate", 100.0)),
         horizon=int(planner.get("horizon", 10)),

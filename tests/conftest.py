@@ -57,6 +57,7 @@ METRIC_KEYS = frozenset(
         "solve_ms_median",
         "solve_ms_p99",
         "failed_solves",
+        "best_effort_solves",
         "real_time_factor",
     }
 )

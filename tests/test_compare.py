@@ -147,7 +147,7 @@ def test_generated_solvers_are_built_once_and_shared(tmp_path):
 def test_bad_input_lists_the_valid_values():
     with pytest.raises(LacError, match="unknown mode 'fast'; valid modes are: none, sequential, horizon, rti, mink"):
         expand_jobs(["collision"], ["fast"], [1])
-    with pytest.raises(LacError, match="unknown scenario 'colision'.*bar, collision, reach.*'collision'"):
+    with pytest.raises(LacError, match="unknown scenario 'colision'.*bar, collision, generic, reach.*'collision'"):
         expand_jobs(["colision"], ["none"], [1])
     for bad in ("0", "-3", "1.5", "ten", "1,,2"):
         with pytest.raises(LacError, match="horizon"):

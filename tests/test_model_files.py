@@ -23,8 +23,9 @@ def test_check_detects_a_stale_file(tmp_path):
     from lac_casadi.robot_spec import bundled_spec_path
 
     spec = tmp_path / "robot.toml"
-    spec.write_text(bundled_spec_path().read_text())
-    assert len(write_model_files(spec)) == 2  # first write
+    spec.write_text(bundled_spec_path().read_text().replace("../specs/dual_iiwa14.toml", "spec.toml"))
+    assert len(write_model_files(spec)) == 3  # first write: URDF, MJCF, robot spec
+    assert 'model = "dual_iiwa14.urdf"' in (tmp_path / "spec.toml").read_text()
     assert write_model_files(spec, check=True) == []
     (tmp_path / "dual_iiwa14.xml").write_text("<mujoco/>")
     assert write_model_files(spec, check=True) == [tmp_path / "dual_iiwa14.xml"]

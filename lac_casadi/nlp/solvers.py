@@ -64,6 +64,9 @@ def sqp_options(options: SolverOptions, hess_lag, rti: bool = False) -> dict:
         "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": False},
         "hess_lag": hess_lag,
         "max_iter": options.max_iter,
+        # sqpmethod takes the full step after max_iter_ls failed backtracks; its default of 3
+        # let long horizons (N = 20) diverge from a point near the optimum
+        "max_iter_ls": 10,
         "tol_pr": options.tol,
         "tol_du": options.tol,
         "print_header": False,
