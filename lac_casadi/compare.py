@@ -501,7 +501,8 @@ def _plots(rows: list[dict], out: Path) -> list[Path]:
             vals = [(_value(r, key) or float("nan")) * scale for r in mine]
             ax.bar(range(len(vals)), vals, color=[f"C{list(MODES).index(r['mode'])}" for r in mine])
             ax.set_xticks(range(len(vals)), names if i == len(shown) - 1 else [""] * len(vals), rotation=70, fontsize=7)
-            if key == "closed_loop_cost" and vals and min(vals) > 0:
+            finite = [v for v in vals if math.isfinite(v)]
+            if key == "closed_loop_cost" and finite and min(finite) > 0:
                 ax.set_yscale("log")
             ax.set_ylabel(title, fontsize=8)
             if i == 0:
@@ -532,8 +533,12 @@ def _plots(rows: list[dict], out: Path) -> list[Path]:
                     c = _value(r, "closed_loop_cost")
                     if c is not None:
                         a2.axhline(c, color=f"C{MODES.index(mode)}", ls="--", lw=1, label=f"{mode} ({sc})")
-    a1.set(xlabel="horizon N", ylabel="median solve time per update [ms]", yscale="log")
-    a2.set(xlabel="horizon N", ylabel="closed-loop cost per step", yscale="log")
+    a1.set(xlabel="horizon N", ylabel="median solve time per update [ms]")
+    a2.set(xlabel="horizon N", ylabel="closed-loop cost per step")
+    for ax in (a1, a2):  # log scale only where there is something positive to show
+        ys = [y for line in ax.get_lines() for y in np.asarray(line.get_ydata(), dtype=float)]
+        if ys and all(math.isfinite(y) and y > 0 for y in ys):
+            ax.set_yscale("log")
     for ax in (a1, a2):
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:

@@ -500,11 +500,17 @@ def _sphere_samples(c, r, n=64):
     return c + r * np.stack([np.cos(th) * np.sin(phi), np.sin(th) * np.sin(phi), np.cos(phi)], axis=1)
 
 
-def link_collision_points(pin_model: pin.Model, geom_model) -> dict:
-    """Per frame name: (points, sphere centres, sphere radii, hull samples) in that frame, from every geometry on it."""
+def link_collision_points(pin_model: pin.Model, geom_model, links=None) -> dict:
+    """Per frame name: (points, sphere centres, sphere radii, hull samples) in that frame, from every geometry on it.
+
+    Args:
+        links: Only these frames (default: all).
+    """
     out: dict = {}
     for go in geom_model.geometryObjects:
         frame = pin_model.frames[go.parentFrame]
+        if links is not None and frame.name not in links:
+            continue
         T = frame.placement.inverse() * go.placement  # geometry -> link frame
         R, p = T.rotation, T.translation
         pts, cs, rs, hull = _primitive_points(go.geometry)
@@ -766,7 +772,7 @@ def load_robot_spec(path: str | Path, cache: str | Path = "generated"):
                 + closest_names(link, sorted(candidates))
             )
         skip |= names
-    points = link_collision_points(pin_model, geom_model)
+    points = link_collision_points(pin_model, geom_model, set(candidates) - skip)
     per_arm: list[list[Capsule]] = [[] for _ in spec.arms]
     report, explicit_links = [], set()
     arm_index = {a.name: k for k, a in enumerate(spec.arms)}

@@ -30,7 +30,7 @@ import numpy as np
 from .controller import ControllerGains
 from .errors import LacError, closest_names
 from .nlp import Weights
-from .trajectory import PoseTrajectory, load_csv, min_jerk
+from .trajectory import MAX_POSITION, PoseTrajectory, load_csv, min_jerk
 
 __all__ = ["Scenario", "list_scenarios", "load_scenario", "load_weights", "scenario_dir"]
 
@@ -172,6 +172,14 @@ def load_scenario(name_or_path: str | Path = "collision", nq: int | None = None,
             raise LacError(f"{path}: 'initial' angles must be lists of numbers [deg]") from None
     if q.shape != (nq,) or not np.all(np.isfinite(q)):
         raise LacError(f"{path}: the initial configuration has {q.size} finite angles, expected {nq}")
+    if robot is not None:
+        out = np.flatnonzero((np.radians(q) < robot.lower) | (np.radians(q) > robot.upper))
+        if out.size:
+            raise LacError(
+                f"{path}: the initial configuration is outside the joint limits at "
+                + ", ".join(f"{robot.joint_names[i]} = {q[i]:g} deg" for i in out[:4])
+                + " (angles are in degrees)"
+            )
     kind = traj.get("type")
     if kind == "csv":
         f = traj.get("file")
@@ -215,6 +223,13 @@ def load_scenario(name_or_path: str | Path = "collision", nq: int | None = None,
             if any(a.shape != (7,) for a in arms):
                 raise LacError(
                     f"{path}: waypoint {i + 1}: {', '.join(arm_names)} take 7 numbers (x, y, z, qw, qx, qy, qz)"
+                )
+            if not all(np.all(np.isfinite(a)) for a in arms) or not math.isfinite(t):
+                raise LacError(f"{path}: waypoint {i + 1}: t and the poses must be finite numbers")
+            if max(np.abs(a[:3]).max() for a in arms) > MAX_POSITION:
+                raise LacError(
+                    f"{path}: waypoint {i + 1}: a position farther than {MAX_POSITION:g} m from the world origin; "
+                    "positions are in metres (millimetres given?)"
                 )
             times.append(t)
             pos.append([a[:3] for a in arms])

@@ -23,6 +23,8 @@ from .nlp.problem import matrix_to_quat, quat_to_matrix
 
 __all__ = ["CSV_COLUMNS", "PoseTrajectory", "circle", "line", "load_csv", "min_jerk"]
 
+MAX_POSITION = 10.0  # [m]: a target farther from the world origin is taken for a unit error
+
 CSV_COLUMNS = (
     "t,left_x,left_y,left_z,left_qw,left_qx,left_qy,left_qz,right_x,right_y,right_z,right_qw,right_qx,right_qy,right_qz"
 ).split(",")
@@ -200,6 +202,13 @@ def load_csv(path: str | Path) -> PoseTrajectory:
         raise LacError(f"{path} line {bad[0] + 3}, column 't': times must increase strictly")
     pos = np.stack([arr[:, 1:4], arr[:, 8:11]], axis=1)
     quat = np.stack([arr[:, 4:8], arr[:, 11:15]], axis=1)
+    far = np.abs(pos).max(axis=(1, 2)) > MAX_POSITION
+    if np.any(far):
+        k = int(np.argmax(far))
+        raise LacError(
+            f"{path} line {k + 2}: a position of {np.abs(pos[k]).max():g} m is farther than {MAX_POSITION:g} m "
+            "from the world origin; positions are in metres (millimetres given?)"
+        )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         norms = np.linalg.norm(quat, axis=-1)

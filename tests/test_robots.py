@@ -279,3 +279,23 @@ def test_scenario_for_another_robot_is_refused():
     robot = load_robot(ROOT / "specs" / "baxter.toml")
     with pytest.raises(LacError, match="written for robot 'dual_iiwa14', not 'baxter'.*'generic'"):
         load_scenario("collision", robot=robot)
+
+
+def test_mjcf_model_file_with_auto_capsules(tmp_path):
+    """A spec on the bundled MJCF: its capsule geoms are fitted back exactly (capsules are fitted exactly)."""
+    arms = "".join(
+        f'[[arms]]\nname = "{s}"\njoints = [{", ".join(f"{chr(34)}{s}_joint_{i}{chr(34)}" for i in range(1, 8))}]\n'
+        f'base_frame = "{s}_link_0"\nflange_frame = "{s}_flange"\n'
+        for s in ("left", "right")
+    )
+    p = tmp_path / "mjcf.toml"
+    p.write_text(f'[robot]\nname = "from_mjcf"\nmodel = "{ROOT / "models" / "dual_iiwa14.xml"}"\n' + arms)
+    robot, ref = load_robot(p, cache=tmp_path), load_robot()
+    fitted = {c.link: c for c in robot.capsules}
+    expected = {c.link: c for c in ref.capsules if not c.link.endswith("_link_0")}  # bases: moved by no arm
+    assert set(fitted) == set(expected)
+    for link, c in expected.items():
+        f = fitted[link]
+        assert f.radius == pytest.approx(c.radius, abs=1e-9)
+        ends = sorted([tuple(np.round(f.a, 9)), tuple(np.round(f.b, 9))])
+        assert np.allclose(ends, sorted([tuple(np.round(c.a, 9)), tuple(np.round(c.b, 9))]), atol=1e-8), link
