@@ -35,7 +35,7 @@ from .model import RobotModel
 from .nlp import LacProblem, ProblemConfig, SolverOptions, Weights
 from .trajectory import PoseTrajectory
 
-__all__ = ["MODES", "Plan", "RunResult", "RunSettings", "planner_problem", "simulate"]
+__all__ = ["MODES", "FaultInjection", "Plan", "RunResult", "RunSettings", "planner_problem", "simulate"]
 
 MODES = ("none", "sequential", "horizon", "rti", "mink")
 
@@ -55,6 +55,9 @@ class RunSettings:
         generated_dir: Where generated solvers are cached.
         sequential_method: The per-step solver of ``sequential`` (``"slsqp"`` is the method's own).
         distance_every: Control steps between two MuJoCo distance and manipulability samples.
+        log_every: Control steps between two rows of the time-series log (the
+            metrics still see every step); raise it for long runs.
+        faults: Injected solver faults, for testing the fallback (``None``: none).
     """
 
     duration: float = 5.0
@@ -67,6 +70,8 @@ class RunSettings:
     generated_dir: str = "generated"
     sequential_method: str = "sqp"
     distance_every: int = 10
+    log_every: int = 1
+    faults: FaultInjection | None = None
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -75,6 +80,64 @@ class RunSettings:
             raise LacError(f"RunSettings.duration = {self.duration!r}; it must be > 0 [s]")
         if not (math.isfinite(self.lac_rate) and self.lac_rate > 0):
             raise LacError(f"RunSettings.lac_rate = {self.lac_rate!r}; it must be > 0 [Hz]")
+        for name in ("distance_every", "log_every", "horizon"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise LacError(f"RunSettings.{name} = {v!r}; it must be an integer >= 1")
+        if self.budget_ms is not None and not (math.isfinite(self.budget_ms) and self.budget_ms > 0):
+            raise LacError(f"RunSettings.budget_ms = {self.budget_ms!r}; it must be > 0 [ms] or None")
+
+
+@dataclass(frozen=True)
+class FaultInjection:
+    """A test hook: make a fraction of the planner's solves fail, return NaN, or overrun.
+
+    Attributes:
+        rate: Fraction of solves hit, in [0, 1].
+        kind: ``"fail"`` (flagged not successful), ``"nan"`` (a plan full of NaN
+            flagged successful: the loop must catch it), ``"overrun"`` (the
+            solve reports a wall time of 10x the budget, or 1 s without one),
+            or ``"mixed"`` (each hit picks one of the three).
+        seed: Seed of the faults' random draws.
+    """
+
+    rate: float = 0.1
+    kind: str = "fail"
+    seed: int = 0
+
+    def __post_init__(self):
+        if not (isinstance(self.rate, (int, float)) and 0.0 <= self.rate <= 1.0):
+            raise LacError(f"FaultInjection.rate = {self.rate!r}; it must be in [0, 1]")
+        if self.kind not in ("fail", "nan", "overrun", "mixed"):
+            raise LacError(f"FaultInjection.kind = {self.kind!r}; use 'fail', 'nan', 'overrun' or 'mixed'")
+
+
+class _FaultySolver:
+    """Wraps a solver and corrupts a random fraction of its results (after they are computed)."""
+
+    def __init__(self, solver, faults: FaultInjection, budget_ms: float | None):
+        self.solver, self.faults, self.budget_ms = solver, faults, budget_ms
+        self.rng = np.random.default_rng(faults.seed)
+        self.horizon = getattr(solver, "horizon", None)
+        self.injected = 0
+
+    def solve(self, *args, **kwargs):
+        import dataclasses
+
+        res = self.solver.solve(*args, **kwargs)
+        if self.rng.random() >= self.faults.rate:
+            return res
+        self.injected += 1
+        kind = self.faults.kind
+        if kind == "mixed":
+            kind = ("fail", "nan", "overrun")[int(self.rng.integers(3))]
+        if kind == "fail":
+            extra = {"best_effort": False} if hasattr(res, "best_effort") else {}
+            return dataclasses.replace(res, success=False, status="injected fault: failed", **extra)
+        if kind == "nan":
+            return dataclasses.replace(res, q_traj=np.full_like(res.q_traj, np.nan), success=True)
+        over = 10 * self.budget_ms / 1e3 if self.budget_ms is not None else 1.0
+        return dataclasses.replace(res, wall_time=max(res.wall_time, over))
 
 
 class Plan:
@@ -214,6 +277,12 @@ def simulate(
     elif settings.mode != "none":
         problem = planner_problem(robot, settings, problem_config, dt_sim)
         solver = _pick_solver(problem, settings, notices)
+    if settings.faults is not None and settings.faults.rate > 0:
+        if solver is not None:
+            solver = _FaultySolver(solver, settings.faults, settings.budget_ms)
+        if peer is not None:
+            peer = _FaultySolver(peer, settings.faults, settings.budget_ms)
+            peer.horizon = 1
     plan = Plan([0.0], [q_init])
     pending: tuple[float, Plan] | None = None
     history = [q_init.copy(), q_init.copy(), q_init.copy()]
@@ -225,6 +294,8 @@ def simulate(
     solve_ms, failures, clip_steps, violations, best_effort = [], [], 0, 0, 0
     lo, hi = robot.lower, robot.upper
     min_margin = np.inf
+    pe_max, pe_sq, rot_max, n_steps = np.zeros(n_arms), np.zeros(n_arms), 0.0, 0
+    min_dist, min_mu, bar_force_max = np.inf, np.inf, 0.0
     stopped = None
     bad_qacc = int(mujoco.mjtWarning.mjWARN_BADQACC)
     wall0 = time.perf_counter()
@@ -266,8 +337,12 @@ def simulate(
                     pending = (t + res.wall_time, new)
                 else:
                     plan = new
+            elif over:
+                failures.append((t, f"over budget ({1e3 * res.wall_time:.2f} ms)"))
+            elif usable:
+                failures.append((t, f"non-finite plan discarded ({res.status})"))
             else:
-                failures.append((t, f"over budget ({1e3 * res.wall_time:.2f} ms)" if over else res.status))
+                failures.append((t, res.status))
         q_d = plan(t)
         p_t, R_t, v_t = trajectory.sample(t)
         out = ctrl.compute(q, dq, p_t, R_t, q_d, v_t)
@@ -288,16 +363,21 @@ def simulate(
         clip_steps += out.clipped
         violations += bool(np.any(q < lo - 1e-9) or np.any(q > hi + 1e-9))
         min_margin = min(min_margin, float(np.min(np.minimum(q - lo, hi - q))))
-        for k, v in (
-            ("t", t),
-            ("q", q),
-            ("q_d", q_d),
-            ("tau", tau),
-            ("tau_null", out.tau_null),
-            ("pos_err", out.position_error),
-            ("rot_err", out.orientation_error),
-        ):
-            log[k].append(v)
+        pe_max = np.maximum(pe_max, out.position_error)
+        pe_sq += np.square(out.position_error)
+        rot_max = max(rot_max, float(np.max(out.orientation_error)))
+        n_steps += 1
+        if i % settings.log_every == 0:
+            for k, v in (
+                ("t", t),
+                ("q", q),
+                ("q_d", q_d),
+                ("tau", tau),
+                ("tau_null", out.tau_null),
+                ("pos_err", out.position_error),
+                ("rot_err", out.orientation_error),
+            ):
+                log[k].append(v)
         if i % settings.distance_every == 0:
             dist, segments = np.inf, []
             for g1, g2 in pair_geoms:
@@ -310,9 +390,11 @@ def simulate(
                 J = pin.getFrameJacobian(ctrl.model, ctrl.data, fid, pin.LOCAL_WORLD_ALIGNED)[:, cols]
                 s = np.linalg.svd(J, compute_uv=False)
                 mus.append(s[-1] / s[0])
-            slow["t"].append(t)
-            slow["min_distance"].append(dist)
-            slow["mu"].append(mus)
+            min_dist, min_mu = min(min_dist, dist), min(min_mu, min(mus))
+            if i % max(settings.log_every, settings.distance_every) == 0:
+                slow["t"].append(t)
+                slow["min_distance"].append(dist)
+                slow["mu"].append(mus)
         mujoco.mj_step(m, d)
         if bar_weld >= 0:
             # translational force of the left grasp weld, along the bar's axis: the squeeze between the arms
@@ -320,7 +402,10 @@ def simulate(
                 (d.efc_type[: d.nefc] == mujoco.mjtConstraint.mjCNSTR_EQUALITY) & (d.efc_id[: d.nefc] == bar_weld)
             )[:3]
             axis = d.xmat[bar_body].reshape(3, 3)[:, 0]
-            bar_force.append(float(d.efc_force[rows] @ axis) if len(rows) == 3 else 0.0)
+            f_bar = float(d.efc_force[rows] @ axis) if len(rows) == 3 else 0.0
+            bar_force_max = max(bar_force_max, abs(f_bar))
+            if i % settings.log_every == 0:
+                bar_force.append(f_bar)
         if progress is not None and i % 100 == 0:
             progress(i / steps)
     wall = time.perf_counter() - wall0
@@ -329,14 +414,14 @@ def simulate(
     arrays["solve_ms"] = np.array(solve_ms)
     if bar_weld >= 0:
         arrays["bar_force"] = np.array(bar_force)
-    sim_time = len(log["t"]) * dt_sim
-    pe = arrays["pos_err"] if len(log["t"]) else np.zeros((0, n_arms))
+    sim_time = n_steps * dt_sim
+    nan = float("nan")
     metrics = {
-        "min_distance_m": float(np.min(arrays["sample_min_distance"])) if slow["t"] else float("nan"),
-        "position_rms_m": float(np.max(np.sqrt(np.mean(pe**2, axis=0)))) if len(pe) else float("nan"),
-        "position_max_m": float(pe.max()) if len(pe) else float("nan"),
-        "orientation_max_rad": float(arrays["rot_err"].max()) if len(pe) else float("nan"),
-        "min_mu": float(np.min(arrays["sample_mu"])) if slow["t"] else float("nan"),
+        "min_distance_m": float(min_dist) if np.isfinite(min_dist) else nan,
+        "position_rms_m": float(np.max(np.sqrt(pe_sq / n_steps))) if n_steps else nan,
+        "position_max_m": float(pe_max.max()) if n_steps else nan,
+        "orientation_max_rad": rot_max if n_steps else nan,
+        "min_mu": float(min_mu) if np.isfinite(min_mu) else nan,
         "min_limit_margin_rad": float(min_margin),
         "limit_violations": int(violations),
         "torque_clip_steps": int(clip_steps),
@@ -347,8 +432,11 @@ def simulate(
         "real_time_factor": float(sim_time / wall) if wall > 0 else float("inf"),
     }
     extra = {}
+    for wrapped in (solver, peer):
+        if isinstance(wrapped, _FaultySolver):
+            extra["injected_faults"] = wrapped.injected
     if bar_weld >= 0:
-        extra["bar_internal_force_max_n"] = float(np.max(np.abs(bar_force))) if bar_force else 0.0
+        extra["bar_internal_force_max_n"] = float(bar_force_max)
     return RunResult(
         metrics=metrics, log=arrays, notices=notices, stopped_early=stopped, failures=failures, extra=extra
     )

@@ -1,0 +1,44 @@
+"""Soak: a long realtime run on random reachable targets; memory, solve-time drift and joint limits.
+
+    python benchmarks/soak.py [--minutes 10] [--horizon 10]
+
+Uses the generated RTI solver (built first if needed) in --realtime mode.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+
+from conftest import HOME, mirrored  # noqa: E402
+
+from lac_casadi.codegen import generate  # noqa: E402
+from lac_casadi.model import load_robot  # noqa: E402
+from lac_casadi.reliability import soak  # noqa: E402
+from lac_casadi.runtime import RunSettings, planner_problem  # noqa: E402
+
+
+def run(minutes: float, horizon: int, seed: int = 0) -> dict:
+    robot = load_robot()
+    generate(planner_problem(robot, RunSettings(horizon=horizon)), "rti", progress=False, log=False)
+    return soak(robot, mirrored(HOME), 60.0 * minutes, seed=seed, horizon=horizon)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--minutes", type=float, default=10.0, help="simulated minutes (default 10)")
+    ap.add_argument("--horizon", type=int, default=10)
+    args = ap.parse_args()
+    out = run(args.minutes, args.horizon)
+    for k, v in out.items():
+        print(f"{k:<24} {v:.4g}" if isinstance(v, float) else f"{k:<24} {v}")
+    ok = out["limit_violations"] == 0 and out["nan_states"] == 0 and out["memory_growth"] < 0.05
+    print("soak:", "pass" if ok else "FAIL")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
