@@ -70,6 +70,26 @@ def _override(cls, defaults, table: dict, where: str):
     return dataclasses.replace(defaults, **table)
 
 
+def _waypoints(path: Path, wps, arm_names: list[str], width: int, what: str) -> tuple[list[float], np.ndarray]:
+    """``[[trajectory.waypoints]]`` as times and an (K, n_arms, width) array of finite numbers."""
+    if not isinstance(wps, list) or not wps:
+        raise LacError(f"{path}: 'trajectory.waypoints' must list at least one waypoint")
+    times, rows = [], []
+    for i, wp in enumerate(wps):
+        try:
+            t = float(wp["t"])
+            arms = [np.asarray(wp[a], dtype=float) for a in arm_names]
+        except (KeyError, TypeError, ValueError) as exc:
+            raise LacError(f"{path}: waypoint {i + 1} needs t and {', '.join(arm_names)} ({what}): {exc}") from None
+        if any(a.shape != (width,) for a in arms):
+            raise LacError(f"{path}: waypoint {i + 1}: {', '.join(arm_names)} take {width} numbers ({what})")
+        if not math.isfinite(t) or not all(np.all(np.isfinite(a)) for a in arms):
+            raise LacError(f"{path}: waypoint {i + 1}: t and the values must be finite numbers")
+        times.append(t)
+        rows.append(arms)
+    return times, np.array(rows)
+
+
 def _robot_gains(robot) -> ControllerGains:
     """The controller gains a robot spec sets (its [gains] table), else the defaults."""
     if robot is None or not robot.default_gains:
@@ -187,53 +207,20 @@ def load_scenario(name_or_path: str | Path = "collision", nq: int | None = None,
             raise LacError(f"{path}: 'trajectory.file' must name the CSV file")
         trajectory = load_csv((path.parent / f) if not Path(f).is_absolute() else Path(f))
     elif kind == "relative":
-        wps = traj.get("waypoints")
-        if not isinstance(wps, list) or not wps:
-            raise LacError(f"{path}: 'trajectory.waypoints' must list at least one waypoint")
         from .controller import ImpedanceController
 
+        times, offs = _waypoints(path, traj.get("waypoints"), arm_names, 3, "dx, dy, dz [m]")
         p0, R0 = ImpedanceController(robot).flange_poses(np.radians(q))
-        times, pos = [], []
-        for i, wp in enumerate(wps):
-            try:
-                t = float(wp["t"])
-                offs = [np.asarray(wp[a], dtype=float) for a in arm_names]
-            except (KeyError, TypeError, ValueError) as exc:
-                raise LacError(
-                    f"{path}: waypoint {i + 1} needs t and {', '.join(arm_names)} (dx, dy, dz [m]): {exc}"
-                ) from None
-            if any(o.shape != (3,) or not np.all(np.isfinite(o)) for o in offs):
-                raise LacError(f"{path}: waypoint {i + 1}: each arm takes 3 finite offsets (dx, dy, dz) [m]")
-            times.append(t)
-            pos.append(p0 + np.array(offs))
-        trajectory = min_jerk(times, pos, rotations=[R0] * len(times))
+        trajectory = min_jerk(times, p0 + offs, rotations=[R0] * len(times))
     elif kind == "min-jerk":
-        wps = traj.get("waypoints")
-        if not isinstance(wps, list) or not wps:
-            raise LacError(f"{path}: 'trajectory.waypoints' must list at least one waypoint")
-        times, pos, quat = [], [], []
-        for i, wp in enumerate(wps):
-            try:
-                t = float(wp["t"])
-                arms = [np.asarray(wp[a], dtype=float) for a in arm_names]
-            except (KeyError, TypeError, ValueError) as exc:
-                raise LacError(
-                    f"{path}: waypoint {i + 1} needs t, {', '.join(arm_names)} (x, y, z, qw, qx, qy, qz): {exc}"
-                ) from None
-            if any(a.shape != (7,) for a in arms):
-                raise LacError(
-                    f"{path}: waypoint {i + 1}: {', '.join(arm_names)} take 7 numbers (x, y, z, qw, qx, qy, qz)"
-                )
-            if not all(np.all(np.isfinite(a)) for a in arms) or not math.isfinite(t):
-                raise LacError(f"{path}: waypoint {i + 1}: t and the poses must be finite numbers")
-            if max(np.abs(a[:3]).max() for a in arms) > MAX_POSITION:
-                raise LacError(
-                    f"{path}: waypoint {i + 1}: a position farther than {MAX_POSITION:g} m from the world origin; "
-                    "positions are in metres (millimetres given?)"
-                )
-            times.append(t)
-            pos.append([a[:3] for a in arms])
-            quat.append([a[3:] for a in arms])
+        times, poses = _waypoints(path, traj.get("waypoints"), arm_names, 7, "x, y, z, qw, qx, qy, qz")
+        if np.abs(poses[..., :3]).max() > MAX_POSITION:
+            k = int(np.argmax(np.abs(poses[..., :3]).max(axis=(1, 2))))
+            raise LacError(
+                f"{path}: waypoint {k + 1}: a position farther than {MAX_POSITION:g} m from the world origin; "
+                "positions are in metres (millimetres given?)"
+            )
+        pos, quat = poses[..., :3], poses[..., 3:]
         trajectory = min_jerk(times, pos, quats=np.array(quat))
     else:
         raise LacError(f"{path}: 'trajectory.type' must be 'min-jerk', 'relative' or 'csv', got {kind!r}")
