@@ -224,7 +224,7 @@ def closed_loop_cost(robot, log: dict, trajectory, weights, lac_rate: float, tim
     from .runtime import RunSettings, planner_problem
 
     every = max(1, int(round(1.0 / (lac_rate * timestep))))
-    key = (id(robot), every)
+    key = (robot.name, str(robot.source), every)
     if key not in _COST_PROBLEMS:
         _COST_PROBLEMS[key] = planner_problem(robot, RunSettings(lac_rate=lac_rate, horizon=10), timestep=timestep)
     problem = _COST_PROBLEMS[key]

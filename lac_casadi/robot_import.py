@@ -381,9 +381,7 @@ def _prefixed(root: ET.Element, prefix: str) -> ET.Element:
         mimic = joint.find("mimic")
         if mimic is not None:
             mimic.set("joint", prefix + mimic.get("joint"))
-    for mat in root.findall("material"):
-        mat.set("name", prefix + mat.get("name", ""))
-    for e in root.iter("material"):
+    for e in root.iter("material"):  # top-level materials and the references to them
         if e.get("name") and not e.get("name").startswith(prefix):
             e.set("name", prefix + e.get("name"))
     return root
