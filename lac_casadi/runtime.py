@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -194,9 +195,16 @@ def _pick_solver(problem: LacProblem, settings: RunSettings, notices: list):
 
         if lookup(problem, kind, SolverOptions(), out=settings.generated_dir) is not None:
             return load_solver(problem, kind, SolverOptions(), out=settings.generated_dir, log=False, progress=False)
+        from .robot_files import bundled_robot_spec
+
+        spec = getattr(problem.robot, "spec", None)
+        robot_arg = ""
+        if spec is not None and Path(spec.path).resolve() != bundled_robot_spec().resolve():
+            robot_arg = f" --robot {spec.path}"
         notices.append(
             f"no generated '{kind}' solver for N = {problem.horizon} in {settings.generated_dir}/; using the "
-            f"in-process one (build it with `lac-casadi generate --horizon {problem.horizon} --solver {kind}`)"
+            f"in-process one (build it with `lac-casadi generate --horizon {problem.horizon} --solver {kind}"
+            f"{robot_arg}`)"
         )
     return problem.solver(kind, "horizon")
 
