@@ -299,3 +299,13 @@ def test_mjcf_model_file_with_auto_capsules(tmp_path):
         assert f.radius == pytest.approx(c.radius, abs=1e-9)
         ends = sorted([tuple(np.round(f.a, 9)), tuple(np.round(f.b, 9))])
         assert np.allclose(ends, sorted([tuple(np.round(c.a, 9)), tuple(np.round(c.b, 9))]), atol=1e-8), link
+
+
+def test_missing_generated_solver_notice_names_the_spec(tmp_path):
+    from lac_casadi.runtime import RunSettings, _pick_solver, planner_problem
+
+    robot = load_robot(ROOT / "specs" / "dual_panda.toml")
+    settings = RunSettings(mode="rti", horizon=2, generated_dir=str(tmp_path))
+    notices = []
+    _pick_solver(planner_problem(robot, settings), settings, notices)
+    assert len(notices) == 1 and f"--solver rti --robot {ROOT / 'specs' / 'dual_panda.toml'}`" in notices[0]
