@@ -98,18 +98,23 @@ def _robot_gains(robot) -> ControllerGains:
     return _override(ControllerGains, ControllerGains(), robot.default_gains, where)
 
 
+def _read_toml(path: Path, what: str) -> dict:
+    """The parsed TOML file, or a LacError naming the file (missing, not text, or invalid TOML)."""
+    if not path.is_file():
+        raise LacError(f"{what} not found: {path}")
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise LacError(f"{path}: not valid TOML ({exc})") from None
+
+
 def load_weights(path: str | Path, base: Weights | None = None) -> Weights:
     """Objective weights from a TOML file: a ``[weights]`` table (or top-level keys) of :class:`Weights` fields.
 
     Keys not given keep their value in ``base`` (default: :class:`Weights`'s defaults).
     """
     path = Path(path)
-    if not path.is_file():
-        raise LacError(f"weights file not found: {path}")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise LacError(f"{path}: not valid TOML ({exc})") from None
+    data = _read_toml(path, "weights file")
     table = data.get("weights", data)
     if not isinstance(table, dict):
         raise LacError(f"{path}: 'weights' must be a table")
@@ -140,12 +145,7 @@ def load_scenario(name_or_path: str | Path = "collision", nq: int | None = None,
                 + " Or give the path of a scenario .toml file"
             )
         path = scenario_dir() / f"{name_or_path}.toml"
-    if not path.is_file():
-        raise LacError(f"scenario file not found: {path}")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise LacError(f"{path}: not valid TOML ({exc})") from None
+    data = _read_toml(path, "scenario file")
 
     def table(key):
         value = data.get(key, {})
