@@ -98,7 +98,10 @@ def cmd_generate(args: argparse.Namespace) -> int:
 
     problem = LacProblem(load_robot(args.robot), ProblemConfig(horizon=args.horizon, dt=args.dt))
     options = SolverOptions(max_iter=args.max_iter, tol=args.tol, rti_steps=args.rti_steps)
-    build = generate(problem, args.solver, options, out=args.out, log=sys.stdout)
+    from .codegen.build import PORTABLE_FLAGS
+
+    flags = PORTABLE_FLAGS if args.portable else None
+    build = generate(problem, args.solver, options, out=args.out, log=sys.stdout, flags=flags)
     print(f"{'reused' if build.reused else 'built'} {build.kind} solver, N = {args.horizon}, in {build.seconds:.2f} s")
     print(f"  library: {_rel(build.so_path)}")
     if build.kind != "ipopt":
@@ -108,21 +111,34 @@ def cmd_generate(args: argparse.Namespace) -> int:
     return 0
 
 
+DEFAULT_BENCH_ENTRIES = (
+    "slsqp-sequential",
+    "ipopt-horizon",
+    "sqp-generated",
+    "rti-generated",
+    "gn-portable",
+    "gn-generated",
+    "gn-rti-generated",
+)
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from .bench import format_table, run_bench, write_json
 
+    horizons = tuple(int(h) for h in args.horizons.split(",")) if args.horizons else ()
     print(f"bench: N = {args.horizon}, {args.updates} updates per solver", flush=True)
-    table = run_bench(
+    report = run_bench(
         args.horizon,
         args.updates,
         out=args.out,
         entries=tuple(args.solvers.split(",")),
+        horizons=horizons,
         progress=lambda m: print(m, flush=True),
     )
     print()
-    print(format_table(table, args.horizon, args.updates))
+    print(format_table(report))
     if args.json:
-        write_json(table, args.json, args.horizon, args.updates)
+        write_json(report, args.json)
         print(f"\nwrote {args.json}")
     return 0
 
@@ -306,7 +322,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     gen = sub.add_parser("generate", help="generate the horizon solver as C and compile it (cached)")
     gen.add_argument("--horizon", type=_positive_int, default=10, help="horizon steps N (default 10)")
-    gen.add_argument("--solver", choices=("sqp", "rti", "ipopt"), default="sqp")
+    gen.add_argument(
+        "--solver",
+        choices=("gn", "gn-rti", "sqp", "rti", "ipopt"),
+        default="gn",
+        help="gn: banded Gauss-Newton SQP (what `run --mode horizon` uses), gn-rti: one step of it (`--mode rti`), "
+        "sqp/rti: CasADi's sqpmethod + qrqp, ipopt: generated functions for in-process Ipopt (default gn)",
+    )
+    gen.add_argument("--portable", action="store_true", help="compile gn kinds without -march=native")
     gen.add_argument("--out", default="generated", help="cache folder (default generated/)")
     gen.add_argument("--dt", type=_positive_float, default=0.01, help="horizon step [s] (default 0.01)")
     gen.add_argument("--max-iter", type=_positive_int, default=100, help="SQP iteration cap (default 100)")
@@ -322,8 +345,11 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--out", default="generated", help="cache folder of the generated solvers")
     bench.add_argument(
         "--solvers",
-        default="slsqp-sequential,ipopt-horizon,sqp-horizon,sqp-generated,rti-generated",
-        help="comma-separated entries, the SLSQP baseline first",
+        default=",".join(DEFAULT_BENCH_ENTRIES),
+        help="comma-separated entries, the SLSQP baseline first (default: %(default)s)",
+    )
+    bench.add_argument(
+        "--horizons", default="", metavar="N,N,...", help="also time gn and gn-rti at these horizons (e.g. 5,10,20,40)"
     )
     bench.set_defaults(func=cmd_bench)
 

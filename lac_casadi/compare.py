@@ -184,7 +184,7 @@ def prepare_solvers(jobs: list[CompareJob], say=print) -> list[str]:
     """Build (or find in the cache) the generated solver of every horizon/rti run, once, before the sweep."""
     from .codegen import generate
     from .model import load_robot
-    from .runtime import planner_problem
+    from .runtime import GENERATED_KIND, planner_problem
     from .scenarios import load_scenario
 
     done, lines, robots = set(), [], {}
@@ -199,7 +199,7 @@ def prepare_solvers(jobs: list[CompareJob], say=print) -> list[str]:
         if key in done:
             continue
         done.add(key)
-        kind = "sqp" if job.mode == "horizon" else "rti"
+        kind = GENERATED_KIND[job.mode]
         t0 = time.perf_counter()
         build = generate(planner_problem(robot, settings), kind, out=job.generated_dir, progress=False, log=False)
         what = "cached" if build.reused else "built"

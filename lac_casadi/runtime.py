@@ -39,6 +39,9 @@ from .trajectory import PoseTrajectory
 __all__ = ["MODES", "FaultInjection", "Plan", "RunResult", "RunSettings", "planner_problem", "simulate"]
 
 MODES = ("none", "sequential", "horizon", "rti", "mink")
+# The generated solver of each planner mode: the banded Gauss-Newton SQP, converged or one step.
+# Without it the modes fall back to CasADi's sqpmethod in-process (same NLP, same iterations).
+GENERATED_KIND = {"horizon": "gn", "rti": "gn-rti"}
 
 
 @dataclass(frozen=True)
@@ -189,7 +192,7 @@ def _pick_solver(problem: LacProblem, settings: RunSettings, notices: list):
     mode = settings.mode
     if mode == "sequential":
         return problem.solver(settings.sequential_method, "sequential")
-    kind = "sqp" if mode == "horizon" else "rti"
+    kind = GENERATED_KIND[mode]
     if settings.use_generated:
         from .codegen import load_solver, lookup
 
@@ -206,7 +209,7 @@ def _pick_solver(problem: LacProblem, settings: RunSettings, notices: list):
             f"in-process one (build it with `lac-casadi generate --horizon {problem.horizon} --solver {kind}"
             f"{robot_arg}`)"
         )
-    return problem.solver(kind, "horizon")
+    return problem.solver("sqp" if mode == "horizon" else "rti", "horizon")
 
 
 def simulate(

@@ -33,12 +33,37 @@ import casadi as ca
 
 from ..errors import LacError
 from ..nlp import LacProblem, SolverOptions
-from .emit import KINDS, emit
+from .emit import GN_KINDS, KINDS, emit
 
-__all__ = ["DEFAULT_FLAGS", "BuildInfo", "find_compiler", "generate", "lookup", "settings_hash", "validate_entry"]
+__all__ = [
+    "DEFAULT_FLAGS",
+    "NATIVE_FLAGS",
+    "PORTABLE_FLAGS",
+    "default_flags",
+    "BuildInfo",
+    "find_compiler",
+    "generate",
+    "lookup",
+    "settings_hash",
+    "validate_entry",
+]
 
 FORMAT = 1
-DEFAULT_FLAGS = ("-O3", "-fPIC", "-shared")
+PORTABLE_FLAGS = ("-O3", "-fPIC", "-shared")
+# The gn kinds compile for this machine's CPU: -march=native runs them 20-40 % faster than
+# portable flags (`lac-casadi bench` measures both). The cache hash then includes the CPU, so an
+# entry copied to a different CPU is rebuilt there, never loaded. The CasADi sqpmethod kinds keep
+# portable flags: they are the references whose iterations must match the in-process solver
+# exactly, and fused multiply-adds change their rounding.
+NATIVE_FLAGS = ("-O3", "-march=native", "-fPIC", "-shared")
+DEFAULT_FLAGS = PORTABLE_FLAGS
+
+
+def default_flags(kind: str) -> tuple[str, ...]:
+    """The compiler flags a kind is built with unless others are given."""
+    return NATIVE_FLAGS if kind in GN_KINDS else PORTABLE_FLAGS
+
+
 _PACKAGE = Path(__file__).resolve().parent.parent
 # The modules whose code shapes the generated C.
 _SOURCES = (
@@ -50,6 +75,7 @@ _SOURCES = (
     "nlp/config.py",
     "codegen/emit.py",
     "codegen/build.py",
+    "codegen/gn_sqp.c",
 )
 
 
@@ -119,6 +145,23 @@ def _compiler_identity(cc: str) -> str:
     return (out.stdout or out.stderr).splitlines()[0].strip() if (out.stdout or out.stderr) else cc
 
 
+def cpu_identity() -> str:
+    """The CPU model and instruction-set flags (what ``-march=native`` compiles for)."""
+    import platform
+
+    try:
+        text = Path("/proc/cpuinfo").read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return f"{platform.machine()} {platform.processor()}"
+    fields = {}
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        key = key.strip()
+        if key in ("model name", "flags", "Features", "CPU part") and key not in fields:
+            fields[key] = value.strip()
+    return f"{platform.machine()} " + " | ".join(f"{k}: {v}" for k, v in sorted(fields.items()))
+
+
 def _robot_fingerprint(problem: LacProblem) -> dict:
     robot = problem.robot
     model_bytes = Path(robot.source).read_bytes() if robot.source and Path(robot.source).is_file() else b""
@@ -150,6 +193,8 @@ def settings_hash(
         "compiler": compiler_id,
         "flags": list(flags),
     }
+    if any(f.startswith("-march=native") or f.startswith("-mcpu=native") for f in flags):
+        settings["cpu"] = hashlib.sha256(cpu_identity().encode()).hexdigest()[:16]
     blob = json.dumps(settings, sort_keys=True, default=str).encode()
     return hashlib.sha256(blob).hexdigest()[:16], settings
 
@@ -216,10 +261,11 @@ def lookup(
     options: SolverOptions | None = None,
     *,
     out: str | Path = "generated",
-    flags: tuple[str, ...] = DEFAULT_FLAGS,
+    flags: tuple[str, ...] | None = None,
     compiler: str | None = None,
 ) -> Path | None:
     """The folder of a valid cache entry for these settings, or ``None`` (nothing is built)."""
+    flags = default_flags(kind) if flags is None else flags
     try:
         _, digest, _, _, entry = _entry(problem, kind, options or SolverOptions(), out, flags, compiler)
     except LacError:
@@ -231,7 +277,7 @@ def _entry(problem, kind, options, out, flags, compiler):
     """(compiler, hash, settings, name, folder) of the cache entry for these settings."""
     cc = find_compiler(compiler)
     digest, settings = settings_hash(problem, kind, options, _compiler_identity(cc), tuple(flags))
-    name = f"lac_{kind}_n{problem.horizon}"
+    name = f"lac_{kind.replace('-', '_')}_n{problem.horizon}"
     return cc, digest, settings, name, Path(out) / f"{name}-{digest}"
 
 
@@ -241,7 +287,7 @@ def generate(
     options: SolverOptions | None = None,
     *,
     out: str | Path = "generated",
-    flags: tuple[str, ...] = DEFAULT_FLAGS,
+    flags: tuple[str, ...] | None = None,
     compiler: str | None = None,
     progress: bool = True,
     log=None,
@@ -253,7 +299,8 @@ def generate(
         kind: ``"sqp"``, ``"rti"`` or ``"ipopt"``.
         options: Solver options baked into the code.
         out: The cache folder.
-        flags: Compiler flags (``-fPIC -shared`` are needed for the library).
+        flags: Compiler flags (``-fPIC -shared`` are needed for the library); default
+            :func:`default_flags` of the kind.
         compiler: The C compiler (default ``$CC``, ``cc`` or ``gcc``).
         progress: Show an elapsed-time ticker on stderr while compiling.
         log: Where to print what happened (default: stderr; ``False`` for silence).
@@ -266,7 +313,7 @@ def generate(
         raise LacError(f"unknown solver kind {kind!r}; valid kinds are: {', '.join(KINDS)}")
     options = options or SolverOptions()
     say = (lambda *a: None) if log is False else (lambda *a: print(*a, file=log or sys.stderr, flush=True))
-    flags = tuple(flags)
+    flags = tuple(default_flags(kind) if flags is None else flags)
     cc, digest, settings, name, final = _entry(problem, kind, options, out, flags, compiler)
     out = Path(out)
     if final.exists():

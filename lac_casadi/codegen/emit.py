@@ -21,6 +21,7 @@ test to record them).
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -31,7 +32,9 @@ from ..nlp.solvers import sqp_options
 
 __all__ = ["KINDS", "emit"]
 
-KINDS = ("sqp", "rti", "ipopt")
+KINDS = ("gn", "gn-rti", "sqp", "rti", "ipopt")
+GN_KINDS = ("gn", "gn-rti")
+_GN_TEMPLATE = Path(__file__).with_name("gn_sqp.c")
 
 _STATS_DECL = """
 /* lac_casadi: statistics of the last solve, recorded at sqpmethod's convergence test. */
@@ -223,6 +226,8 @@ def emit(problem: LacProblem, kind: str, options: SolverOptions, name: str) -> d
     """
     if kind not in KINDS:
         raise LacError(f"unknown solver kind {kind!r}; valid kinds are: {', '.join(KINDS)}")
+    if kind in GN_KINDS:
+        return _emit_gn(problem, kind, options, name)
     fns = problem.horizon_functions()
     cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     if kind == "ipopt":
@@ -255,3 +260,131 @@ def emit(problem: LacProblem, kind: str, options: SolverOptions, name: str) -> d
     if "#include <math.h>" not in code:
         code = "#include <math.h>\n" + code
     return {f"{name}.c": code + src, "lac_plan.h": header}
+
+
+_GN_STATS = """typedef struct {
+  int status;           /* 0 converged (step below tolerance), 1 converged (no decrease left), 2 iteration cap,
+                           3 error, 4 line search failed */
+  int iterations;       /* SQP iterations (QP solves) */
+  double pr_inf;        /* bound violation of the returned plan [rad] */
+  double du_inf;        /* inf-norm of the projected gradient at the last linearisation point */
+  double step_inf;      /* inf-norm of the last step [rad] */
+  double cost;          /* objective at the returned plan (gn-rti: the QP model's prediction) */
+  int return_code;      /* 0, or the failing evaluation's code */
+  int qp_iterations;    /* active-set iterations (banded factorisations), all QPs */
+  int evaluations;      /* full stage evaluations of the horizon */
+  int cost_evaluations; /* cost-only evaluations of the horizon (backtracking) */
+  double t_eval;        /* seconds in stage evaluations */
+  double t_qp;          /* seconds in the QPs */
+  double t_total;       /* seconds in lac_solve_packed */
+} lac_stats;"""
+
+
+# A step whose predicted decrease is below this fraction of the cost is the last one (see gn_sqp.c).
+GN_TOL_FINAL = 1e-4
+
+
+def gn_tolerances(options: SolverOptions) -> tuple[float, float]:
+    """(step, decrease) tolerances of the generated Gauss-Newton solver.
+
+    A solve has converged when the QP step's inf-norm is below ``step`` [rad]
+    or the model's predicted decrease is below ``decrease * (1 + |f|)``.
+    Both derive from ``options.tol`` (default 1e-8): the step tolerance is
+    ``100 tol`` = 1e-6 rad, the decrease tolerance ``tol``.
+    """
+    return 100.0 * options.tol, options.tol
+
+
+def _emit_gn(problem: LacProblem, kind: str, options: SolverOptions, name: str) -> dict[str, str]:
+    """The banded Gauss-Newton SQP: CasADi stage functions plus ``gn_sqp.c``."""
+    if options.hessian != "gauss-newton":
+        raise LacError(f"kind '{kind}' uses the Gauss-Newton Hessian; the exact Hessian is for kind 'ipopt'")
+    fused = problem.fused_stage()
+    cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    cg.add(fused.evaluate)
+    cg.add(fused.value)
+    fns = (fused.evaluate, fused.value)
+    if max(f.sz_arg() for f in fns) > 64 or max(f.sz_res() for f in fns) > 64:
+        raise LacError("the stage functions need more than 64 argument slots; raise the limit in gn_sqp.c")
+    N, nq, nt = problem.horizon, problem.nq, problem.n_target
+    lo, hi = problem.bounds()
+    sample_q, sample_t = _sample(problem)
+    rti = kind == "gn-rti"
+    tol_step, tol_dec = gn_tolerances(options)
+    macros = f"""
+/* ---- lac_casadi banded Gauss-Newton SQP (kind '{kind}') ---------------------- */
+#define LAC_N {N}
+#define LAC_NQ {nq}
+#define LAC_NT {nt}
+#define LAC_NP {problem.n_params}
+#define LAC_DT {problem.config.dt!r}
+#define LAC_MAX_ITER {options.rti_steps if rti else options.max_iter}
+#define LAC_MAX_LS 10
+#define LAC_TOL_STEP {tol_step!r}
+#define LAC_TOL_DEC {tol_dec!r}
+#ifndef LAC_TOL_FINAL
+#define LAC_TOL_FINAL {GN_TOL_FINAL!r}
+#endif
+#define LAC_RTI {int(rti)}
+#define LAC_IW_SIZE {max(1, *(f.sz_iw() for f in fns))}
+#define LAC_W_SIZE {max(1, *(f.sz_w() for f in fns))}
+{_c_array("lac_lbx", lo)}{_c_array("lac_ubx", hi)}const double lac_sample_q[LAC_NQ] = {{{_c_list(sample_q)}}};
+const double lac_sample_targets[LAC_N * LAC_NT] = {{{_c_list(sample_t)}}};
+"""
+    code = cg.dump()
+    if "#include <math.h>" not in code:
+        code = "#include <math.h>\n" + code
+    solver = _GN_TEMPLATE.read_text(encoding="utf-8")
+    header = _gn_header(problem, kind)
+    return {f"{name}.c": code + macros + solver, "lac_plan.h": header}
+
+
+def _gn_header(problem: LacProblem, kind: str) -> str:
+    N, nq, nt = problem.horizon, problem.nq, problem.n_target
+    return f"""/* lac_plan.h: C API of a generated look-ahead nullspace solver (lac_casadi, kind '{kind}').
+ *
+ * Joint order: {", ".join(problem.robot.joint_names)}.
+ * Units: rad, m. Arrays are row-major and contiguous.
+ */
+#ifndef LAC_PLAN_H
+#define LAC_PLAN_H
+#ifdef __cplusplus
+extern "C" {{
+#endif
+
+#define LAC_N {N}          /* horizon steps */
+#define LAC_NQ {nq}        /* joints of both arms */
+#define LAC_NT {nt}        /* target values per step: per arm position (3) and column-major rotation (9) */
+#define LAC_NP {problem.n_params}  /* packed parameters */
+#define LAC_DT {problem.config.dt!r} /* horizon step [s] */
+/* The default weights of lac_casadi.nlp.Weights, in the order of the weights argument. */
+#define LAC_DEFAULT_WEIGHTS {{{", ".join(repr(float(v)) for v in Weights().as_tuple())}}}
+
+{_GN_STATS}
+
+/* Plan q_{{t+1..t+N}}.
+ *   q_commanded  [3 * LAC_NQ]      the last three commanded configurations, oldest first
+ *   targets      [LAC_N * LAC_NT]  desired flange poses at steps t+1..t+N
+ *   weights      [5]               w_pose, w_manipulability, w_joint_limits, w_collision, w_jerk (>= 0)
+ *   q_init       [LAC_N * LAC_NQ]  initial guess (the previous plan shifted), or NULL to start from q_commanded[2]
+ *   q_traj       [LAC_N * LAC_NQ]  output plan
+ *   stats        may be NULL
+ * Returns 0 when the plan is usable (status 0 or 1; for kind 'gn-rti' any finished step), non-zero otherwise.
+ * Not thread-safe: one caller at a time (static work memory, no allocation). */
+int lac_plan(const double* q_commanded, const double* targets, const double* weights,
+             const double* q_init, double* q_traj, lac_stats* stats);
+
+/* The same on the packed NLP vectors x [LAC_N * LAC_NQ] and p [LAC_NP] (what lac_casadi's Python side uses).
+ * lam_x0 is ignored; lam_x [LAC_N * LAC_NQ] (may be NULL) receives the last QP's bound multipliers. */
+int lac_solve_packed(const double* x0, const double* p, const double* lam_x0,
+                     double* x, double* lam_x, lac_stats* stats);
+
+/* A sample input: both arms at the home pose, targets held at its flange poses. */
+extern const double lac_sample_q[LAC_NQ];
+extern const double lac_sample_targets[LAC_N * LAC_NT];
+
+#ifdef __cplusplus
+}}
+#endif
+#endif
+"""

@@ -12,10 +12,17 @@ from ..errors import LacError
 from ..nlp import LacProblem, Solver, SolverOptions
 from ..nlp.solvers import _ipopt_options, run_nlpsol
 from .build import BuildInfo, generate, validate_entry
+from .emit import GN_KINDS
 
 __all__ = ["LacStats", "load_solver", "make_solver"]
 
 _STATUS = {0: "Solve_Succeeded", 1: "Search_Direction_Becomes_Too_Small", 2: "Maximum_Iterations_Exceeded"}
+_GN_STATUS = {
+    0: "Solve_Succeeded",
+    1: "Solved_To_Decrease_Tolerance",
+    2: "Maximum_Iterations_Exceeded",
+    4: "Line_Search_Failed",
+}
 
 
 class LacStats(ctypes.Structure):
@@ -29,6 +36,26 @@ class LacStats(ctypes.Structure):
         ("step_inf", ctypes.c_double),
         ("cost", ctypes.c_double),
         ("return_code", ctypes.c_int),
+    ]
+
+
+class GnStats(ctypes.Structure):
+    """Mirror of the C ``lac_stats`` struct of a ``gn`` / ``gn-rti`` library's ``lac_plan.h``."""
+
+    _fields_ = [
+        ("status", ctypes.c_int),
+        ("iterations", ctypes.c_int),
+        ("pr_inf", ctypes.c_double),
+        ("du_inf", ctypes.c_double),
+        ("step_inf", ctypes.c_double),
+        ("cost", ctypes.c_double),
+        ("return_code", ctypes.c_int),
+        ("qp_iterations", ctypes.c_int),
+        ("evaluations", ctypes.c_int),
+        ("cost_evaluations", ctypes.c_int),
+        ("t_eval", ctypes.c_double),
+        ("t_qp", ctypes.c_double),
+        ("t_total", ctypes.c_double),
     ]
 
 
@@ -75,6 +102,42 @@ class _SqpBackend:
         return self._x.copy(), self._lam.copy(), int(st.iterations), status, ok
 
 
+class _GnBackend:
+    """Calls ``lac_solve_packed`` of a generated ``gn`` / ``gn-rti`` library: one C call per update.
+
+    The argument pointers are bound once; a solve copies x0 and p into
+    preallocated arrays, so the call allocates nothing but the returned copies.
+
+    Attributes:
+        last_stats: The :class:`GnStats` of the last solve (iterations, QP
+            iterations, evaluations, and the time split measured inside C).
+    """
+
+    def __init__(self, build: BuildInfo, problem: LacProblem):
+        self.build, self.kind = build, build.kind
+        self._lib = ctypes.CDLL(str(_checked_library(build)))
+        fn = self._lib.lac_solve_packed
+        dbl = ctypes.POINTER(ctypes.c_double)
+        fn.argtypes = [dbl, dbl, dbl, dbl, dbl, ctypes.POINTER(GnStats)]
+        fn.restype = ctypes.c_int
+        n = problem.n_variables
+        self._x0, self._p = np.zeros(n), np.zeros(problem.n_params)
+        self._x, self._lam = np.zeros(n), np.zeros(n)
+        self.last_stats = GnStats()
+        ptr = [a.ctypes.data_as(dbl) for a in (self._x0, self._p, self._x, self._lam)]
+        stats = ctypes.byref(self.last_stats)
+        self._call = lambda: fn(ptr[0], ptr[1], None, ptr[2], ptr[3], stats)
+
+    def solve(self, x0, p, lam_x0=None):
+        self._x0[:] = x0
+        self._p[:] = p
+        self._call()
+        st = self.last_stats
+        status = _GN_STATUS.get(st.status, f"error (code {st.return_code})")
+        ok = st.status != 3 if self.kind == "gn-rti" else st.status in (0, 1)
+        return self._x.copy(), self._lam.copy(), int(st.iterations), status, ok
+
+
 class _IpoptBackend:
     """In-process Ipopt calling the generated cost, gradient and Hessian through ``casadi.external``."""
 
@@ -117,7 +180,12 @@ def load_solver(
     """
     options = options or SolverOptions()
     build = generate(problem, kind, options, out=out, **generate_kwargs)
-    backend = _IpoptBackend(build, problem, options) if kind == "ipopt" else _SqpBackend(build, problem)
+    if kind == "ipopt":
+        backend = _IpoptBackend(build, problem, options)
+    elif kind in GN_KINDS:
+        backend = _GnBackend(build, problem)
+    else:
+        backend = _SqpBackend(build, problem)
     solver = Solver(problem, kind, "horizon", options, backend=backend, label=f"{kind}-generated")
     solver.build = build
     return solver

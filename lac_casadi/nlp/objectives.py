@@ -325,3 +325,120 @@ def build_stage(sym: SymbolicModel, config: ProblemConfig) -> StageFunctions:
         terms=ca.Function("lac_stage_terms", [q, q1, q2, q3, target], [f], names, ["f"]),
         gn_rows=gn_rows,
     )
+
+
+@dataclass(frozen=True)
+class FusedStage:
+    """One-pass SX stage functions for the generated Gauss-Newton solver (every term but the jerk).
+
+    Attributes:
+        evaluate: ``lac_stage_eval(q, target, w, sqrt_w) -> (f, g, H)``: the stage
+            cost sum_{i<5} w_i f_i, its gradient (nq) and the lower triangle of
+            its generalised Gauss-Newton Hessian (the same matrix as
+            :attr:`StageFunctions.hessian`), from one forward pass.
+        value: ``lac_stage_value(q, target, w) -> f``, the cost alone (line search).
+    """
+
+    evaluate: ca.Function
+    value: ca.Function
+
+
+def build_fused_stage(sym: SymbolicModel, config: ProblemConfig) -> FusedStage:
+    """The stage cost, gradient and Gauss-Newton Hessian as one SX graph per stage.
+
+    Derivatives are formed from forward Jacobians of the small inner maps
+    (flange poses, the manipulability surrogate, capsule endpoints), never by
+    reverse sweeps through the whole stage. The capsule distances use their
+    closed-form gradient: with closest-point parameters (s, t) and unit gap
+    direction n, d(d)/d(a1, b1, a2, b2) = ((1 - s) n, s n, -(1 - t) n, -t n)
+    (the parameters are minimisers, so their own variation does not enter),
+    chained through the endpoint Jacobians. This is what keeps the stage a few
+    tens of thousands of operations instead of the hundred thousand that
+    differentiating through the clamped closest-point algorithm costs.
+    """
+    from ..symbolic_model import _NORM_EPS, segment_closest_parameters
+
+    robot = sym.robot
+    n_arms = len(robot.arms)
+    q = sym.q
+    target = ca.SX.sym("target", TARGET_PER_ARM * n_arms)
+    w = ca.SX.sym("w", 5)
+    sw = ca.SX.sym("sqrt_w", 5)
+
+    flange = []
+    for arm in robot.arms:
+        p, R = sym.frame_pose_expr(arm.flange_frame)
+        flange += [p, ca.reshape(R, 9, 1)]
+    flange = ca.vertcat(*flange)
+    scale = np.tile(np.r_[np.full(3, 1 / math.sqrt(config.pose_length)), np.full(9, 1 / math.sqrt(8.0))], n_arms)
+    r1 = ca.DM(scale) * (flange - target)
+    J1 = ca.diag(ca.DM(scale)) @ ca.jacobian(flange, q)
+    f1 = ca.sumsqr(r1)
+    g1 = 2 * ca.mtimes(J1.T, r1)
+
+    kappa = ca.vertcat(
+        *[
+            manipulability_surrogate(sym.frame_jacobian_expr(arm.flange_frame, arm.joints), config.jacobian_damping)
+            for arm in robot.arms
+        ]
+    )
+    Jk = ca.jacobian(kappa, q)
+    f2 = ca.sum1(kappa)
+    g2 = ca.sum1(Jk).T
+    G2 = (math.sqrt(3.0) / 2) * ca.diag(1 / ca.sqrt(kappa)) @ Jk
+
+    band = joint_limit_residual(q, robot.lower, robot.upper, config.epsilon)
+    J3 = ca.jacobian(band, q)
+    f3 = ca.sumsqr(band)
+    g3 = 2 * ca.mtimes(J3.T, band)
+
+    rows = [sw[0] * J1, sw[1] * G2, sw[2] * J3]
+    f = w[0] * f1 + w[1] * f2 + w[2] * f3
+    g = w[0] * g1 + w[1] * g2 + w[2] * g3
+    value = f
+    pairs = robot.pairs
+    if pairs:
+        A, B = sym.capsule_endpoints(q)
+        J_A = [ca.jacobian(A[:, i], q) for i in range(A.shape[1])]
+        J_B = [ca.jacobian(B[:, i], q) for i in range(B.shape[1])]
+        d_list, grad_list = [], []
+        for pair in pairs:
+            i, j = pair.first, pair.second
+            a1, b1, a2, b2 = A[:, i], B[:, i], A[:, j], B[:, j]
+            s, t = segment_closest_parameters(a1, b1, a2, b2)
+            gap = (a1 + s * (b1 - a1)) - (a2 + t * (b2 - a2))
+            norm = ca.sqrt(ca.dot(gap, gap) + _NORM_EPS)
+            d_list.append(norm - robot.capsules[i].radius - robot.capsules[j].radius)
+            n = gap / norm
+            grad_list.append(
+                (1 - s) * ca.mtimes(n.T, J_A[i])
+                + s * ca.mtimes(n.T, J_B[i])
+                - (1 - t) * ca.mtimes(n.T, J_A[j])
+                - t * ca.mtimes(n.T, J_B[j])
+            )
+        d = ca.vertcat(*d_list)
+        dd_dq = ca.vertcat(*grad_list)
+        ds = ca.SX.sym("d", len(pairs))
+        clear = []
+        for mine in robot.capsule_pairs:
+            if mine:
+                m = soft_min(ca.vertcat(*[ds[k] for k in mine]), config.softmin_beta)
+                clear.append(smooth_clearance(m, config.distance_floor, config.collision_range))
+        f4s, inner_s, phi2_s = collision_outer(ca.vertcat(*clear), config)
+        outer = ca.Function("lac_collision_outer", [ds], [f4s, ca.gradient(f4s, ds), phi2_s, ca.jacobian(inner_s, ds)])
+        f4, df4_dd, phi2, J_inner = outer(d)
+        f = f + w[3] * f4
+        value = value + w[3] * f4
+        g = g + w[3] * ca.mtimes(dd_dq.T, df4_dd)
+        rows.append(sw[3] * ca.diag(ca.sqrt(phi2 / 2)) @ ca.mtimes(J_inner, dd_dq))
+        # the value function needs no gradients: distances alone
+        d_value = sym.capsule_distances(q)
+        value = w[0] * f1 + w[1] * f2 + w[2] * f3 + w[3] * outer(d_value)[0]
+    G = ca.vertcat(*rows)
+    H = ca.densify(ca.tril(2 * ca.mtimes(G.T, G)))  # dense column-major, upper part zero
+    # common subexpressions shared by the terms (rotations, endpoint Jacobians) are merged: ~17 % fewer operations
+    evaluate = ca.Function(
+        "lac_stage_eval", [q, target, w, sw], ca.cse([f, g, H]), ["q", "target", "w", "sqrt_w"], ["f", "g", "H"]
+    )
+    value_fn = ca.Function("lac_stage_value", [q, target, w], ca.cse([value]), ["q", "target", "w"], ["f"])
+    return FusedStage(evaluate, value_fn)

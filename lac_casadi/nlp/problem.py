@@ -22,7 +22,7 @@ from ..errors import LacError
 from ..model import RobotModel
 from ..symbolic_model import SymbolicModel
 from .config import ProblemConfig, SolverOptions, Weights
-from .objectives import TARGET_PER_ARM, TERM_NAMES, build_stage
+from .objectives import TARGET_PER_ARM, TERM_NAMES, FusedStage, build_fused_stage, build_stage
 from .result import StepMetrics
 
 __all__ = ["HorizonFunctions", "LacProblem", "PlanRequest", "quat_to_matrix", "matrix_to_quat"]
@@ -117,6 +117,7 @@ class LacProblem:
         self.term_names = TERM_NAMES
         self.stage = build_stage(self.sym, self.config)
         self._horizon_fns: HorizonFunctions | None = None
+        self._fused: FusedStage | None = None
         self._sequential_fns = None
         q = self.sym.q
         outs = []
@@ -273,6 +274,12 @@ class LacProblem:
         if self._horizon_fns is None:
             self._horizon_fns = self._nlp_functions(self.horizon, "lac_horizon")
         return self._horizon_fns
+
+    def fused_stage(self) -> FusedStage:
+        """The one-pass SX stage functions of the generated Gauss-Newton solver (built once, cached)."""
+        if self._fused is None:
+            self._fused = build_fused_stage(self.sym, self.config)
+        return self._fused
 
     def sequential_functions(self) -> HorizonFunctions:
         """The one-step NLP of Algorithm 1: x = q_k, p = (3 previous q, target_k, w, sqrt(w))."""

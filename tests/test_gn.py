@@ -1,0 +1,191 @@
+"""The generated banded Gauss-Newton SQP (kinds gn and gn-rti) against the slow references.
+
+The fused stage function against the MX stage functions and CasADi's automatic
+derivatives; the converged solver against Ipopt (same local optimum); the
+active-set QP with bounds that bind; one gn-rti step against one step of
+CasADi's sqpmethod with qrqp; and the failure contract (never an exception).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+from conftest import ELBOWS_2CM, HOME, NEAR_SINGULAR, hold_request, mirrored
+
+from lac_casadi.codegen import load_solver
+from lac_casadi.codegen.build import PORTABLE_FLAGS
+from lac_casadi.nlp import LacProblem, ProblemConfig, SolverOptions, Weights
+from lac_casadi.nlp.solvers import _Backend
+
+N = 5
+
+
+@pytest.fixture(scope="module")
+def small(sym):
+    return LacProblem(sym, ProblemConfig(horizon=N))
+
+
+@pytest.fixture(scope="module")
+def gn_cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("gn")
+
+
+@pytest.fixture(scope="module")
+def gn(small, gn_cache):
+    return load_solver(small, "gn", SolverOptions(), out=gn_cache, progress=False, log=False)
+
+
+@pytest.fixture(scope="module")
+def gn_rti(small, gn_cache):
+    return load_solver(small, "gn-rti", SolverOptions(), out=gn_cache, progress=False, log=False)
+
+
+def _configs(problem, rng, n):
+    """Configurations near the home pose, near contact and near the elbow singularity."""
+    robot = problem.robot
+    base = [mirrored(HOME), mirrored(ELBOWS_2CM), mirrored(NEAR_SINGULAR)]
+    while len(base) < n:
+        q = mirrored(HOME) + rng.normal(scale=0.5, size=robot.nq)
+        base.append(np.clip(q, robot.lower + 0.05, robot.upper - 0.05))
+    return base[:n]
+
+
+@pytest.mark.parametrize("form", ["per-capsule", "paper"])
+def test_fused_stage_equals_the_mx_stage_and_its_derivatives(sym, rng, form):
+    problem = LacProblem(sym, ProblemConfig(horizon=2, collision_form=form))
+    fused, stage = problem.fused_stage(), problem.stage
+    qs = ca.MX.sym("q", problem.nq)
+    w = np.array([1000.0, 1e-3, 1.0, 1.0, 0.0])
+    sw = np.sqrt(w)
+    checked_collision = False
+    for q in _configs(problem, rng, 8):
+        req = hold_request(problem, q + rng.normal(scale=0.05, size=problem.nq))
+        target = problem.pack_targets(req)[:, 0]
+        f, g, H = (np.asarray(v) for v in fused.evaluate(q, target, w, sw))
+        ref_f = float(stage.cost(q, q, q, q, target, w))  # q1 = q2 = q3 = q: no jerk
+        ref_g = np.asarray(ca.Function("g", [qs], [ca.gradient(stage.cost(qs, q, q, q, target, w), qs)])(q))
+        ref_H = np.tril(np.asarray(stage.hessian(q, target, sw)))
+        assert abs(f.item() - ref_f) <= 1e-12 * max(1.0, abs(ref_f))
+        assert float(fused.value(q, target, w)) == pytest.approx(ref_f, rel=1e-12, abs=1e-12)
+        np.testing.assert_allclose(g.ravel(), ref_g.ravel(), rtol=1e-8, atol=1e-9 * np.abs(ref_g).max())
+        np.testing.assert_allclose(H, ref_H, rtol=1e-8, atol=1e-10 * np.abs(ref_H).max())
+        # the closed-form distance gradients carry the collision term: check where it pulls
+        w4 = np.array([0.0, 0.0, 0.0, 1.0, 0.0])
+        g4 = np.asarray(fused.evaluate(q, target, w4, np.sqrt(w4))[1]).ravel()
+        ref_g4 = np.asarray(ca.Function("g", [qs], [ca.gradient(stage.cost(qs, q, q, q, target, w4), qs)])(q)).ravel()
+        if np.abs(ref_g4).max() > 1e-6:
+            checked_collision = True
+            np.testing.assert_allclose(g4, ref_g4, rtol=1e-7, atol=1e-9 * np.abs(ref_g4).max())
+    assert checked_collision, "no configuration exercised the collision gradient"
+
+
+def _rollout_requests(problem, n, seed):
+    """Requests with moving targets and a moving history, and shifted initial guesses."""
+    rng = np.random.default_rng(seed)
+    robot = problem.robot
+    out = []
+    while len(out) < n:
+        q0 = np.clip(mirrored(HOME) + rng.normal(scale=0.3, size=robot.nq), robot.lower + 0.4, robot.upper - 0.4)
+        if np.asarray(problem.sym.capsule_distances(q0)).min() < 0.05:
+            continue
+        v = rng.normal(scale=0.2, size=robot.nq) * problem.config.dt
+        hist = np.array([q0 - k * v for k in (2, 1, 0)])
+        base = hold_request(problem, q0)
+        ramp = np.linspace(1, problem.horizon, problem.horizon)[:, None, None] / problem.horizon
+        drift = base.target_p + ramp * rng.uniform(-0.02, 0.02, (2, 3))
+        out.append(problem.request(q0, hist, drift, base.target_R))
+    return out
+
+
+def _ipopt_reference(problem):
+    lo, hi = problem.bounds()
+    return _Backend(
+        problem.horizon_functions(),
+        "ipopt",
+        SolverOptions(tol=1e-11, max_iter=500, warm_start=False),
+        np.tile(lo, problem.horizon),
+        np.tile(hi, problem.horizon),
+        "test_ref",
+    )
+
+
+def test_gn_reaches_the_ipopt_optimum(small, gn):
+    fns, ref = small.horizon_functions(), _ipopt_reference(small)
+    worst = 0.0
+    for req in _rollout_requests(small, 8, 3):
+        p = small.pack_params(req, Weights())
+        x0 = np.tile(req.q_current, N)
+        res = gn.solve(req, Weights())
+        assert res.success, res.status
+        x_ref, _, _, _, ok = ref.solve(x0, p)
+        assert ok
+        f_gn, f_ref = float(fns.cost(res.q_traj.reshape(-1), p)), float(fns.cost(x_ref, p))
+        worst = max(worst, abs(f_gn - f_ref) / abs(f_ref))
+        assert np.abs(res.q_traj.reshape(-1) - x_ref).max() < 1e-3
+    assert worst < 1e-6, worst
+
+
+def test_gn_active_set_with_binding_joint_limits(small, gn, robot):
+    """The targets need the elbows beyond their limits: the optimum lies on the bounds, as Ipopt's does."""
+    q_star = mirrored(HOME)
+    elbows = [robot.joint_names.index(n) for n in robot.joint_names if n.endswith("joint_4")]
+    assert elbows, robot.joint_names
+    for j in elbows:
+        q_star[j] = robot.lower[j] - 0.15
+    req = hold_request(small, q_star)
+    q0 = np.clip(q_star, robot.lower, robot.upper)
+    req = small.request(q0, q0, req.target_p, req.target_R)
+    weights = Weights(joint_limits=0.0)
+    res = gn.solve(req, weights)
+    lo, _ = small.bounds()
+    at_bound = np.isclose(res.q_traj[:, elbows], lo[elbows], atol=1e-12)
+    assert at_bound.all(), res.q_traj[:, elbows] - lo[elbows]
+    assert res.lam_x is not None and np.all(res.lam_x[:, elbows] < 0), "lower-bound multipliers are negative"
+    p = small.pack_params(req, weights)
+    fns, ref = small.horizon_functions(), _ipopt_reference(small)
+    x_ref, _, _, _, _ = ref.solve(np.tile(q0, N), p)
+    f_gn, f_ref = float(fns.cost(res.q_traj.reshape(-1), p)), float(fns.cost(x_ref, p))
+    assert abs(f_gn - f_ref) / abs(f_ref) < 1e-6, (f_gn, f_ref)
+
+
+def test_gn_rti_step_equals_one_sqpmethod_step(small, gn_rti):
+    """One gn-rti update is the Gauss-Newton QP step of CasADi's sqpmethod + qrqp (no line search)."""
+    ref = small.solver("rti", "horizon", SolverOptions())
+    for req in _rollout_requests(small, 4, 11):
+        a, b = gn_rti.solve(req), ref.solve(req)
+        assert a.iterations == b.iterations == 1
+        step = np.abs(b.q_traj - req.q_current).max()
+        # the same QP step up to qrqp's tolerances and gn's 1e-10 relative diagonal shift
+        assert np.abs(a.q_traj - b.q_traj).max() <= 1e-6 * step, (np.abs(a.q_traj - b.q_traj).max(), step)
+
+
+def test_gn_stats_split_the_time(small, gn):
+    req = _rollout_requests(small, 1, 5)[0]
+    gn.solve(req)
+    st = gn._backend.last_stats
+    assert st.iterations >= 1 and st.qp_iterations >= st.iterations and st.evaluations >= 1
+    assert 0 < st.t_eval < st.t_total and 0 < st.t_qp < st.t_total
+    assert st.t_eval + st.t_qp <= st.t_total
+
+
+def test_gn_never_raises_on_bad_numbers(small, gn, gn_rti):
+    """NaN inside the C solver (a corrupted parameter vector): a failed result, the guess kept."""
+    req = _rollout_requests(small, 1, 7)[0]
+    for solver in (gn, gn_rti):
+        x0 = np.tile(req.q_current, N)
+        p = small.pack_params(req, Weights())
+        p[3 * small.nq + 2] = np.nan
+        x, _, _, status, ok = solver._backend.solve(x0, p)
+        assert not ok and "error" in status
+        res = solver.solve(req)  # and the next good call works
+        assert res.success, res.status
+
+
+def test_portable_and_native_builds_agree(small, gn, gn_cache):
+    portable = load_solver(small, "gn", SolverOptions(), out=gn_cache, flags=PORTABLE_FLAGS, log=False, progress=False)
+    assert portable.build.directory != gn.build.directory
+    assert "-march=native" in gn.build.meta["flags"] and "cpu" in gn.build.meta["settings"]
+    for req in _rollout_requests(small, 3, 13):
+        a, b = gn.solve(req), portable.solve(req)
+        np.testing.assert_allclose(a.q_traj, b.q_traj, atol=1e-7)
