@@ -167,11 +167,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     settings = RunSettings(
         duration=duration,
         mode=args.mode,
-        lac_rate=scenario.lac_rate,
-        horizon=scenario.horizon,
+        lac_rate=args.lac_rate or scenario.lac_rate,
+        horizon=args.horizon or scenario.horizon,
         realtime=args.realtime,
         budget_ms=args.budget_ms,
         use_generated=not args.no_generated,
+        build_generated=not args.no_generated,
         generated_dir=args.generated,
     )
     out = Path(args.out or f"runs/{scenario.name}-{args.mode}{'-realtime' if args.realtime else ''}")
@@ -361,9 +362,17 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--realtime", action="store_true", help="apply each plan only after its measured solve time")
     run.add_argument("--budget-ms", type=_positive_float, default=None, help="discard slower solves [ms]")
     run.add_argument("--duration", type=_positive_float, default=None, help="simulated time [s]")
+    run.add_argument(
+        "--lac-rate", type=_positive_float, default=None, help="look-ahead updates per second [Hz] (scenario's)"
+    )
+    run.add_argument("--horizon", type=_positive_int, default=None, help="horizon steps N (default: the scenario's)")
     run.add_argument("--out", help="output folder (default runs/<scenario>-<mode>)")
     run.add_argument("--generated", default="generated", help="cache folder of generated solvers")
-    run.add_argument("--no-generated", action="store_true", help="always use the in-process solver")
+    run.add_argument(
+        "--no-generated",
+        action="store_true",
+        help="always use the in-process solver (default: the generated one, built on first use)",
+    )
     run.add_argument("--viewer", action="store_true", help="show MuJoCo's viewer with the closest capsule segments")
     run.add_argument("--video", metavar="FILE.gif", help="render offscreen into an animated GIF (MUJOCO_GL)")
     run.set_defaults(func=cmd_run)

@@ -56,6 +56,8 @@ class RunSettings:
         realtime: Apply each plan only after its measured solve time.
         budget_ms: A solve slower than this is discarded like a failure [ms]; ``None``: no budget.
         use_generated: Use a generated solver for ``horizon``/``rti`` when one is built.
+        build_generated: Build the generated solver when it is not in the cache yet
+            (about 25 s; what ``lac-casadi run`` does), instead of falling back.
         generated_dir: Where generated solvers are cached.
         sequential_method: The per-step solver of ``sequential`` (``"slsqp"`` is the method's own).
         distance_every: Control steps between two MuJoCo distance and manipulability samples.
@@ -71,6 +73,7 @@ class RunSettings:
     realtime: bool = False
     budget_ms: float | None = None
     use_generated: bool = True
+    build_generated: bool = False
     generated_dir: str = "generated"
     sequential_method: str = "sqp"
     distance_every: int = 10
@@ -198,12 +201,24 @@ def _pick_solver(problem: LacProblem, settings: RunSettings, notices: list):
 
         if lookup(problem, kind, SolverOptions(), out=settings.generated_dir) is not None:
             return load_solver(problem, kind, SolverOptions(), out=settings.generated_dir, log=False, progress=False)
+        if settings.build_generated:
+            t0 = time.perf_counter()
+            try:
+                solver = load_solver(problem, kind, SolverOptions(), out=settings.generated_dir, log=False)
+            except LacError as exc:  # no compiler, say: the in-process solver still runs the loop
+                notices.append(f"could not build the generated '{kind}' solver ({exc}); using the in-process one")
+                return problem.solver("sqp" if mode == "horizon" else "rti", "horizon")
+            notices.append(
+                f"built the generated '{kind}' solver for N = {problem.horizon}, dt = {problem.config.dt:g} s in "
+                f"{time.perf_counter() - t0:.0f} s ({solver.build.directory}); later runs reuse it"
+            )
+            return solver
         from .robot_files import bundled_robot_spec
 
         spec = getattr(problem.robot, "spec", None)
-        robot_arg = ""
+        robot_arg = "" if abs(problem.config.dt - 0.01) < 1e-12 else f" --dt {problem.config.dt:g}"
         if spec is not None and Path(spec.path).resolve() != bundled_robot_spec().resolve():
-            robot_arg = f" --robot {spec.path}"
+            robot_arg += f" --robot {spec.path}"
         notices.append(
             f"no generated '{kind}' solver for N = {problem.horizon} in {settings.generated_dir}/; using the "
             f"in-process one (build it with `lac-casadi generate --horizon {problem.horizon} --solver {kind}"

@@ -189,3 +189,35 @@ def test_portable_and_native_builds_agree(small, gn, gn_cache):
     for req in _rollout_requests(small, 3, 13):
         a, b = gn.solve(req), portable.solve(req)
         np.testing.assert_allclose(a.q_traj, b.q_traj, atol=1e-7)
+
+
+def test_c_program_prints_the_gn_plan(small, gn, tmp_path):
+    """examples/c/plan_once.c against the gn library's lac_plan.h: the plan Python gets."""
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    cc = shutil.which("cc") or shutil.which("gcc")
+    d = gn.build.directory
+    exe = tmp_path / "plan_once"
+    subprocess.run(
+        [cc, "-O2", "-Wall", "-I", str(d), str(root / "examples" / "c" / "plan_once.c"), str(gn.build.so_path)]
+        + [f"-Wl,-rpath,{d}", "-lm", "-o", str(exe)],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
+    weights = Weights(collision=2.0, jerk=2e-8)
+    for req in _rollout_requests(small, 2, 24):
+        expected = gn.solve(req, weights)
+        numbers = np.concatenate(
+            [req.q_commanded.ravel(), small.pack_targets(req).T.ravel(), weights.as_tuple(), np.tile(req.q_current, N)]
+        )
+        inp = tmp_path / "input.txt"
+        inp.write_text(" ".join(repr(float(v)) for v in numbers))
+        out = subprocess.run([str(exe), str(inp)], capture_output=True, text=True, check=True, timeout=60)
+        lines = out.stdout.strip().splitlines()
+        assert lines[0].startswith("status 0") or lines[0].startswith("status 1"), lines[0]
+        plan = np.array([[float(v) for v in line.split()] for line in lines[1:]])
+        np.testing.assert_allclose(plan, expected.q_traj, atol=1e-12)

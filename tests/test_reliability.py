@@ -71,11 +71,11 @@ def test_budget_watchdog_from_the_command_line(tmp_path):
 
 
 def test_soak_30_s(robot):
-    """30 s in --realtime mode on the generated RTI solver (built here once, into generated/)."""
+    """30 s in --realtime mode on the generated gn-rti solver (built here once, into generated/)."""
     from lac_casadi.codegen import generate
     from lac_casadi.runtime import RunSettings, planner_problem
 
-    generate(planner_problem(robot, RunSettings(horizon=5)), "rti", progress=False, log=False)
+    generate(planner_problem(robot, RunSettings(horizon=5)), "gn-rti", progress=False, log=False)
     out = soak(robot, mirrored(HOME), 30.0, seed=2, horizon=5)
     print(out)
     assert out["limit_violations"] == 0 and out["nan_states"] == 0

@@ -308,4 +308,4 @@ def test_missing_generated_solver_notice_names_the_spec(tmp_path):
     settings = RunSettings(mode="rti", horizon=2, generated_dir=str(tmp_path))
     notices = []
     _pick_solver(planner_problem(robot, settings), settings, notices)
-    assert len(notices) == 1 and f"--solver rti --robot {ROOT / 'specs' / 'dual_panda.toml'}`" in notices[0]
+    assert len(notices) == 1 and f"--solver gn-rti --robot {ROOT / 'specs' / 'dual_panda.toml'}`" in notices[0]

@@ -214,6 +214,12 @@ class Solver:
         """``<formulation>/<label>``."""
         return f"{self.formulation}/{self.label}"
 
+    @property
+    def last_stats(self):
+        """What a generated ``gn`` / ``gn-rti`` solver measured in its last call (iterations, QP
+        iterations, evaluations, seconds in evaluations, QPs and in all), or ``None`` for the others."""
+        return getattr(self._backend, "last_stats", None)
+
     def solve(
         self,
         request: PlanRequest,
