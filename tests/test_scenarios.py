@@ -14,11 +14,11 @@ from lac_casadi.scenarios import list_scenarios, load_scenario
 
 @pytest.fixture(scope="module")
 def solver_cache(robot, tmp_path_factory):
-    """A generated sqp solver for the scenarios' N = 10, dt = 10 ms (so the horizon runs take seconds, not minutes)."""
+    """A generated gn solver for the scenarios' N = 10, dt = 10 ms (so the horizon runs take seconds, not minutes)."""
     out = tmp_path_factory.mktemp("scen-gen")
     generate(
         LacProblem(robot, ProblemConfig(horizon=10, dt=0.01)),
-        "sqp",
+        "gn",
         SolverOptions(),
         out=out,
         progress=False,
