@@ -37,7 +37,7 @@ HOME = np.radians([0.0, 30.0, 0.0, -60.0, 0.0, 90.0, 0.0])
 # The left arm of a configuration whose upper arms are 2 cm apart (right arm mirrored).
 ELBOWS_CLOSE = np.array([-0.392874, 1.694395, 0.624663, -1.113512, 0.00018, 1.4099, 0.0])
 _MIRROR = np.array([-1, 1, -1, 1, -1, 1, -1])
-DEFAULT_ENTRIES = (  # keep in step with cli.DEFAULT_BENCH_ENTRIES
+DEFAULT_ENTRIES = (
     "slsqp-sequential",
     "ipopt-horizon",
     "sqp-generated",

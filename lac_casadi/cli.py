@@ -111,19 +111,8 @@ def cmd_generate(args: argparse.Namespace) -> int:
     return 0
 
 
-DEFAULT_BENCH_ENTRIES = (
-    "slsqp-sequential",
-    "ipopt-horizon",
-    "sqp-generated",
-    "rti-generated",
-    "gn-portable",
-    "gn-generated",
-    "gn-rti-generated",
-)
-
-
 def cmd_bench(args: argparse.Namespace) -> int:
-    from .bench import format_table, run_bench, write_json
+    from .bench import DEFAULT_ENTRIES, format_table, run_bench, write_json
 
     horizons = tuple(int(h) for h in args.horizons.split(",")) if args.horizons else ()
     print(f"bench: N = {args.horizon}, {args.updates} updates per solver", flush=True)
@@ -131,7 +120,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         args.horizon,
         args.updates,
         out=args.out,
-        entries=tuple(args.solvers.split(",")),
+        entries=tuple(args.solvers.split(",")) if args.solvers else DEFAULT_ENTRIES,
         horizons=horizons,
         progress=lambda m: print(m, flush=True),
     )
@@ -346,8 +335,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--out", default="generated", help="cache folder of the generated solvers")
     bench.add_argument(
         "--solvers",
-        default=",".join(DEFAULT_BENCH_ENTRIES),
-        help="comma-separated entries, the SLSQP baseline first (default: %(default)s)",
+        default=None,
+        help="comma-separated entries, the SLSQP baseline first (default: slsqp-sequential, ipopt-horizon, "
+        "sqp-generated, rti-generated, gn-portable, gn-generated, gn-rti-generated)",
     )
     bench.add_argument(
         "--horizons", default="", metavar="N,N,...", help="also time gn and gn-rti at these horizons (e.g. 5,10,20,40)"
