@@ -209,7 +209,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"notice: {notice}")
     np.savez_compressed(out / "log.npz", **res.log)
     (out / "metrics.json").write_text(
-        json.dumps({"scenario": scenario.name, "mode": args.mode, "metrics": res.metrics, **res.extra}, indent=2),
+        json.dumps(
+            {"scenario": scenario.name, "mode": args.mode, "loop": res.loop, "metrics": res.metrics, **res.extra},
+            indent=2,
+        ),
         encoding="utf-8",
     )
     if len(res.log["t"]):
@@ -217,7 +220,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         pngs = plot_run(res.log, out, robot.joint_names, title=f"{scenario.name} / {args.mode}")
         print(f"plots: {', '.join(p.name for p in pngs)}")
-    table = {**res.metrics, **res.extra}
+    table = {**res.metrics, **res.extra, "loop": res.loop}
     width = max(len(k) for k in table)
     for k, v in table.items():
         print(f"  {k:<{width}}  {v:.4g}" if isinstance(v, float) else f"  {k:<{width}}  {v}")

@@ -34,6 +34,7 @@ from .controller import ControllerGains, ImpedanceController
 from .errors import LacError
 from .model import RobotModel
 from .nlp import LacProblem, ProblemConfig, SolverOptions, Weights
+from .nlp.problem import PlanRequest
 from .trajectory import PoseTrajectory
 
 __all__ = ["MODES", "FaultInjection", "Plan", "RunResult", "RunSettings", "planner_problem", "simulate"]
@@ -42,6 +43,7 @@ MODES = ("none", "sequential", "horizon", "rti", "mink")
 # The generated solver of each planner mode: the banded Gauss-Newton SQP, converged or one step.
 # Without it the modes fall back to CasADi's sqpmethod in-process (same NLP, same iterations).
 GENERATED_KIND = {"horizon": "gn", "rti": "gn-rti"}
+LOOPS = ("auto", "compiled", "python")
 
 
 @dataclass(frozen=True)
@@ -64,6 +66,13 @@ class RunSettings:
         log_every: Control steps between two rows of the time-series log (the
             metrics still see every step); raise it for long runs.
         faults: Injected solver faults, for testing the fallback (``None``: none).
+        loop: How the 1 kHz control steps run: ``"compiled"`` (the generated
+            controller and loop of :mod:`lac_casadi.codegen.loop`, one C call per
+            stretch between planner events; built on first use like the solver
+            when ``build_generated``), ``"python"`` (the reference loop), or
+            ``"auto"``: compiled when ``use_generated`` and it is built (or
+            ``build_generated``), else Python. Runs with an external force, the
+            bar, or a viewer or video hook always use the Python loop. ``RunResult.loop`` says which ran.
     """
 
     duration: float = 5.0
@@ -79,8 +88,11 @@ class RunSettings:
     distance_every: int = 10
     log_every: int = 1
     faults: FaultInjection | None = None
+    loop: str = "auto"
 
     def __post_init__(self):
+        if self.loop not in LOOPS:
+            raise LacError(f"RunSettings.loop = {self.loop!r}; use one of: {', '.join(LOOPS)}")
         if self.mode not in MODES:
             raise LacError(f"unknown mode {self.mode!r}; valid modes are: {', '.join(MODES)}")
         if not (math.isfinite(self.duration) and self.duration > 0):
@@ -174,6 +186,7 @@ class RunResult:
     stopped_early: str | None = None
     failures: list = field(default_factory=list)  # (t [s], status) of every discarded solve
     extra: dict = field(default_factory=dict)  # scenario-specific figures, e.g. the bar's internal force
+    loop: str = "python"  # which control loop ran: "python" or "compiled"
 
 
 def planner_problem(
@@ -225,6 +238,49 @@ def _pick_solver(problem: LacProblem, settings: RunSettings, notices: list):
             f"{robot_arg}`)"
         )
     return problem.solver("sqp" if mode == "horizon" else "rti", "horizon")
+
+
+def _sample_all(trajectory, ts: np.ndarray):
+    """(p, R, v) of the trajectory at every time of ``ts``; one ``sample`` call per time for
+    trajectory objects that have no vectorised ``sample_many``."""
+    if hasattr(trajectory, "sample_many"):
+        return trajectory.sample_many(ts)
+    rows = [trajectory.sample(float(t)) for t in ts]
+    return tuple(np.array([r[k] for r in rows]) for k in range(3))
+
+
+def _pick_loop(robot, settings: RunSettings, ctrl, external_force, attach_bar, on_sample, notices: list):
+    """The compiled control loop's constructor for this run, or ``None`` for the Python loop."""
+    if settings.loop == "python" or (settings.loop == "auto" and not settings.use_generated):
+        return None
+    why = None
+    if external_force is not None:
+        why = "an external force"
+    elif attach_bar:
+        why = "the bar"
+    elif on_sample is not None:
+        why = "a viewer or video hook"
+    if why is not None:
+        if settings.loop == "compiled":
+            notices.append(f"the compiled control loop does not cover {why}; the Python loop runs instead")
+        return None
+    from .codegen.loop import GeneratedLoop, build_loop, loop_entry
+
+    try:
+        projector = ctrl.gains.projector
+        folder, built = loop_entry(robot, projector, settings.generated_dir)
+        if not built:
+            if not (settings.build_generated or settings.loop == "compiled"):
+                return None
+            t0 = time.perf_counter()
+            folder = build_loop(robot, projector, settings.generated_dir, log=False, progress=False)
+            notices.append(
+                f"built the compiled control loop in {time.perf_counter() - t0:.0f} s ({folder}); later runs reuse it"
+            )
+    except LacError as exc:  # no compiler, no MuJoCo headers: the Python loop still runs
+        notices.append(f"could not build the compiled control loop ({exc}); the Python loop runs instead")
+        return None
+    return lambda *args: GeneratedLoop(folder, *args)
 
 
 def simulate(
@@ -317,61 +373,142 @@ def simulate(
     n_arms = len(robot.arms)
     log = {k: [] for k in ("t", "q", "q_d", "tau", "tau_null", "pos_err", "rot_err")}
     slow = {k: [] for k in ("t", "min_distance", "mu")}
-    solve_ms, failures, clip_steps, violations, best_effort = [], [], 0, 0, 0
+    solve_ms, failures = [], []
+    counts = {"clip": 0, "violations": 0, "best_effort": 0}
     lo, hi = robot.lower, robot.upper
     min_margin = np.inf
     pe_max, pe_sq, rot_max, n_steps = np.zeros(n_arms), np.zeros(n_arms), 0.0, 0
     min_dist, min_mu, bar_force_max = np.inf, np.inf, 0.0
     stopped = None
     bad_qacc = int(mujoco.mjtWarning.mjWARN_BADQACC)
-    wall0 = time.perf_counter()
     jac_arms = [(robot.frame_id(a.flange_frame), robot.v_index[robot.arm_slice(a.name)]) for a in robot.arms]
-    for i in range(steps):
-        t = i * dt_sim
-        q, dq = d.qpos[qa].copy(), d.qvel[va].copy()
-        # MuJoCo resets the state when its accelerations blow up; either way the run is over.
+    # The targets of every control step and of every horizon step, sampled once: the horizon
+    # step k of the update at step i is control step i + k * every.
+    n_plan = problem.horizon if problem is not None else (peer.horizon if peer is not None else 0)
+    n_targets = steps + n_plan * every + 1
+    tp, tR, tv = _sample_all(trajectory, np.arange(n_targets) * dt_sim)
+    fast = _pick_loop(robot, settings, ctrl, external_force, attach_bar, on_sample, notices)
+    wall0 = time.perf_counter()
+
+    def unstable(q, dq, t):
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))) or d.warning[bad_qacc].number > 0:
-            stopped = (
+            # MuJoCo resets the state when its accelerations blow up; either way the run is over.
+            return (
                 f"simulation became unstable (NaN or diverging state) at t = {t:.3f} s; the log up to "
                 "there is saved. Lower the gains or the time step"
             )
+        return None
+
+    def update(i: int, t: float, q: np.ndarray) -> None:
+        """One look-ahead update at control step i (the plan, or a pending one with realtime)."""
+        nonlocal plan, pending, history, last_good
+        history = history[1:] + [plan(t)]
+        idx = i + every * np.arange(1, n_plan + 1)
+        if peer is not None:
+            res = peer.solve(q, [(tp[j], tR[j], tv[j]) for j in idx], dt_lac)
+        else:
+            # The inputs are valid by construction (finite state, validated trajectory).
+            req = PlanRequest(q.copy(), np.array(history), tp[idx], tR[idx])
+            res = solver.solve(req, weights, warm=last_good, skip_checks=True, evaluate=False)
+        solve_ms.append(1e3 * res.wall_time)
+        over = settings.budget_ms is not None and 1e3 * res.wall_time > settings.budget_ms
+        # A best-effort plan (converged, but the targets are out of reach) is still the best
+        # nullspace reference there is: it is applied, and counted.
+        usable = res.success or getattr(res, "best_effort", False)
+        counts["best_effort"] += bool(getattr(res, "best_effort", False)) and usable and not over
+        if usable and not over and np.all(np.isfinite(res.q_traj)):
+            new = Plan(t + dt_lac * np.arange(n_plan + 1), np.vstack([history[-1], res.q_traj]))
+            last_good = res
+            if settings.realtime:
+                pending = (t + res.wall_time, new)
+            else:
+                plan = new
+        elif over:
+            failures.append((t, f"over budget ({1e3 * res.wall_time:.2f} ms)"))
+        elif usable:
+            failures.append((t, f"non-finite plan discarded ({res.status})"))
+        else:
+            failures.append((t, res.status))
+
+    planner = solver is not None or peer is not None
+    if fast is not None:
+        na12 = np.concatenate([tp, np.transpose(tR, (0, 1, 3, 2)).reshape(n_targets, n_arms, 9)], axis=2)
+        loop = fast(
+            robot, m, d, qa, va, act, pair_geoms, ctrl.gain_vector(), robot.effort_limit, dt_sim,
+            na12.reshape(n_targets, 12 * n_arms), tv.reshape(n_targets, 6 * n_arms),
+            -(-steps // settings.log_every), -(-steps // settings.distance_every),
+            settings.log_every, settings.distance_every,
+        )  # fmt: skip
+        d.xfrc_applied[:] = 0
+        shown = None
+        i = 0
+        while i < steps:
+            t = i * dt_sim
+            q, dq = d.qpos[qa].copy(), d.qvel[va].copy()
+            stopped = unstable(q, dq, t)
+            if stopped:
+                break
+            if pending is not None and t >= pending[0]:
+                plan, pending = pending[1], None
+            if planner and i % every == 0 and pending is None:
+                update(i, t, q)
+            # Run the control steps up to the next planner event in C.
+            nxt = min(steps, (i // 100 + 1) * 100)
+            if planner:
+                nxt = min(nxt, (i // every + 1) * every)
+            if pending is not None:
+                k = max(i + 1, int(math.ceil(pending[0] / dt_sim)) - 1)
+                while k * dt_sim < pending[0]:
+                    k += 1
+                nxt = min(nxt, k)
+            if shown is not plan:
+                loop.set_plan(plan.times, plan.values)
+                shown = plan
+            code = loop.run(i, nxt)
+            if code:
+                t_stop = loop.stop_step * dt_sim
+                stopped = (
+                    unstable(np.full(1, np.nan), np.zeros(1), t_stop)
+                    if code == 1
+                    else f"the controller produced non-finite torques at t = {t_stop:.3f} s (NaN in the state or "
+                    "the targets); the log up to there is saved"
+                )
+                break
+            if progress is not None:
+                for j in range(i, nxt):
+                    if j % 100 == 0:
+                        progress(j / steps)
+            i = nxt
+        acc = loop.acc
+        counts["clip"], counts["violations"], n_steps = int(acc[0]), int(acc[1]), int(acc[2])
+        min_margin, rot_max = float(acc[3]), float(acc[4])
+        pe_max, pe_sq = acc[8 : 8 + n_arms].copy(), acc[8 + n_arms : 8 + 2 * n_arms].copy()
+        n_log, n_sample = int(acc[5]), int(acc[6])
+        log = {k: v[:n_log].copy() for k, v in loop.log.items()}
+        st, sd, sJ = (loop.samples[k][:n_sample] for k in ("t", "d", "J"))
+        mus = np.zeros((n_sample, n_arms))
+        for a, arm in enumerate(robot.arms):
+            Ja = np.transpose(sJ[:, robot.arm_slice(arm.name), :], (0, 2, 1))
+            s = np.linalg.svd(Ja, compute_uv=False)
+            mus[:, a] = s[:, -1] / s[:, 0]
+        if n_sample:
+            min_dist, min_mu = float(sd.min()), float(mus.min())
+            every_slow = max(settings.log_every, settings.distance_every)
+            keep = np.rint(st / dt_sim).astype(int) % every_slow == 0
+            slow = {"t": st[keep], "min_distance": sd[keep], "mu": mus[keep]}
+    for i in range(steps if fast is None else 0):
+        t = i * dt_sim
+        q, dq = d.qpos[qa].copy(), d.qvel[va].copy()
+        stopped = unstable(q, dq, t)
+        if stopped:
             break
         if pending is not None and t >= pending[0]:
             plan, pending = pending[1], None
         # With realtime, a planner still busy with the last solve skips this update (one planner thread).
-        if (solver is not None or peer is not None) and i % every == 0 and pending is None:
-            history = history[1:] + [plan(t)]
-            N = problem.horizon if problem is not None else peer.horizon
-            steps_t = [trajectory.sample(t + (k + 1) * dt_lac) for k in range(N)]
-            if peer is not None:
-                res = peer.solve(q, steps_t, dt_lac)
-            else:
-                req = problem.request(
-                    q, np.array(history), np.array([s[0] for s in steps_t]), np.array([s[1] for s in steps_t])
-                )
-                res = solver.solve(req, weights, warm=last_good, skip_checks=True)
-            solve_ms.append(1e3 * res.wall_time)
-            over = settings.budget_ms is not None and 1e3 * res.wall_time > settings.budget_ms
-            # A best-effort plan (converged, but the targets are out of reach) is still the best
-            # nullspace reference there is: it is applied, and counted.
-            usable = res.success or getattr(res, "best_effort", False)
-            best_effort += bool(getattr(res, "best_effort", False)) and usable and not over
-            if usable and not over and np.all(np.isfinite(res.q_traj)):
-                new = Plan(t + dt_lac * np.arange(N + 1), np.vstack([history[-1], res.q_traj]))
-                last_good = res
-                if settings.realtime:
-                    pending = (t + res.wall_time, new)
-                else:
-                    plan = new
-            elif over:
-                failures.append((t, f"over budget ({1e3 * res.wall_time:.2f} ms)"))
-            elif usable:
-                failures.append((t, f"non-finite plan discarded ({res.status})"))
-            else:
-                failures.append((t, res.status))
+        if planner and i % every == 0 and pending is None:
+            update(i, t, q)
         q_d = plan(t)
-        p_t, R_t, v_t = trajectory.sample(t)
-        out = ctrl.compute(q, dq, p_t, R_t, q_d, v_t)
+        out = ctrl.compute(q, dq, tp[i], tR[i], q_d, tv[i])
         tau = out.tau
         if not np.all(np.isfinite(tau)):
             stopped = (
@@ -386,8 +523,8 @@ def simulate(
             if push is not None:
                 body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, push[0])
                 d.xfrc_applied[body, :3] = push[1]
-        clip_steps += out.clipped
-        violations += bool(np.any(q < lo - 1e-9) or np.any(q > hi + 1e-9))
+        counts["clip"] += out.clipped
+        counts["violations"] += bool(np.any(q < lo - 1e-9) or np.any(q > hi + 1e-9))
         min_margin = min(min_margin, float(np.min(np.minimum(q - lo, hi - q))))
         pe_max = np.maximum(pe_max, out.position_error)
         pe_sq += np.square(out.position_error)
@@ -449,12 +586,12 @@ def simulate(
         "orientation_max_rad": rot_max if n_steps else nan,
         "min_mu": float(min_mu) if np.isfinite(min_mu) else nan,
         "min_limit_margin_rad": float(min_margin),
-        "limit_violations": int(violations),
-        "torque_clip_steps": int(clip_steps),
+        "limit_violations": int(counts["violations"]),
+        "torque_clip_steps": int(counts["clip"]),
         "solve_ms_median": float(np.median(solve_ms)) if solve_ms else 0.0,
         "solve_ms_p99": float(np.percentile(solve_ms, 99)) if solve_ms else 0.0,
         "failed_solves": len(failures),
-        "best_effort_solves": int(best_effort),
+        "best_effort_solves": int(counts["best_effort"]),
         "real_time_factor": float(sim_time / wall) if wall > 0 else float("inf"),
     }
     extra = {}
@@ -464,7 +601,13 @@ def simulate(
     if bar_weld >= 0:
         extra["bar_internal_force_max_n"] = float(bar_force_max)
     return RunResult(
-        metrics=metrics, log=arrays, notices=notices, stopped_early=stopped, failures=failures, extra=extra
+        metrics=metrics,
+        log=arrays,
+        notices=notices,
+        stopped_early=stopped,
+        failures=failures,
+        extra=extra,
+        loop="python" if fast is None else "compiled",
     )
 
 

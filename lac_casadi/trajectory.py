@@ -121,6 +121,56 @@ class PoseTrajectory:
             v[a, 3:] = self.rotations[k, a] @ w * ds  # body-axis rotation rate, in world axes
         return p, R, v
 
+    def sample_many(self, ts):
+        """:meth:`sample` at every time of ``ts`` (T,) at once.
+
+        Returns:
+            p (T, n_arms, 3), R (T, n_arms, 3, 3), v (T, n_arms, 6).
+        """
+        ts = np.asarray(ts, dtype=float).reshape(-1)
+        na, times = self.n_arms, self.times
+        n = len(ts)
+        p = np.empty((n, na, 3))
+        R = np.empty((n, na, 3, 3))
+        v = np.zeros((n, na, 6))
+        if len(times) == 1:
+            p[:], R[:] = self.positions[0], self.rotations[0]
+            return p, R, v
+        before, after = ts <= times[0], ts >= times[-1]
+        p[before], R[before] = self.positions[0], self.rotations[0]
+        p[after], R[after] = self.positions[-1], self.rotations[-1]
+        inside = ~(before | after)
+        t = ts[inside]
+        k = np.searchsorted(times, t, side="right") - 1
+        T = times[k + 1] - times[k]
+        tau = (t - times[k]) / T
+        if self.profile == "min-jerk":
+            s = tau**3 * (10 - 15 * tau + 6 * tau**2)
+            ds = 30 * tau**2 * (1 - tau) ** 2 / T
+        else:
+            s, ds = tau, 1.0 / T
+        dp = self.positions[k + 1] - self.positions[k]
+        p[inside] = self.positions[k] + s[:, None, None] * dp
+        logs = np.asarray(self._logs)[k]  # (m, n_arms, 3)
+        Rk = self.rotations[k]
+        # exp3(s w) by Rodrigues' formula, vectorised
+        phi = s[:, None, None] * logs
+        th = np.linalg.norm(phi, axis=-1)
+        small = th < 1e-8
+        th_s = np.where(small, 1.0, th)
+        a = np.where(small, 1.0 - th**2 / 6.0, np.sin(th_s) / th_s)
+        b = np.where(small, 0.5 - th**2 / 24.0, (1.0 - np.cos(th_s)) / th_s**2)
+        K = np.zeros(phi.shape[:-1] + (3, 3))
+        K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -phi[..., 2], phi[..., 1], -phi[..., 0]
+        K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = phi[..., 2], -phi[..., 1], phi[..., 0]
+        E = np.eye(3) + a[..., None, None] * K + b[..., None, None] * (K @ K)
+        R[inside] = Rk @ E
+        v_in = np.empty((len(t), na, 6))
+        v_in[..., :3] = dp * ds[:, None, None] if np.ndim(ds) else dp * ds
+        v_in[..., 3:] = np.einsum("mnij,mnj->mni", Rk, logs) * (ds[:, None, None] if np.ndim(ds) else ds)
+        v[inside] = v_in
+        return p, R, v
+
 
 def min_jerk(times, positions, rotations=None, quats=None) -> PoseTrajectory:
     """Min-jerk motion through waypoints, at rest at each (give rotations (K, n_arms, 3, 3) or quats)."""

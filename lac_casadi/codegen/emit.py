@@ -138,6 +138,10 @@ int lac_plan(const double* q_commanded, const double* targets, const double* wei
 int lac_solve_packed(const double* x0, const double* p, const double* lam_x0,
                      double* x, double* lam_x, lac_stats* stats);
 
+/* Flange position errors ||x_d - x|| [m] of a plan x [LAC_N * LAC_NQ] against the targets in p [LAC_NP]:
+ * err [LAC_N * (LAC_NT / 12)], per step then per arm. Returns 0, or the failing function's code. */
+int lac_position_errors(const double* x, const double* p, double* err);
+
 /* A sample input: both arms at the home pose, targets held at its flange poses. */
 extern const double lac_sample_q[LAC_NQ];
 extern const double lac_sample_targets[LAC_N * LAC_NT];
@@ -301,9 +305,14 @@ def _emit_gn(problem: LacProblem, kind: str, options: SolverOptions, name: str) 
         raise LacError(f"kind '{kind}' uses the Gauss-Newton Hessian; the exact Hessian is for kind 'ipopt'")
     fused = problem.fused_stage()
     cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    q = problem.sym.q
+    flanges = ca.Function(
+        "lac_flange_positions", [q], [ca.vertcat(*[problem.sym.flange_pose(a.name)(q)[0] for a in problem.robot.arms])]
+    )
     cg.add(fused.evaluate)
     cg.add(fused.value)
-    fns = (fused.evaluate, fused.value)
+    cg.add(flanges)
+    fns = (fused.evaluate, fused.value, flanges)
     if max(f.sz_arg() for f in fns) > 64 or max(f.sz_res() for f in fns) > 64:
         raise LacError("the stage functions need more than 64 argument slots; raise the limit in gn_sqp.c")
     N, nq, nt = problem.horizon, problem.nq, problem.n_target
@@ -378,6 +387,10 @@ int lac_plan(const double* q_commanded, const double* targets, const double* wei
  * lam_x0 is ignored; lam_x [LAC_N * LAC_NQ] (may be NULL) receives the last QP's bound multipliers. */
 int lac_solve_packed(const double* x0, const double* p, const double* lam_x0,
                      double* x, double* lam_x, lac_stats* stats);
+
+/* Flange position errors ||x_d - x|| [m] of a plan x [LAC_N * LAC_NQ] against the targets in p [LAC_NP]:
+ * err [LAC_N * (LAC_NT / 12)], per step then per arm. Returns 0, or the failing function's code. */
+int lac_position_errors(const double* x, const double* p, double* err);
 
 /* A sample input: both arms at the home pose, targets held at its flange poses. */
 extern const double lac_sample_q[LAC_NQ];

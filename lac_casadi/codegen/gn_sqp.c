@@ -500,6 +500,23 @@ int lac_solve_packed(const double* x0, const double* p, const double* lam_x0,
   return LAC_RTI ? status == 3 : status > 1;
 }
 
+int lac_position_errors(const double* x, const double* p, double* err) {
+  double pos[LAC_NT / 4];
+  int k, a, ret;
+  for (k = 0; k < LAC_N; ++k) {
+    lac_arg[0] = x + k * LAC_NQ;
+    lac_res[0] = pos;
+    ret = lac_flange_positions(lac_arg, lac_res, lac_iw, lac_w, 0);
+    if (ret) return ret;
+    for (a = 0; a < LAC_NT / 12; ++a) {
+      const double* t = p + 3 * LAC_NQ + k * LAC_NT + 12 * a;
+      double dx = t[0] - pos[3 * a], dy = t[1] - pos[3 * a + 1], dz = t[2] - pos[3 * a + 2];
+      err[k * (LAC_NT / 12) + a] = sqrt(dx * dx + dy * dy + dz * dz);
+    }
+  }
+  return 0;
+}
+
 int lac_plan(const double* q_commanded, const double* targets, const double* weights,
              const double* q_init, double* q_traj, lac_stats* stats) {
   static double p[LAC_NP], x0[LAC_NV];

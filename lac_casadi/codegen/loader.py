@@ -127,6 +127,18 @@ class _GnBackend:
         ptr = [a.ctypes.data_as(dbl) for a in (self._x0, self._p, self._x, self._lam)]
         stats = ctypes.byref(self.last_stats)
         self._call = lambda: fn(ptr[0], ptr[1], None, ptr[2], ptr[3], stats)
+        pe = self._lib.lac_position_errors
+        pe.argtypes = [dbl, dbl, dbl]
+        pe.restype = ctypes.c_int
+        self._pos_err = np.zeros((problem.horizon, problem.n_arms))
+        self._pe_call = lambda: pe(ptr[2], ptr[1], self._pos_err.ctypes.data_as(dbl))
+
+    def position_errors(self, x: np.ndarray) -> np.ndarray:
+        """(N, n_arms) flange position errors of plan ``x`` against the targets of the last solve [m]."""
+        self._x[:] = np.asarray(x, dtype=float).reshape(-1)
+        if self._pe_call():
+            return np.full_like(self._pos_err, np.nan)
+        return self._pos_err.copy()
 
     def solve(self, x0, p, lam_x0=None):
         self._x0[:] = x0

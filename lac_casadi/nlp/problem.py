@@ -131,6 +131,8 @@ class LacProblem:
         outs.append(self.sym.capsule_distances(q))
         self._exact = ca.Function("lac_exact_metrics", [q], [ca.vertcat(*outs)])
         self._exact_map = self._exact.map(self.horizon)
+        flanges = ca.vertcat(*[self.sym.flange_pose(arm.name)(q)[0] for arm in self.robot.arms])
+        self._flange_map = ca.Function("lac_flange_positions", [q], [flanges]).expand().map(self.horizon)
         self._terms_map = self.stage.terms.map(self.horizon)
 
     # --- inputs ---------------------------------------------------------------
@@ -359,6 +361,12 @@ class LacProblem:
             mu=mu, min_distance=min_d, joint_margin=margin, position_error=pos_err, orientation_error=rot_err
         )
         return cost, terms, paper, metrics, stage_costs
+
+    def position_errors(self, q_traj: np.ndarray, target_p: np.ndarray) -> np.ndarray:
+        """(N, n_arms) flange position errors ||x_d - x|| [m] of a plan: the cheap part of :meth:`evaluate`."""
+        N, na = self.horizon, self.n_arms
+        x = np.asarray(self._flange_map(np.asarray(q_traj, dtype=float).reshape(N, self.nq).T)).T
+        return np.linalg.norm(np.asarray(target_p).reshape(N, na, 3) - x.reshape(N, na, 3), axis=2)
 
     def _paper_collision(self, d: np.ndarray) -> float:
         """Eq. 10 with the hard min, each capsule against the other arm, summed over both arms."""

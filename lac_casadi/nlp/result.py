@@ -47,7 +47,7 @@ class LacResult:
         paper_terms: Unweighted value of each objective as the method defines
             it (exact ||e|| + quaternion distance, 1/mu^2 from the SVD, eq. 9,
             eq. 10 with the hard min, jerk), summed over the horizon.
-        metrics: Exact per-step metrics.
+        metrics: Exact per-step metrics (``None`` when solved with ``evaluate=False``).
         stage_costs: (N,) weighted optimised cost of each step; the first is
             what executing this plan's first step costs (the closed-loop cost).
         formulation: ``"horizon"`` or ``"sequential"``.
@@ -64,8 +64,8 @@ class LacResult:
     cost: float
     terms: dict[str, float]
     paper_terms: dict[str, float]
-    metrics: StepMetrics
-    stage_costs: np.ndarray
+    metrics: StepMetrics | None
+    stage_costs: np.ndarray | None
     formulation: str
     solver: str
     lam_x: np.ndarray | None = field(default=None, repr=False)

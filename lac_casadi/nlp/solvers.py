@@ -227,6 +227,7 @@ class Solver:
         warm: LacResult | None = None,
         *,
         skip_checks: bool = False,
+        evaluate: bool = True,
     ) -> LacResult:
         """Plan q_{t+1..t+N} for one update.
 
@@ -240,6 +241,11 @@ class Solver:
                 before, the first from the shifted plan's first step.
             skip_checks: Skip re-validating ``request`` (for a hot loop whose
                 requests come from :meth:`LacProblem.request`).
+            evaluate: Evaluate the plan exactly (:meth:`LacProblem.evaluate`: the
+                terms, the method's terms and the metrics). ``False`` is the control
+                loop's fast path: only the flange position errors are computed (for
+                the best-effort check), and ``cost``, ``terms``, ``paper_terms``,
+                ``metrics`` and ``stage_costs`` are NaN, empty or ``None``.
 
         Returns:
             A :class:`LacResult`; never raises on numerical failure.
@@ -283,11 +289,17 @@ class Solver:
         violation = float(np.max(np.maximum(lo - q_traj, q_traj - hi)))
         if violation > 1e-8:
             status, ok = f"{status}; joint bounds violated by {violation:.3g} rad", False
-        cost, terms, paper, metrics, stage_costs = prob.evaluate(q_traj, request, weights)
-        best_effort = ok and bool(metrics.position_error.max() > prob.config.pose_tolerance)
+        if evaluate:
+            cost, terms, paper, metrics, stage_costs = prob.evaluate(q_traj, request, weights)
+            pos_err = metrics.position_error
+        else:
+            cost, terms, paper, metrics, stage_costs = float("nan"), {}, {}, None, None
+            fast = getattr(self._backend, "position_errors", None) if self.formulation == "horizon" else None
+            pos_err = fast(q_traj) if fast is not None else prob.position_errors(q_traj, request.target_p)
+        best_effort = ok and bool(pos_err.max() > prob.config.pose_tolerance)
         if best_effort:
             status = (
-                f"{status}; best effort: position error {metrics.position_error.max():.3g} m exceeds "
+                f"{status}; best effort: position error {pos_err.max():.3g} m exceeds "
                 f"{prob.config.pose_tolerance:g} m (target out of reach?)"
             )
         return LacResult(

@@ -1,0 +1,264 @@
+"""The closed loop's control steps as generated C, linked against MuJoCo: build, cache and load.
+
+The library is the CasADi-generated control law (:func:`~lac_casadi.controller.controller_function`)
+plus ``loop.c``, which runs a stretch of 1 kHz control steps (controller, clipping, metrics,
+log rows, distance samples, ``mj_step``) in one call. :func:`~lac_casadi.runtime.simulate`
+uses it between planner events; the Python loop stays the reference it is tested against.
+
+It is cached like the solvers (``<out>/lac_loop-<hash>/``, SHA-256 checked on load); the hash
+covers the robot, the casadi and MuJoCo versions, the sources, the compiler, its flags and
+the CPU.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import casadi as ca
+import mujoco
+import numpy as np
+
+from ..controller import GAIN_SCALARS, controller_function
+from ..errors import LacError
+from ..model import RobotModel
+from .build import NATIVE_FLAGS, _compiler_identity, _Progress, _sha256, cpu_identity, find_compiler, validate_entry
+
+__all__ = ["GeneratedLoop", "load_loop", "loop_entry"]
+
+_PACKAGE = Path(__file__).resolve().parent.parent
+_SOURCES = ("controller.py", "symbolic_model.py", "model.py", "codegen/loop.c", "codegen/loop.py")
+_LOOP_C = Path(__file__).with_name("loop.c")
+FORMAT = 1
+
+
+def _mujoco_paths() -> tuple[Path, Path]:
+    """(include folder, libmujoco) of the installed MuJoCo wheel."""
+    root = Path(mujoco.__file__).resolve().parent
+    libs = sorted(root.glob("libmujoco.so*")) + sorted(root.glob("libmujoco*.dylib"))
+    include = root / "include"
+    if not libs or not (include / "mujoco" / "mujoco.h").is_file():
+        raise LacError(
+            f"the MuJoCo package at {root} has no libmujoco or no C headers; the fast loop needs both "
+            "(pip install mujoco); the Python loop still runs"
+        )
+    return include, libs[0]
+
+
+def _settings(robot: RobotModel, projector: str, cc: str, flags: tuple[str, ...]) -> tuple[str, dict]:
+    sources = hashlib.sha256()
+    for rel in _SOURCES:
+        sources.update((_PACKAGE / rel).read_bytes())
+    model_bytes = Path(robot.source).read_bytes() if robot.source and Path(robot.source).is_file() else b""
+    settings = {
+        "format": FORMAT,
+        "kind": "loop",
+        "projector": projector,
+        "robot": {
+            "model_sha256": hashlib.sha256(model_bytes).hexdigest(),
+            "arms": [repr(a) for a in robot.arms],
+            "q_reference": [float(v) for v in robot.q_reference],
+        },
+        "casadi": ca.__version__,
+        "mujoco": mujoco.__version__,
+        "source_sha256": sources.hexdigest(),
+        "compiler": _compiler_identity(cc),
+        "flags": list(flags),
+        "cpu": hashlib.sha256(cpu_identity().encode()).hexdigest()[:16],
+    }
+    blob = json.dumps(settings, sort_keys=True, default=str).encode()
+    return hashlib.sha256(blob).hexdigest()[:16], settings
+
+
+def loop_entry(
+    robot: RobotModel, projector: str = "kinematic", out: str | Path = "generated", compiler: str | None = None
+) -> tuple[Path, bool]:
+    """(folder, valid): the cache entry of this robot's loop library and whether it is built and intact."""
+    cc = find_compiler(compiler)
+    digest, _ = _settings(robot, projector, cc, NATIVE_FLAGS)
+    entry = Path(out) / f"lac_loop_{projector}-{digest}"
+    return entry, entry.exists() and validate_entry(entry, digest)[0] is not None
+
+
+def build_loop(
+    robot: RobotModel,
+    projector: str = "kinematic",
+    out: str | Path = "generated",
+    *,
+    compiler: str | None = None,
+    progress: bool = True,
+    log=None,
+) -> Path:
+    """Build the loop library of ``robot`` with the controller's ``projector`` (or reuse it); returns its folder.
+
+    Raises:
+        LacError: no compiler, no MuJoCo headers, or the compile failed (the message names the log).
+    """
+    say = (lambda *a: None) if log is False else (lambda *a: print(*a, file=log or sys.stderr, flush=True))
+    cc = find_compiler(compiler)
+    flags = NATIVE_FLAGS
+    digest, settings = _settings(robot, projector, cc, flags)
+    name = "lac_loop"
+    out = Path(out)
+    final = out / f"{name}_{projector}-{digest}"
+    if final.exists():
+        meta, why = validate_entry(final, digest)
+        if meta is not None:
+            return final
+        say(f"rebuilding {final}: {why}")
+        shutil.rmtree(final)
+    include, lib = _mujoco_paths()
+    fn = controller_function(robot, projector)
+    cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    cg.add(fn)
+    code = cg.dump()
+    if "#include <math.h>" not in code:
+        code = "#include <math.h>\n" + code
+    macros = (
+        f"\n#define LAC_NQ {robot.nq}\n#define LAC_NA {len(robot.arms)}\n"
+        f"#define LAC_NG {len(GAIN_SCALARS) + 3 * robot.nq}\n"
+        f"#define LAC_IW_SIZE {max(1, fn.sz_iw())}\n#define LAC_W_SIZE {max(1, fn.sz_w())}\n"
+    )
+    if fn.sz_arg() > 16 or fn.sz_res() > 16:
+        raise LacError("lac_control needs more than 16 argument slots; raise the limit in loop.c")
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = out / f".{final.name}.tmp{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    c_file, so_file, log_file = tmp / f"{name}.c", tmp / f"{name}.so", tmp / "build.log"
+    c_file.write_text(code + macros + _LOOP_C.read_text(encoding="utf-8"), encoding="utf-8")
+    argv = [cc, *flags, c_file.name, "-o", so_file.name, f"-I{include}", str(lib), f"-Wl,-rpath,{lib.parent}", "-lm"]
+    tc = time.perf_counter()
+    with _Progress(f"compiling {name}.c (controller and control loop)", progress):
+        with open(log_file, "w", encoding="utf-8") as fh:
+            fh.write("$ " + " ".join(argv) + "\n")
+            fh.flush()
+            try:
+                proc = subprocess.run(argv, cwd=tmp, stdout=fh, stderr=subprocess.STDOUT, check=False)
+            except OSError as exc:
+                raise LacError(f"cannot run the C compiler {cc}: {exc}") from exc
+    if proc.returncode != 0 or not so_file.is_file():
+        raise LacError(f"compiling {c_file} failed (exit code {proc.returncode}); the compiler's log is {log_file}")
+    meta = {
+        "format": FORMAT,
+        "name": name,
+        "kind": "loop",
+        "hash": digest,
+        "created": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "compile_seconds": round(time.perf_counter() - tc, 3),
+        "settings": settings,
+        "files": {f: _sha256(tmp / f) for f in (c_file.name, so_file.name)},
+    }
+    (tmp / "meta.json").write_text(json.dumps(meta, indent=2, default=str), encoding="utf-8")
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+    say(f"built {final} in {meta['compile_seconds']:.1f} s")
+    return final
+
+
+_INT = ctypes.POINTER(ctypes.c_int)
+_DBL = ctypes.POINTER(ctypes.c_double)
+
+
+class GeneratedLoop:
+    """The compiled control steps of one run: bound to a MuJoCo model, data and controller.
+
+    Args:
+        folder: A loop library folder (:func:`build_loop`).
+        robot: The robot.
+        m, d: The MuJoCo model and data the run steps.
+        qadr, vadr, act: MuJoCo qpos, qvel and actuator indices of the arm joints.
+        pair_geoms: MuJoCo geom ids of the capsule pairs sampled for distances.
+        gains: The controller's gain vector (:meth:`ImpedanceController.gain_vector`).
+        tau_max: Torque limits [N*m].
+        dt: The control step [s].
+        targets, target_v: Per control step, the flange targets (steps, 12 n_arms) and twists (steps, 6 n_arms).
+        log_rows, samples: Capacity of the log and of the distance samples.
+        log_every, distance_every: As :class:`~lac_casadi.runtime.RunSettings`.
+    """
+
+    def __init__(self, folder, robot, m, d, qadr, vadr, act, pair_geoms, gains, tau_max, dt, targets, target_v,
+                 log_rows, samples, log_every, distance_every):  # fmt: skip
+        meta, why = validate_entry(Path(folder))
+        if meta is None:
+            raise LacError(f"refusing to load {folder}: {why}; delete it to rebuild")
+        self._lib = ctypes.CDLL(str(Path(folder) / "lac_loop.so"))
+        fn = self._lib.lac_loop_run
+        fn.restype = ctypes.c_int
+        nq, na = robot.nq, len(robot.arms)
+        self.m, self.d = m, d
+        self._keep = {
+            "qadr": np.ascontiguousarray(qadr, dtype=np.int32),
+            "vadr": np.ascontiguousarray(vadr, dtype=np.int32),
+            "act": np.ascontiguousarray(act, dtype=np.int32),
+            "geoms": np.ascontiguousarray(np.asarray(pair_geoms, dtype=np.int32).reshape(-1)),
+            "gains": np.ascontiguousarray(gains, dtype=float),
+            "tau_max": np.ascontiguousarray(tau_max, dtype=float),
+            "lo": np.ascontiguousarray(robot.lower, dtype=float),
+            "hi": np.ascontiguousarray(robot.upper, dtype=float),
+            "targets": np.ascontiguousarray(targets, dtype=float),
+            "target_v": np.ascontiguousarray(target_v, dtype=float),
+        }
+        self.acc = np.zeros(self._lib.lac_loop_acc_size())
+        self.acc[3] = np.inf  # smallest margin
+        self.log = {
+            "t": np.zeros(log_rows),
+            "q": np.zeros((log_rows, nq)),
+            "q_d": np.zeros((log_rows, nq)),
+            "tau": np.zeros((log_rows, nq)),
+            "tau_null": np.zeros((log_rows, nq)),
+            "pos_err": np.zeros((log_rows, na)),
+            "rot_err": np.zeros((log_rows, na)),
+        }
+        self.samples = {"t": np.zeros(samples), "d": np.zeros(samples), "J": np.zeros((samples, nq, 6))}
+        self.n_targets = len(self._keep["targets"])
+        self._fixed = [ctypes.c_void_p(m._address), ctypes.c_void_p(d._address)]
+        k = self._keep
+        self._mid = [
+            ctypes.c_double(dt),
+            *(k[n].ctypes.data_as(_INT) for n in ("qadr", "vadr", "act", "geoms")),
+            ctypes.c_int(len(k["geoms"]) // 2),
+            *(k[n].ctypes.data_as(_DBL) for n in ("gains", "tau_max", "lo", "hi")),
+        ]
+        self._tail = [
+            k["targets"].ctypes.data_as(_DBL),
+            k["target_v"].ctypes.data_as(_DBL),
+            ctypes.c_int(log_every),
+            ctypes.c_int(distance_every),
+            self.acc.ctypes.data_as(_DBL),
+            *(self.log[n].ctypes.data_as(_DBL) for n in ("t", "q", "q_d", "tau", "tau_null", "pos_err", "rot_err")),
+            *(self.samples[n].ctypes.data_as(_DBL) for n in ("t", "d", "J")),
+        ]
+        self._fn = fn
+        self._plan_t = self._plan_v = None
+
+    def set_plan(self, times: np.ndarray, values: np.ndarray) -> None:
+        """The plan q_d(t) the next steps follow: knot times (K,) and values (K, nq)."""
+        self._plan_t = np.ascontiguousarray(times, dtype=float)
+        self._plan_v = np.ascontiguousarray(values, dtype=float)
+        self._plan_args = [self._plan_t.ctypes.data_as(_DBL), self._plan_v.ctypes.data_as(_DBL),
+                           ctypes.c_int(len(self._plan_t))]  # fmt: skip
+
+    def run(self, i0: int, i1: int) -> int:
+        """Run control steps i0 .. i1-1; 0, or the code of why it stopped (``acc[7]`` is the step)."""
+        if i1 > self.n_targets:
+            raise LacError(f"steps up to {i1} asked for, targets given for {self.n_targets}")
+        return self._fn(*self._fixed, ctypes.c_int(i0), ctypes.c_int(i1), *self._mid, *self._plan_args, *self._tail)
+
+    @property
+    def stop_step(self) -> int:
+        return int(self.acc[7])
+
+
+def load_loop(folder, *args, **kwargs) -> GeneratedLoop:
+    """:class:`GeneratedLoop` of a built folder."""
+    return GeneratedLoop(folder, *args, **kwargs)
