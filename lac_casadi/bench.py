@@ -184,16 +184,20 @@ def ipopt_agreement(problem: LacProblem, calls, limit: int | None = None) -> dic
         np.tile(hi, N),
         "lac_bench_ref",
     )
-    rel, failed = [], 0
+    rel, failed, precision = [], 0, 0
     for x0, p, x_gn in calls[:limit]:
-        x_ref, _, _, _, ok = ref.solve(x0, p)
-        failed += not ok
+        x_ref, _, _, status, ok = ref.solve(x0, p)
+        # From a start that is already optimal to ~1e-11, Ipopt at tol 1e-10 often ends with
+        # "search direction too small": it stopped at its precision limit, not a failure.
+        precision += status == "Search_Direction_Becomes_Too_Small"
+        failed += not ok and status != "Search_Direction_Becomes_Too_Small"
         f_ref, f_gn = float(fns.cost(x_ref, p)), float(fns.cost(x_gn, p))
         rel.append((f_gn - f_ref) / max(abs(f_ref), 1e-12))
     rel = np.array(rel)
     return {
         "instances": len(rel),
         "ipopt_failed": failed,
+        "ipopt_precision_limit": precision,
         "max_rel_cost_diff": float(np.abs(rel).max()) if len(rel) else float("nan"),
         "median_rel_cost_diff": float(np.median(np.abs(rel))) if len(rel) else float("nan"),
         "gn_lower_than_ipopt": int(np.sum(rel < 0)),
@@ -322,7 +326,8 @@ def format_table(report: BenchReport) -> str:
             "",
             f"gn against Ipopt (tol 1e-10, same initial guess) on {a['instances']} of the gn updates: "
             f"max relative cost difference {a['max_rel_cost_diff']:.2e}, median {a['median_rel_cost_diff']:.2e} "
-            f"(Ipopt failed on {a['ipopt_failed']})",
+            f"(Ipopt failed on {a['ipopt_failed']}; on {a.get('ipopt_precision_limit', 0)} it stopped at its precision "
+            "limit, 'search direction too small')",
         ]
     if report.scaling:
         lines += [

@@ -390,6 +390,8 @@ def simulate(
     fast = _pick_loop(robot, settings, ctrl, external_force, attach_bar, on_sample, notices)
     wall0 = time.perf_counter()
 
+    offsets, knots = every * np.arange(1, n_plan + 1), dt_lac * np.arange(n_plan + 1)
+
     def unstable(q, dq, t):
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))) or d.warning[bad_qacc].number > 0:
             # MuJoCo resets the state when its accelerations blow up; either way the run is over.
@@ -403,7 +405,7 @@ def simulate(
         """One look-ahead update at control step i (the plan, or a pending one with realtime)."""
         nonlocal plan, pending, history, last_good
         history = history[1:] + [plan(t)]
-        idx = i + every * np.arange(1, n_plan + 1)
+        idx = i + offsets
         if peer is not None:
             res = peer.solve(q, [(tp[j], tR[j], tv[j]) for j in idx], dt_lac)
         else:
@@ -417,7 +419,7 @@ def simulate(
         usable = res.success or getattr(res, "best_effort", False)
         counts["best_effort"] += bool(getattr(res, "best_effort", False)) and usable and not over
         if usable and not over and np.all(np.isfinite(res.q_traj)):
-            new = Plan(t + dt_lac * np.arange(n_plan + 1), np.vstack([history[-1], res.q_traj]))
+            new = Plan(t + knots, np.concatenate([history[-1][None], res.q_traj]))
             last_good = res
             if settings.realtime:
                 pending = (t + res.wall_time, new)

@@ -19,16 +19,31 @@
  * by the identity; with no bound active (the usual case, the joint-limit band keeps plans away
  * from the bounds) the QP is a single factorisation and solve.
  *
- * Globalisation: Armijo backtracking on the cost (the bounds hold along the whole segment
- * because x and x + d are both feasible). The full-step candidate is evaluated with the full
- * stage evaluation, so an accepted full step costs no extra evaluation; backtracking uses the
- * cheaper cost-only function. Kind 'gn-rti' takes LAC_MAX_ITER full steps without line search.
+ * Globalisation: Levenberg-Marquardt damping lm I added to H, and Armijo backtracking on the
+ * cost (the bounds hold along the whole segment because x and x + d are both feasible). The
+ * damping is at least LAC_LM_MIN and follows Nielsen's rule: it grows when a step needs
+ * backtracking and shrinks with the ratio of achieved to predicted decrease. Along the
+ * self-motion of long horizons the Gauss-Newton model has almost no curvature (the jerk barely
+ * constrains the slow modes), and an undamped step runs far along them, past where the cost
+ * turns up. The full-step candidate is evaluated with the full stage evaluation, so an accepted
+ * full step costs no extra evaluation; backtracking uses the cheaper cost-only function.
+ * Converged: the step is below LAC_TOL_STEP, or the model's predicted decrease (with the
+ * damping at its minimum) or an accepted step's achieved decrease is below LAC_TOL_DEC (1 + |f|).
+ * Kind 'gn-rti' takes LAC_MAX_ITER undamped full steps without line search.
  *
  * Static work memory, no allocation, not thread-safe.
  */
 #include <string.h>
 #include <time.h>
+#ifdef LAC_TRACE
+#include <stdio.h>
+#endif
 
+/* Levenberg-Marquardt damping of the Gauss-Newton Hessian (kind 'gn'): at least LAC_LM_MIN,
+ * raised by Nielsen's rule when a step falls short of its prediction or needs backtracking. */
+#ifndef LAC_LM_MIN
+#define LAC_LM_MIN 1e-2
+#endif
 #define LAC_NV (LAC_N * LAC_NQ)
 
 typedef struct {
@@ -145,8 +160,9 @@ static int lac_eval_cost(const double* x, const double* p, double* f) {
 typedef double lac_blk[LAC_NQ][LAC_NQ];
 static lac_blk lac_HB[LAC_N][4], lac_LB[LAC_N][4];
 
-/* The blocks of H: stage blocks, the jerk's 2 w5 D'D, and a small diagonal shift. */
-static void lac_assemble(double hs[LAC_N][LAC_NQ * LAC_NQ], double w5) {
+/* The blocks of H: stage blocks, the jerk's 2 w5 D'D, a small diagonal shift, and the
+ * Levenberg-Marquardt damping lm on the diagonal. */
+static void lac_assemble(double hs[LAC_N][LAC_NQ * LAC_NQ], double w5, double lm) {
   const double s2 = 2.0 * w5 / (LAC_DT * LAC_DT * LAC_DT * LAC_DT * LAC_DT * LAC_DT);
   double dmax = 0.0, shift;
   int k, i, j, a, b;
@@ -165,7 +181,7 @@ static void lac_assemble(double hs[LAC_N][LAC_NQ * LAC_NQ], double w5) {
   for (k = 0; k < LAC_N; ++k)
     for (i = 0; i < LAC_NQ; ++i) if (lac_HB[k][0][i][i] > dmax) dmax = lac_HB[k][0][i][i];
   /* keeps the factorisation defined when a weight is 0 and a direction carries no curvature */
-  shift = 1e-10 * dmax + 1e-12;
+  shift = 1e-10 * dmax + 1e-12 + lm;
   for (k = 0; k < LAC_N; ++k)
     for (i = 0; i < LAC_NQ; ++i) lac_HB[k][0][i][i] += shift;
 }
@@ -380,7 +396,8 @@ static double lac_projected_gradient(const double* x, const double* g) {
 int lac_solve_packed(const double* x0, const double* p, const double* lam_x0,
                      double* x_out, double* lam_x, lac_stats* stats) {
   static double lam[LAC_NV];
-  double t_start = lac_now(), f = 0.0, ft = 0.0, step_inf = 0.0, du = 0.0, cost;
+  double t_start = lac_now(), f = 0.0, ft = 0.0, step_inf = 0.0, du = 0.0, cost, nu = 2.0;
+  double lm = LAC_RTI ? 0.0 : LAC_LM_MIN; /* one rti step is the plain Gauss-Newton step */
   const double w5 = p[3 * LAC_NQ + LAC_N * LAC_NT + 4];
   int i, k, it = 0, status = 2, ret, qp_iters = 0, n_eval = 0, n_cost = 0;
   (void) lam_x0;
@@ -395,13 +412,13 @@ int lac_solve_packed(const double* x0, const double* p, const double* lam_x0,
   if (ret) status = 3;
   cost = f;
   while (!ret && it < LAC_MAX_ITER) {
-    double slope = 0.0, model = 0.0, alpha = 1.0, tq = lac_now();
+    double slope = 0.0, model = 0.0, alpha = 1.0, dd = 0.0, tq = lac_now();
     int qs, accepted = 0, ls, final;
     for (i = 0; i < LAC_NV; ++i) {
       lac_lo[i] = lac_lbx[i % LAC_NQ] - lac_x[i];
       lac_hi[i] = lac_ubx[i % LAC_NQ] - lac_x[i];
     }
-    lac_assemble(lac_hs, w5);
+    lac_assemble(lac_hs, w5, lm);
     qs = lac_qp(lac_g, lac_d, lam, &qp_iters);
     lac_qp_time += lac_now() - tq;
     du = lac_projected_gradient(lac_x, lac_g);
@@ -411,10 +428,12 @@ int lac_solve_packed(const double* x0, const double* p, const double* lam_x0,
     for (i = 0; i < LAC_NV; ++i) {
       if (fabs(lac_d[i]) > step_inf) step_inf = fabs(lac_d[i]);
       slope += lac_g[i] * lac_d[i];
+      dd += lac_d[i] * lac_d[i];
     }
     lac_block_mv(lac_d, lac_grad_qp);
     for (i = 0; i < LAC_NV; ++i) model += 0.5 * lac_d[i] * lac_grad_qp[i];
-    model += slope; /* predicted change of the cost, <= 0 */
+    /* predicted change of the cost by the Gauss-Newton model (the damping is not the cost's), <= 0 */
+    model += slope - 0.5 * lm * dd;
 #if LAC_RTI
     for (i = 0; i < LAC_NV; ++i) {
       double lo = lac_lbx[i % LAC_NQ], hi = lac_ubx[i % LAC_NQ], v = lac_x[i] + lac_d[i];
@@ -431,12 +450,14 @@ int lac_solve_packed(const double* x0, const double* p, const double* lam_x0,
     continue;
 #else
     if (step_inf <= LAC_TOL_STEP || -model <= LAC_TOL_DEC * (1.0 + fabs(f))) {
+      /* Converged only by the undamped model: a damped step can be short far from a minimum. */
+      if (lm > LAC_LM_MIN) { lm = LAC_LM_MIN; continue; }
       status = step_inf <= LAC_TOL_STEP ? 0 : 1;
       break;
     }
     /* A last step: its predicted decrease is below LAC_TOL_FINAL (1 + |f|), so once it is
      * accepted the solve stops, and the trial needs the cost alone. */
-    final = -model <= LAC_TOL_FINAL * (1.0 + fabs(f));
+    final = lm <= LAC_LM_MIN && -model <= LAC_TOL_FINAL * (1.0 + fabs(f));
     for (ls = 0; ls <= LAC_MAX_LS; ++ls) {
       for (i = 0; i < LAC_NV; ++i) {
         double lo = lac_lbx[i % LAC_NQ], hi = lac_ubx[i % LAC_NQ], v = lac_x[i] + alpha * lac_d[i];
@@ -453,11 +474,33 @@ int lac_solve_packed(const double* x0, const double* p, const double* lam_x0,
       if (ft <= f + 1e-4 * alpha * slope) { accepted = 1; break; }
       alpha *= 0.5;
     }
+#ifdef LAC_TRACE
+    fprintf(stderr, "it %d f %.10g model %.3e actual %.3e ls %d lm %.2e step %.3e du %.3e qp %d\n", it, f, model,
+            ft - f, ls, lm, step_inf, du, qp_iters);
+#endif
     if (!accepted) { status = 4; break; }
+    /* Damping: the Gauss-Newton model fits where the full step delivered most of its predicted
+     * decrease; a backtracked or poorly predicted step raises the damping, so the next direction
+     * turns from the flat directions (where the model has almost no curvature) to the gradient. */
+    if (ls > 0) {
+      lm = lm < LAC_LM_MIN ? LAC_LM_MIN : nu * lm;
+      nu *= 2.0;
+    } else { /* Nielsen's update from the gain ratio rho of the full step */
+      double rho = (ft - f) / model, c = 2.0 * rho - 1.0, fac = 1.0 - c * c * c;
+      lm *= fac > 1.0 / 3.0 ? fac : 1.0 / 3.0;
+      if (lm < LAC_LM_MIN) lm = LAC_LM_MIN;
+      nu = 2.0;
+    }
     memcpy(lac_x, lac_xt, sizeof(lac_x));
     if (final && ls == 0) {
       f = cost = ft;
       status = 0;
+      break;
+    }
+    /* The step delivered (almost) nothing: the cost is converged even where the model is not. */
+    if (f - ft <= LAC_TOL_DEC * (1.0 + fabs(f))) {
+      f = cost = ft;
+      status = 1;
       break;
     }
     if (ls == 0) {

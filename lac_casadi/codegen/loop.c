@@ -13,7 +13,7 @@
  *
  * Returns 0 when all steps ran, 1 when the state became non-finite or MuJoCo flagged bad
  * accelerations at step acc[LAC_ACC_STOP], 2 when the torques were non-finite there, 3 when
- * lac_control failed. Static work memory, no allocation, not thread-safe.
+ * lac_control failed, 4 when no plan was set. Static work memory, no allocation, not thread-safe.
  */
 #include <mujoco/mujoco.h>
 
@@ -37,16 +37,52 @@ static casadi_real lac_loop_w[LAC_W_SIZE];
 
 int lac_loop_acc_size(void) { return LAC_ACC_SIZE; }
 
-int lac_loop_run(const mjModel* m, mjData* d, int i0, int i1, double dt,
-                 const int* qadr, const int* vadr, const int* act,
-                 const int* geoms, int n_pairs,
-                 const double* gains, const double* tau_max, const double* lo, const double* hi,
-                 const double* plan_t, const double* plan_v, int plan_n,
-                 const double* targets, const double* target_v,
-                 int log_every, int distance_every, double* acc,
-                 double* log_t, double* log_q, double* log_qd, double* log_tau, double* log_taun,
-                 double* log_pe, double* log_re,
-                 double* sample_t, double* sample_d, double* sample_J) {
+/* The run's fixed arguments, bound once by lac_loop_bind (the caller keeps the arrays alive). */
+static struct {
+  const mjModel* m; mjData* d; double dt;
+  const int *qadr, *vadr, *act, *geoms; int n_pairs;
+  const double *gains, *tau_max, *lo, *hi, *targets, *target_v;
+  int log_every, distance_every; double* acc;
+  double *log_t, *log_q, *log_qd, *log_tau, *log_taun, *log_pe, *log_re, *sample_t, *sample_d, *sample_J;
+  const double *plan_t, *plan_v; int plan_n;
+} lac_ctx;
+
+void lac_loop_bind(const mjModel* m, mjData* d, double dt,
+                   const int* qadr, const int* vadr, const int* act, const int* geoms, int n_pairs,
+                   const double* gains, const double* tau_max, const double* lo, const double* hi,
+                   const double* targets, const double* target_v, int log_every, int distance_every, double* acc,
+                   double* log_t, double* log_q, double* log_qd, double* log_tau, double* log_taun,
+                   double* log_pe, double* log_re, double* sample_t, double* sample_d, double* sample_J) {
+  lac_ctx.m = m; lac_ctx.d = d; lac_ctx.dt = dt;
+  lac_ctx.qadr = qadr; lac_ctx.vadr = vadr; lac_ctx.act = act; lac_ctx.geoms = geoms; lac_ctx.n_pairs = n_pairs;
+  lac_ctx.gains = gains; lac_ctx.tau_max = tau_max; lac_ctx.lo = lo; lac_ctx.hi = hi;
+  lac_ctx.targets = targets; lac_ctx.target_v = target_v;
+  lac_ctx.log_every = log_every; lac_ctx.distance_every = distance_every; lac_ctx.acc = acc;
+  lac_ctx.log_t = log_t; lac_ctx.log_q = log_q; lac_ctx.log_qd = log_qd; lac_ctx.log_tau = log_tau;
+  lac_ctx.log_taun = log_taun; lac_ctx.log_pe = log_pe; lac_ctx.log_re = log_re;
+  lac_ctx.sample_t = sample_t; lac_ctx.sample_d = sample_d; lac_ctx.sample_J = sample_J;
+  lac_ctx.plan_n = 0;
+}
+
+/* The plan q_d(t) the next steps follow: knot times [n] and values [n * LAC_NQ]. */
+void lac_loop_set_plan(const double* plan_t, const double* plan_v, int plan_n) {
+  lac_ctx.plan_t = plan_t; lac_ctx.plan_v = plan_v; lac_ctx.plan_n = plan_n;
+}
+
+int lac_loop_run(int i0, int i1) {
+  const mjModel* m = lac_ctx.m; mjData* d = lac_ctx.d;
+  const double dt = lac_ctx.dt;
+  const int *qadr = lac_ctx.qadr, *vadr = lac_ctx.vadr, *act = lac_ctx.act, *geoms = lac_ctx.geoms;
+  const int n_pairs = lac_ctx.n_pairs, log_every = lac_ctx.log_every, distance_every = lac_ctx.distance_every;
+  const double *gains = lac_ctx.gains, *tau_max = lac_ctx.tau_max, *lo = lac_ctx.lo, *hi = lac_ctx.hi;
+  const double *targets = lac_ctx.targets, *target_v = lac_ctx.target_v;
+  const double *plan_t = lac_ctx.plan_t, *plan_v = lac_ctx.plan_v;
+  const int plan_n = lac_ctx.plan_n;
+  double* acc = lac_ctx.acc;
+  double *log_t = lac_ctx.log_t, *log_q = lac_ctx.log_q, *log_qd = lac_ctx.log_qd, *log_tau = lac_ctx.log_tau;
+  double *log_taun = lac_ctx.log_taun, *log_pe = lac_ctx.log_pe, *log_re = lac_ctx.log_re;
+  double *sample_t = lac_ctx.sample_t, *sample_d = lac_ctx.sample_d, *sample_J = lac_ctx.sample_J;
+  if (plan_n < 1) return 4;
   double q[LAC_NQ], dq[LAC_NQ], qd[LAC_NQ], tau[LAC_NQ], taun[LAC_NQ], pe[LAC_NA], re[LAC_NA];
   double J[6 * LAC_NQ], fromto[6];
   for (int i = i0; i < i1; ++i) {

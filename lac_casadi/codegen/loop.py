@@ -192,9 +192,8 @@ class GeneratedLoop:
         if meta is None:
             raise LacError(f"refusing to load {folder}: {why}; delete it to rebuild")
         self._lib = ctypes.CDLL(str(Path(folder) / "lac_loop.so"))
-        fn = self._lib.lac_loop_run
-        fn.restype = ctypes.c_int
         nq, na = robot.nq, len(robot.arms)
+        self._nq = nq
         self.m, self.d = m, d
         self._keep = {
             "qadr": np.ascontiguousarray(qadr, dtype=np.int32),
@@ -221,38 +220,41 @@ class GeneratedLoop:
         }
         self.samples = {"t": np.zeros(samples), "d": np.zeros(samples), "J": np.zeros((samples, nq, 6))}
         self.n_targets = len(self._keep["targets"])
-        self._fixed = [ctypes.c_void_p(m._address), ctypes.c_void_p(d._address)]
         k = self._keep
-        self._mid = [
+        self._lib.lac_loop_bind(
+            ctypes.c_void_p(m._address),
+            ctypes.c_void_p(d._address),
             ctypes.c_double(dt),
             *(k[n].ctypes.data_as(_INT) for n in ("qadr", "vadr", "act", "geoms")),
             ctypes.c_int(len(k["geoms"]) // 2),
-            *(k[n].ctypes.data_as(_DBL) for n in ("gains", "tau_max", "lo", "hi")),
-        ]
-        self._tail = [
-            k["targets"].ctypes.data_as(_DBL),
-            k["target_v"].ctypes.data_as(_DBL),
+            *(k[n].ctypes.data_as(_DBL) for n in ("gains", "tau_max", "lo", "hi", "targets", "target_v")),
             ctypes.c_int(log_every),
             ctypes.c_int(distance_every),
             self.acc.ctypes.data_as(_DBL),
             *(self.log[n].ctypes.data_as(_DBL) for n in ("t", "q", "q_d", "tau", "tau_null", "pos_err", "rot_err")),
             *(self.samples[n].ctypes.data_as(_DBL) for n in ("t", "d", "J")),
-        ]
-        self._fn = fn
-        self._plan_t = self._plan_v = None
+        )
+        fn = self._lib.lac_loop_run
+        fn.argtypes = [ctypes.c_int, ctypes.c_int]
+        fn.restype = ctypes.c_int
+        self._run = fn
+        self._set_plan = self._lib.lac_loop_set_plan
+        self._plan = None
 
     def set_plan(self, times: np.ndarray, values: np.ndarray) -> None:
         """The plan q_d(t) the next steps follow: knot times (K,) and values (K, nq)."""
-        self._plan_t = np.ascontiguousarray(times, dtype=float)
-        self._plan_v = np.ascontiguousarray(values, dtype=float)
-        self._plan_args = [self._plan_t.ctypes.data_as(_DBL), self._plan_v.ctypes.data_as(_DBL),
-                           ctypes.c_int(len(self._plan_t))]  # fmt: skip
+        t = np.ascontiguousarray(times, dtype=float)
+        v = np.ascontiguousarray(values, dtype=float)
+        if v.shape != (len(t), self._nq):
+            raise LacError(f"plan values have shape {v.shape}, expected ({len(t)}, {self._nq})")
+        self._plan = (t, v)  # kept alive: C holds the pointers
+        self._set_plan(t.ctypes.data_as(_DBL), v.ctypes.data_as(_DBL), ctypes.c_int(len(t)))
 
     def run(self, i0: int, i1: int) -> int:
-        """Run control steps i0 .. i1-1; 0, or the code of why it stopped (``acc[7]`` is the step)."""
-        if i1 > self.n_targets:
-            raise LacError(f"steps up to {i1} asked for, targets given for {self.n_targets}")
-        return self._fn(*self._fixed, ctypes.c_int(i0), ctypes.c_int(i1), *self._mid, *self._plan_args, *self._tail)
+        """Run control steps i0 .. i1-1; 0, or the code of why it stopped (:attr:`stop_step` is the step)."""
+        if i1 > self.n_targets or i0 < 0:
+            raise LacError(f"steps {i0}..{i1} asked for, targets given for 0..{self.n_targets}")
+        return self._run(i0, i1)
 
     @property
     def stop_step(self) -> int:

@@ -203,8 +203,12 @@ class LacProblem:
 
     def pack_params(self, request: PlanRequest, weights: Weights) -> np.ndarray:
         """The horizon NLP's parameter vector: history, targets, the weights and their square roots."""
+        return self.pack_params_with(request, self.pack_weights(weights))
+
+    def pack_params_with(self, request: PlanRequest, packed_weights: np.ndarray) -> np.ndarray:
+        """:meth:`pack_params` with the weights already packed (:meth:`pack_weights`)."""
         return np.concatenate(
-            [request.q_commanded.reshape(-1), self.pack_targets(request).T.reshape(-1), self.pack_weights(weights)]
+            [request.q_commanded.reshape(-1), self.pack_targets(request).T.reshape(-1), packed_weights]
         )
 
     @staticmethod

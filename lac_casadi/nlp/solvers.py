@@ -24,10 +24,23 @@ METHODS = ("ipopt", "sqp", "rti", "slsqp", "slsqp-fd")
 FORMULATIONS = ("horizon", "sequential")
 
 
-def shift_plan(q_traj: np.ndarray) -> np.ndarray:
-    """Shift a plan one step forward and repeat its last step (the warm start between updates)."""
+def shift_plan(q_traj: np.ndarray, extrapolate: bool = True) -> np.ndarray:
+    """Shift a plan one step forward (the warm start between updates).
+
+    The new last step continues the plan with zero jerk, q_{N+1} = 3 q_N - 3 q_{N-1} + q_{N-2}
+    (linear with two steps, repeated with one). Repeating q_N instead would stop the plan dead
+    in one step, whose jerk the next solve must first undo: at N = 40 that step alone was
+    most of the warm start's cost. ``extrapolate=False`` repeats q_N (for multipliers).
+    """
     q_traj = np.asarray(q_traj, dtype=float)
-    return np.vstack([q_traj[1:], q_traj[-1:]])
+    n = len(q_traj)
+    if not extrapolate or n == 1:
+        last = q_traj[-1:]
+    elif n == 2:
+        last = 2 * q_traj[-1:] - q_traj[-2:-1]
+    else:
+        last = 3 * q_traj[-1:] - 3 * q_traj[-2:-1] + q_traj[-3:-2]
+    return np.concatenate([q_traj[1:], last])
 
 
 def _ipopt_options(options: SolverOptions, hess_lag, warm: bool) -> dict:
@@ -196,6 +209,8 @@ class Solver:
     ):
         self.problem, self.method, self.formulation, self.options = problem, method, formulation, options
         self.label = label or method
+        self._lo, self._hi = problem.bounds()
+        self._packed_weights = (None, None)  # (weights, their packed vector): the loop reuses one Weights
         if backend is not None:  # e.g. a generated solver from lac_casadi.codegen
             self._backend = backend
             return
@@ -262,17 +277,19 @@ class Solver:
         if not isinstance(weights, Weights):
             raise LacError(f"weights must be a lac_casadi.nlp.Weights, got {type(weights).__name__}")
         N, nq = prob.horizon, prob.nq
-        lo, hi = prob.bounds()
+        lo, hi = self._lo, self._hi
         if warm is not None:
             guess = np.clip(shift_plan(warm.q_traj), lo, hi)
-            lam = shift_plan(warm.lam_x) if warm.lam_x is not None else None
+            lam = shift_plan(warm.lam_x, extrapolate=False) if warm.lam_x is not None else None
         else:
             guess = np.tile(np.clip(request.q_current, lo, hi), (N, 1))
             lam = None
         t0 = time.perf_counter()
         try:
             if self.formulation == "horizon":
-                p = prob.pack_params(request, weights)
+                if self._packed_weights[0] is not weights:
+                    self._packed_weights = (weights, prob.pack_weights(weights))
+                p = prob.pack_params_with(request, self._packed_weights[1])
                 x, lam_x, iters, status, ok = self._backend.solve(
                     guess.reshape(-1), p, None if lam is None else lam.reshape(-1)
                 )
