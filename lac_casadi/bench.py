@@ -16,7 +16,11 @@ Two further checks run on the same instances:
 * agreement: every update the converged ``gn`` solver saw is solved again by
   in-process Ipopt from the same initial guess to a tight tolerance; the
   largest relative cost difference shows both reach the same local optimum;
-* scaling (``--horizons``): the ``gn`` and ``gn-rti`` update times against N.
+* scaling (``--horizons``): the ``gn`` and ``gn-rti`` update times against N;
+* closed loop: MuJoCo runs of the ``collision`` scenario with the compiled loop
+  (:func:`closed_loop_figures`): the real-time factors of the horizon mode and of RTI
+  at 1 kHz, realtime against instant plans, and the Ipopt agreement on the updates of
+  the closed loop (where the collision term is active, unlike most bench updates).
 """
 
 from __future__ import annotations
@@ -56,6 +60,9 @@ TARGETS = {
     "rti_median_ms": 0.25,
     "rti_cost_ratio": 1.10,
     "scaling_ratio": 10.0,
+    "realtime_change": 0.05,
+    "rtf_horizon": 10.0,
+    "rtf_rti": 1.0,
 }
 
 
@@ -87,6 +94,7 @@ class BenchReport:
     updates: int
     entries: list[BenchEntry]
     agreement: dict = field(default_factory=dict)  # gn against Ipopt on the gn instances
+    closed_loop: dict = field(default_factory=dict)  # the MuJoCo runs: real-time factors, agreement
     scaling: list[dict] = field(default_factory=list)  # per N: gn and gn-rti medians
     checks: list[dict] = field(default_factory=list)  # each target: name, value, limit, met
 
@@ -107,8 +115,9 @@ class _Recorder:
         backend.solve = self
 
     def __call__(self, x0, p, lam_x0=None):
-        self.calls.append((np.array(x0, dtype=float), np.array(p, dtype=float)))
+        x0, p = np.array(x0, dtype=float), np.array(p, dtype=float)
         out = self._solve(x0, p, lam_x0)
+        self.calls.append((x0, p, np.array(out[0], dtype=float)))
         s = self.backend.last_stats
         self.stats.append(
             (s.t_total, s.t_eval, s.t_qp, s.qp_iterations, s.evaluations + s.cost_evaluations, s.iterations)
@@ -185,7 +194,9 @@ def ipopt_agreement(problem: LacProblem, calls, limit: int | None = None) -> dic
         "lac_bench_ref",
     )
     rel, failed, precision = [], 0, 0
-    for x0, p, x_gn in calls[:limit]:
+    if limit is not None and len(calls) > limit:  # spread over the whole run
+        calls = [calls[i] for i in np.linspace(0, len(calls) - 1, limit).round().astype(int)]
+    for x0, p, x_gn in calls:
         x_ref, _, _, status, ok = ref.solve(x0, p)
         # From a start that is already optimal to ~1e-11, Ipopt at tol 1e-10 often ends with
         # "search direction too small": it stopped at its precision limit, not a failure.
@@ -213,6 +224,7 @@ def run_bench(
     horizons: tuple[int, ...] = (),
     scaling_updates: int = 100,
     agreement_instances: int = 100,
+    closed_loop: bool = True,
     progress=print,
 ) -> BenchReport:
     """Run the bench.
@@ -225,6 +237,7 @@ def run_bench(
         horizons: N values of the scaling table (empty: no scaling table).
         scaling_updates: Updates per solver and N in the scaling table.
         agreement_instances: How many of the gn updates Ipopt re-solves.
+        closed_loop: Also measure the closed-loop targets (:func:`closed_loop_figures`).
     """
     say = progress or (lambda *a: None)
     problem = LacProblem(load_robot(), ProblemConfig(horizon=horizon))
@@ -246,7 +259,7 @@ def run_bench(
         baseline = baseline if baseline is not None else med
         report.entries.append(_entry(name, run, baseline, rec))
         if name == "gn-generated" and rec is not None:
-            gn_calls = [(x0, p, r.q_traj.reshape(-1)) for (x0, p), r in zip(rec.calls, run.results)]
+            gn_calls = rec.calls
         say(f"  {name}: {updates} updates in {time.perf_counter() - t0:.1f} s")
     if gn_calls:
         t0 = time.perf_counter()
@@ -266,8 +279,74 @@ def run_bench(
             row[f"{kind}_success_rate"] = run.success_rate
         report.scaling.append(row)
         say(f"  N = {n}: gn {row['gn_median_ms']:.3f} ms, gn-rti {row['gn-rti_median_ms']:.3f} ms")
+    if closed_loop and "gn-generated" in entries:
+        t0 = time.perf_counter()
+        report.closed_loop = closed_loop_figures(out, agreement_instances)
+        say(f"  closed loop: {time.perf_counter() - t0:.1f} s")
     report.checks = _checks(report)
     return report
+
+
+def closed_loop_figures(out, agreement_instances: int = 100, scenario: str = "collision") -> dict:
+    """The closed-loop targets, from MuJoCo runs of a scenario (compiled loop, generated solvers).
+
+    * ``horizon``: ``run --mode horizon`` (1 kHz control, LAC at the scenario's rate): real-time factor;
+    * ``rti_1khz``: ``run --mode rti --lac-rate 1000``: real-time factor;
+    * ``realtime``: the horizon run with each plan applied after its measured solve time: its
+      minimum distance and largest position error against the instant run's;
+    * ``agreement``: Ipopt re-solves updates the gn solver saw in a recorded horizon run.
+    """
+    from .codegen import load_solver
+    from .runtime import RunSettings, planner_problem, simulate
+    from .scenarios import load_scenario
+
+    robot = load_robot()
+    sc = load_scenario(scenario, robot=robot)
+
+    def run(mode, lac_rate=None, realtime=False, solver=None):
+        settings = RunSettings(
+            duration=sc.duration,
+            mode=mode,
+            lac_rate=lac_rate or sc.lac_rate,
+            horizon=sc.horizon,
+            realtime=realtime,
+            build_generated=True,
+            generated_dir=str(out),
+        )
+        if solver == "record":
+            prob = planner_problem(robot, settings)
+            solver = load_solver(prob, "gn", out=out, log=False, progress=False)
+            solver.recorder = _Recorder(solver._backend)
+        res = simulate(
+            robot, sc.trajectory, sc.q_init, settings, weights=sc.weights, gains=sc.gains, attach_bar=sc.bar,
+            solver=solver,
+        )  # fmt: skip
+        return res, solver
+
+    figures = {"scenario": scenario}
+    run("horizon")  # builds what is missing, so the timed runs below compile nothing
+    run("rti", 1000.0)
+    for key, args in (("horizon", ("horizon",)), ("rti_1khz", ("rti", 1000.0))):
+        res, _ = run(*args)
+        figures[key] = {
+            "real_time_factor": res.metrics["real_time_factor"],
+            "solve_ms_median": res.metrics["solve_ms_median"],
+            "min_distance_m": res.metrics["min_distance_m"],
+            "position_max_m": res.metrics["position_max_m"],
+            "failed_solves": res.metrics["failed_solves"],
+            "loop": res.loop,
+        }
+    rt, _ = run("horizon", realtime=True)
+    inst = figures["horizon"]
+    figures["realtime"] = {
+        "min_distance_m": rt.metrics["min_distance_m"],
+        "position_max_m": rt.metrics["position_max_m"],
+        "min_distance_change": rt.metrics["min_distance_m"] / inst["min_distance_m"] - 1.0,
+        "position_max_change": rt.metrics["position_max_m"] / inst["position_max_m"] - 1.0,
+    }
+    rec_res, solver = run("horizon", solver="record")
+    figures["agreement"] = ipopt_agreement(solver.problem, solver.recorder.calls, agreement_instances)
+    return figures
 
 
 def _checks(report: BenchReport) -> list[dict]:
@@ -286,10 +365,33 @@ def _checks(report: BenchReport) -> list[dict]:
             check("converged speed-up over SLSQP [x]", gn.speedup_vs_slsqp, TARGETS["converged_speedup"], le=False)
     if report.agreement:
         check("relative cost difference to Ipopt", report.agreement["max_rel_cost_diff"], TARGETS["ipopt_rel_cost"])
+    cl = report.closed_loop
+    if cl:
+        check(
+            "relative cost difference to Ipopt, closed loop",
+            cl["agreement"]["max_rel_cost_diff"],
+            TARGETS["ipopt_rel_cost"],
+        )
     if rti is not None:
         check("RTI update median [ms]", rti.median_ms, TARGETS["rti_median_ms"])
         if gn is not None:
             check("RTI closed-loop cost / converged", rti.mean_cost / gn.mean_cost, TARGETS["rti_cost_ratio"])
+    if cl:
+        rt = cl["realtime"]
+        change = max(abs(rt["min_distance_change"]), abs(rt["position_max_change"]))
+        check("realtime against instant plans, largest change", change, TARGETS["realtime_change"])
+        check(
+            "closed loop horizon real-time factor [x]",
+            cl["horizon"]["real_time_factor"],
+            TARGETS["rtf_horizon"],
+            le=False,
+        )
+        check(
+            "closed loop rti 1 kHz real-time factor [x]",
+            cl["rti_1khz"]["real_time_factor"],
+            TARGETS["rtf_rti"],
+            le=False,
+        )
     if len(report.scaling) >= 2:
         lo, hi = report.scaling[0], report.scaling[-1]
         check(
@@ -341,6 +443,34 @@ def format_table(report: BenchReport) -> str:
                 f"{r['gn_mean_iterations']:.2f} | "
                 f"{r['gn-rti_median_ms']:.3f} | {r['gn-rti_c_median_ms']:.3f} |"
             )
+    cl = report.closed_loop
+    if cl:
+        a = cl["agreement"]
+        lines += [
+            "",
+            f"Closed loop, scenario {cl['scenario']} (MuJoCo 1 kHz, impedance controller):",
+            "",
+            "| run | real-time factor | solve median ms | min distance mm | position max mm | failed | loop |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | --- |",
+        ]
+        for key, label in (("horizon", "run --mode horizon"), ("rti_1khz", "run --mode rti --lac-rate 1000")):
+            r = cl[key]
+            lines.append(
+                f"| `{label}` | {r['real_time_factor']:.2f} | {r['solve_ms_median']:.3f} | "
+                f"{1e3 * r['min_distance_m']:.2f} | {1e3 * r['position_max_m']:.3f} | {r['failed_solves']} | "
+                f"{r['loop']} |"
+            )
+        rt = cl["realtime"]
+        lines += [
+            "",
+            f"`--realtime` against instant plans: min distance {1e3 * rt['min_distance_m']:.2f} mm "
+            f"({100 * rt['min_distance_change']:+.2f} %), position max {1e3 * rt['position_max_m']:.3f} mm "
+            f"({100 * rt['position_max_change']:+.2f} %)",
+            "",
+            f"gn against Ipopt on {a['instances']} of the closed-loop updates: max relative cost difference "
+            f"{a['max_rel_cost_diff']:.2e}, median {a['median_rel_cost_diff']:.2e} (Ipopt failed on "
+            f"{a['ipopt_failed']}; precision limit on {a['ipopt_precision_limit']})",
+        ]
     if report.checks:
         lines += ["", "| target | measured | limit | met |", "| --- | ---: | ---: | --- |"]
         for c in report.checks:
@@ -360,7 +490,8 @@ def _finite(obj):
 
 
 def write_json(report: BenchReport, path: str | Path) -> None:
-    """Write the report as JSON: ``{"horizon", "updates", "results", "agreement", "scaling", "checks"}``."""
+    """Write the report as JSON: ``{"horizon", "updates", "results", "agreement", "closed_loop", "scaling",
+    "checks"}``."""
     Path(path).write_text(
         json.dumps(
             _finite(
@@ -369,6 +500,7 @@ def write_json(report: BenchReport, path: str | Path) -> None:
                     "updates": report.updates,
                     "results": [asdict(e) for e in report.entries],
                     "agreement": report.agreement,
+                    "closed_loop": report.closed_loop,
                     "scaling": report.scaling,
                     "checks": report.checks,
                 }

@@ -122,6 +122,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         out=args.out,
         entries=tuple(args.solvers.split(",")) if args.solvers else DEFAULT_ENTRIES,
         horizons=horizons,
+        closed_loop=not args.no_closed_loop,
         progress=lambda m: print(m, flush=True),
     )
     print()
@@ -336,6 +337,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--updates", type=_positive_int, default=200)
     bench.add_argument("--json", metavar="FILE", help="also write the table as JSON")
     bench.add_argument("--out", default="generated", help="cache folder of the generated solvers")
+    bench.add_argument(
+        "--no-closed-loop", action="store_true", help="skip the MuJoCo runs (real-time factors, closed-loop agreement)"
+    )
     bench.add_argument(
         "--solvers",
         default=None,

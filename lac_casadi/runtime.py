@@ -296,6 +296,7 @@ def simulate(
     attach_bar: bool = False,
     progress=None,
     on_sample=None,
+    solver=None,
 ) -> RunResult:
     """Run the closed loop.
 
@@ -313,6 +314,9 @@ def simulate(
         on_sample: ``f(model, data, t, segments)`` called at every distance
             sample with the closest segment (6,) of each capsule pair: for a
             viewer or a video.
+        solver: The planner's :class:`~lac_casadi.nlp.Solver` for the modes ``horizon``,
+            ``rti`` and ``sequential``, instead of the one the settings pick; its problem
+            must have the run's horizon and time step (:func:`planner_problem`).
     """
     if robot.mjcf_path is None:
         raise LacError("the robot has no MuJoCo scene (mjcf_path); give a robot loaded from a description")
@@ -351,14 +355,23 @@ def simulate(
     steps = int(round(settings.duration / dt_sim))
     every = max(1, int(round(1.0 / (settings.lac_rate * dt_sim))))
     dt_lac = every * dt_sim
-    problem = solver = peer = None
+    given_solver, problem, solver, peer = solver, None, None, None
     if settings.mode == "mink":
         from .peers import MinkPlanner
 
         peer = MinkPlanner(robot, q_init)
     elif settings.mode != "none":
         problem = planner_problem(robot, settings, problem_config, dt_sim)
-        solver = _pick_solver(problem, settings, notices)
+        if given_solver is None:
+            solver = _pick_solver(problem, settings, notices)
+        else:
+            solver, given = given_solver, given_solver.problem
+            if given.horizon != problem.horizon or abs(given.config.dt - problem.config.dt) > 1e-12:
+                raise LacError(
+                    f"the solver given plans N = {given.horizon} steps of {given.config.dt:g} s; this run needs "
+                    f"N = {problem.horizon} steps of {problem.config.dt:g} s (make it from planner_problem())"
+                )
+            problem = given
     if settings.faults is not None and settings.faults.rate > 0:
         if solver is not None:
             solver = _FaultySolver(solver, settings.faults, settings.budget_ms)

@@ -223,3 +223,15 @@ def test_solve_without_evaluation_gives_the_same_plan(robot, problem, cache, rng
         assert np.allclose(solver._backend.position_errors(full.q_traj), full.metrics.position_error, atol=1e-12)
         assert np.allclose(problem.position_errors(full.q_traj, req.target_p), full.metrics.position_error, atol=1e-12)
     assert fast.best_effort
+
+
+def test_simulate_takes_a_solver_of_the_runs_horizon(robot, reach):
+    from lac_casadi import LacError
+
+    q0, traj = reach
+    wrong = LacProblem(robot, ProblemConfig(horizon=4, dt=0.01)).solver("rti")
+    with pytest.raises(LacError, match=r"plans N = 4 steps of 0.01 s; this run needs N = 10 steps of 0.01 s"):
+        simulate(robot, traj, q0, RunSettings(duration=0.02, mode="rti"), solver=wrong)
+    right = LacProblem(robot, ProblemConfig(horizon=3, dt=0.01)).solver("rti")
+    res = simulate(robot, traj, q0, RunSettings(duration=0.03, mode="rti", horizon=3, loop="python"), solver=right)
+    assert len(res.log["solve_ms"]) == 3 and res.metrics["failed_solves"] == 0

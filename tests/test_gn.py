@@ -221,3 +221,43 @@ def test_c_program_prints_the_gn_plan(small, gn, tmp_path):
         assert lines[0].startswith("status 0") or lines[0].startswith("status 1"), lines[0]
         plan = np.array([[float(v) for v in line.split()] for line in lines[1:]])
         np.testing.assert_allclose(plan, expected.q_traj, atol=1e-12)
+
+
+def test_gn_converges_on_a_long_horizon_with_warm_starts(sym, gn_cache):
+    """N = 30: the self-motion of the late stages is nearly flat for the Gauss-Newton model; the damped
+    solver still converges, warm-started update after update, to Ipopt's optimum."""
+    from lac_casadi.bench import bench_start_and_targets
+    from lac_casadi.nlp import rollout
+
+    problem = LacProblem(sym, ProblemConfig(horizon=30))
+    solver = load_solver(problem, "gn", out=gn_cache, progress=False, log=False)
+    calls = []
+    backend_solve = solver._backend.solve
+
+    def recording(x0, p, lam=None):
+        out = backend_solve(x0, p, lam)
+        calls.append((np.array(x0), np.array(p), out[0].copy(), solver.last_stats.status))
+        return out
+
+    solver._backend.solve = recording
+    q0, targets = bench_start_and_targets(problem)
+    run = rollout(problem, solver, q0, targets, 12)
+    assert run.success_rate == 1.0
+    fns, ref = problem.horizon_functions(), _ipopt_reference(problem)
+    for x0, p, x_gn, status in calls[4::4]:
+        assert status in (0, 1)
+        x_ref, *_ = ref.solve(x0, p)
+        f_gn, f_ref = float(fns.cost(x_gn, p)), float(fns.cost(x_ref, p))
+        assert (f_gn - f_ref) / abs(f_ref) < 1e-6
+
+
+def test_shift_plan_continues_with_zero_jerk():
+    from lac_casadi.nlp import shift_plan
+
+    k = np.arange(6.0)[:, None]
+    quadratic = 0.3 + 0.1 * k - 0.02 * k**2 + np.zeros((1, 2))  # third differences vanish
+    shifted = shift_plan(quadratic[:5])
+    np.testing.assert_allclose(shifted, quadratic[1:6], atol=1e-14)
+    np.testing.assert_array_equal(shift_plan(quadratic[:5], extrapolate=False)[-1], quadratic[4])
+    np.testing.assert_allclose(shift_plan(quadratic[:2])[-1], 2 * quadratic[1] - quadratic[0])
+    np.testing.assert_array_equal(shift_plan(quadratic[:1]), quadratic[:1])

@@ -281,11 +281,15 @@ _GN_STATS = """typedef struct {
   double t_eval;        /* seconds in stage evaluations */
   double t_qp;          /* seconds in the QPs */
   double t_total;       /* seconds in lac_solve_packed */
+  int stage_reuses;     /* stage evaluations copied from the previous solve's (bitwise the same inputs) */
 } lac_stats;"""
 
 
-# A step whose predicted decrease is below this fraction of the cost is the last one (see gn_sqp.c).
-GN_TOL_FINAL = 1e-4
+# A step whose predicted decrease is below this fraction of the cost is the last one (see gn_sqp.c):
+# it is accepted on its cost alone, without the evaluation and QP that would confirm convergence.
+# 1e-4 saved most of those, but left up to 2e-6 relative cost to Ipopt's optimum on closed-loop
+# instances with flat self-motion directions; 1e-6 keeps them below 1e-7.
+GN_TOL_FINAL = 1e-6
 
 
 def gn_tolerances(options: SolverOptions) -> tuple[float, float]:

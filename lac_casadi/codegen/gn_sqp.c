@@ -26,7 +26,9 @@
  * self-motion of long horizons the Gauss-Newton model has almost no curvature (the jerk barely
  * constrains the slow modes), and an undamped step runs far along them, past where the cost
  * turns up. The full-step candidate is evaluated with the full stage evaluation, so an accepted
- * full step costs no extra evaluation; backtracking uses the cheaper cost-only function.
+ * full step costs no extra evaluation; backtracking uses the cheaper cost-only function. The
+ * evaluation at the returned plan is kept: the next solve, from that plan shifted, copies the
+ * stages whose inputs are bitwise the same (see lac_cache).
  * Converged: the step is below LAC_TOL_STEP, or the model's predicted decrease (with the
  * damping at its minimum) or an accepted step's achieved decrease is below LAC_TOL_DEC (1 + |f|).
  * Kind 'gn-rti' takes LAC_MAX_ITER undamped full steps without line search.
@@ -60,6 +62,7 @@ typedef struct {
   double t_eval;       /* seconds in stage evaluations (full and cost-only) */
   double t_qp;         /* seconds in the QP (assembly, factorisations, solves) */
   double t_total;      /* seconds in lac_solve_packed */
+  int stage_reuses;    /* stage evaluations copied from the previous solve (bitwise the same inputs) */
 } lac_stats;
 
 static double lac_now(void) {
@@ -109,23 +112,53 @@ static double lac_jerk(const double* x, const double* p, double w5, double* grad
   return w5 * f;
 }
 
-/* Full evaluation at x: cost, gradient and stage Hessians. Returns 0 on success. */
-static int lac_eval_full(const double* x, const double* p, double* f, double* g, double hs[LAC_N][LAC_NQ * LAC_NQ]) {
+/* What one full evaluation saw and gave per stage, before the jerk: inputs (q, target, weights)
+ * and outputs (cost, gradient; the Hessians stay in the hs array the evaluation filled). */
+typedef struct {
+  double q[LAC_N][LAC_NQ], t[LAC_N][LAC_NT], w[10], f[LAC_N], g[LAC_N][LAC_NQ];
+} lac_record;
+static lac_record lac_rec, lac_rect; /* of the evaluations in (lac_g, lac_hs) and (lac_gt, lac_hst) */
+/* The previous solve's evaluation at its returned plan. The next solve starts from that plan
+ * shifted by one step, whose stage k is the old stage k + 1 with the same target when the
+ * trajectory is sampled at the same instants: the stage function is then called with bitwise
+ * the same inputs, and its outputs are copied instead (exact, not an approximation). */
+static lac_record lac_cache;
+static double lac_cache_h[LAC_N][LAC_NQ * LAC_NQ];
+static int lac_cache_valid = 0, lac_cache_hits = 0;
+
+/* Full evaluation at x: cost, gradient and stage Hessians, recorded in rec. Returns 0 on success. */
+static int lac_eval_full(const double* x, const double* p, double* f, double* g, double hs[LAC_N][LAC_NQ * LAC_NQ],
+                         lac_record* rec) {
   const double* w = p + 3 * LAC_NQ + LAC_N * LAC_NT;
   double fk, t0 = lac_now();
   int k, j, ret = 0;
+  const int same_w = lac_cache_valid && !memcmp(w, lac_cache.w, sizeof(lac_cache.w));
   *f = 0.0;
   for (k = 0; k < LAC_N && !ret; ++k) {
-    lac_arg[0] = x + k * LAC_NQ;
-    lac_arg[1] = p + 3 * LAC_NQ + k * LAC_NT;
-    lac_arg[2] = w;
-    lac_arg[3] = w + 5;
-    lac_res[0] = &fk;
-    lac_res[1] = g + k * LAC_NQ;
-    lac_res[2] = hs[k];
-    ret = lac_stage_eval(lac_arg, lac_res, lac_iw, lac_w, 0);
+    const double* tk = p + 3 * LAC_NQ + k * LAC_NT;
+    if (same_w && k + 1 < LAC_N && !memcmp(x + k * LAC_NQ, lac_cache.q[k + 1], sizeof(lac_cache.q[0])) &&
+        !memcmp(tk, lac_cache.t[k + 1], sizeof(lac_cache.t[0]))) {
+      fk = lac_cache.f[k + 1];
+      memcpy(g + k * LAC_NQ, lac_cache.g[k + 1], sizeof(lac_cache.g[0]));
+      memcpy(hs[k], lac_cache_h[k + 1], sizeof(lac_cache_h[0]));
+      ++lac_cache_hits;
+    } else {
+      lac_arg[0] = x + k * LAC_NQ;
+      lac_arg[1] = tk;
+      lac_arg[2] = w;
+      lac_arg[3] = w + 5;
+      lac_res[0] = &fk;
+      lac_res[1] = g + k * LAC_NQ;
+      lac_res[2] = hs[k];
+      ret = lac_stage_eval(lac_arg, lac_res, lac_iw, lac_w, 0);
+    }
+    memcpy(rec->q[k], x + k * LAC_NQ, sizeof(rec->q[0]));
+    memcpy(rec->t[k], tk, sizeof(rec->t[0]));
+    memcpy(rec->g[k], g + k * LAC_NQ, sizeof(rec->g[0]));
+    rec->f[k] = fk;
     *f += fk;
   }
+  memcpy(rec->w, w, sizeof(rec->w));
   if (!ret) *f += lac_jerk(x, p, w[4], g);
   for (j = 0; j < LAC_NV && !ret; ++j) if (!(g[j] == g[j])) ret = -1;
   if (!(*f == *f)) ret = -1;
@@ -399,7 +432,7 @@ int lac_solve_packed(const double* x0, const double* p, const double* lam_x0,
   double t_start = lac_now(), f = 0.0, ft = 0.0, step_inf = 0.0, du = 0.0, cost, nu = 2.0;
   double lm = LAC_RTI ? 0.0 : LAC_LM_MIN; /* one rti step is the plain Gauss-Newton step */
   const double w5 = p[3 * LAC_NQ + LAC_N * LAC_NT + 4];
-  int i, k, it = 0, status = 2, ret, qp_iters = 0, n_eval = 0, n_cost = 0;
+  int i, k, it = 0, status = 2, ret, qp_iters = 0, n_eval = 0, n_cost = 0, evaluated = 0;
   (void) lam_x0;
   lac_eval_time = lac_qp_time = 0.0;
   for (i = 0; i < LAC_NV; ++i) {
@@ -407,10 +440,12 @@ int lac_solve_packed(const double* x0, const double* p, const double* lam_x0,
     lac_x[i] = v < lo ? lo : (v > hi ? hi : v);
     lam[i] = 0.0;
   }
-  ret = lac_eval_full(lac_x, p, &f, lac_g, lac_hs);
+  lac_cache_hits = 0;
+  ret = lac_eval_full(lac_x, p, &f, lac_g, lac_hs, &lac_rec);
   ++n_eval;
   if (ret) status = 3;
   cost = f;
+  evaluated = !ret; /* lac_rec, lac_g and lac_hs hold the evaluation at lac_x */
   while (!ret && it < LAC_MAX_ITER) {
     double slope = 0.0, model = 0.0, alpha = 1.0, dd = 0.0, tq = lac_now();
     int qs, accepted = 0, ls, final;
@@ -441,11 +476,13 @@ int lac_solve_packed(const double* x0, const double* p, const double* lam_x0,
     }
     cost = f + model;
     status = 0;
+    evaluated = 0;
     if (it < LAC_MAX_ITER) {
-      ret = lac_eval_full(lac_x, p, &f, lac_g, lac_hs);
+      ret = lac_eval_full(lac_x, p, &f, lac_g, lac_hs, &lac_rec);
       ++n_eval;
       cost = f;
       if (ret) status = 3;
+      evaluated = !ret;
     }
     continue;
 #else
@@ -456,15 +493,15 @@ int lac_solve_packed(const double* x0, const double* p, const double* lam_x0,
       break;
     }
     /* A last step: its predicted decrease is below LAC_TOL_FINAL (1 + |f|), so once it is
-     * accepted the solve stops, and the trial needs the cost alone. */
+     * accepted the solve stops. */
     final = lm <= LAC_LM_MIN && -model <= LAC_TOL_FINAL * (1.0 + fabs(f));
     for (ls = 0; ls <= LAC_MAX_LS; ++ls) {
       for (i = 0; i < LAC_NV; ++i) {
         double lo = lac_lbx[i % LAC_NQ], hi = lac_ubx[i % LAC_NQ], v = lac_x[i] + alpha * lac_d[i];
         lac_xt[i] = v < lo ? lo : (v > hi ? hi : v);
       }
-      if (ls == 0 && !final) {
-        ret = lac_eval_full(lac_xt, p, &ft, lac_gt, lac_hst);
+      if (ls == 0) {
+        ret = lac_eval_full(lac_xt, p, &ft, lac_gt, lac_hst, &lac_rect);
         ++n_eval;
       } else {
         ret = lac_eval_cost(lac_xt, p, &ft);
@@ -492,32 +529,52 @@ int lac_solve_packed(const double* x0, const double* p, const double* lam_x0,
       nu = 2.0;
     }
     memcpy(lac_x, lac_xt, sizeof(lac_x));
+    evaluated = 0;
     if (final && ls == 0) {
+      /* stop without the QP that would confirm it; the full evaluation still serves the next solve */
       f = cost = ft;
       status = 0;
+      memcpy(lac_g, lac_gt, sizeof(lac_g));
+      memcpy(lac_hs, lac_hst, sizeof(lac_hs));
+      memcpy(&lac_rec, &lac_rect, sizeof(lac_rec));
+      evaluated = 1;
       break;
     }
     /* The step delivered (almost) nothing: the cost is converged even where the model is not. */
     if (f - ft <= LAC_TOL_DEC * (1.0 + fabs(f))) {
       f = cost = ft;
       status = 1;
+      if (ls == 0) { /* the trial's evaluation is the one at the returned plan */
+        memcpy(lac_g, lac_gt, sizeof(lac_g));
+        memcpy(lac_hs, lac_hst, sizeof(lac_hs));
+        memcpy(&lac_rec, &lac_rect, sizeof(lac_rec));
+        evaluated = 1;
+      }
       break;
     }
     if (ls == 0) {
       f = ft;
       memcpy(lac_g, lac_gt, sizeof(lac_g));
       memcpy(lac_hs, lac_hst, sizeof(lac_hs));
+      memcpy(&lac_rec, &lac_rect, sizeof(lac_rec));
     } else {
-      ret = lac_eval_full(lac_x, p, &f, lac_g, lac_hs);
+      ret = lac_eval_full(lac_x, p, &f, lac_g, lac_hs, &lac_rec);
       ++n_eval;
       if (ret) { status = 3; break; }
     }
+    evaluated = 1;
     cost = f;
     if (it >= LAC_MAX_ITER) status = 2;
 #endif
   }
   memcpy(x_out, lac_x, sizeof(lac_x));
   if (lam_x) memcpy(lam_x, lam, sizeof(lam));
+  /* keep the evaluation at the returned plan for the next solve (see lac_cache) */
+  lac_cache_valid = evaluated && !ret && status != 3;
+  if (lac_cache_valid) {
+    memcpy(&lac_cache, &lac_rec, sizeof(lac_cache));
+    memcpy(lac_cache_h, lac_hs, sizeof(lac_cache_h));
+  }
   for (i = 0; i < LAC_NV; ++i) if (!(x_out[i] == x_out[i])) status = 3;
   if (stats) {
     double pr = 0.0;
@@ -539,6 +596,7 @@ int lac_solve_packed(const double* x0, const double* p, const double* lam_x0,
     stats->t_eval = lac_eval_time;
     stats->t_qp = lac_qp_time;
     stats->t_total = lac_now() - t_start;
+    stats->stage_reuses = lac_cache_hits;
   }
   return LAC_RTI ? status == 3 : status > 1;
 }

@@ -56,6 +56,7 @@ class GnStats(ctypes.Structure):
         ("t_eval", ctypes.c_double),
         ("t_qp", ctypes.c_double),
         ("t_total", ctypes.c_double),
+        ("stage_reuses", ctypes.c_int),
     ]
 
 

@@ -140,8 +140,8 @@ def rollout(
     history = [q_start.copy(), q_start.copy(), q_start.copy()]
     results, prev = [], None
     for u in range(n_updates):
-        t = u * dt
-        steps = [targets(t + (k + 1) * dt) for k in range(N)]
+        # times by step index: the same instant gets bitwise the same target in every update
+        steps = [targets((u + k + 1) * dt) for k in range(N)]
         request = problem.request(
             history[-1], np.array(history[-3:]), np.array([s[0] for s in steps]), np.array([s[1] for s in steps])
         )
