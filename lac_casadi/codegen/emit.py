@@ -141,6 +141,9 @@ int lac_solve_packed(const double* x0, const double* p, const double* lam_x0,
 /* Flange position errors ||x_d - x|| [m] of a plan x [LAC_N * LAC_NQ] against the targets in p [LAC_NP]:
  * err [LAC_N * (LAC_NT / 12)], per step then per arm. Returns 0, or the failing function's code. */
 int lac_position_errors(const double* x, const double* p, double* err);
+/* From now on lac_solve_packed also writes the position errors of the plan it returns to err (as
+ * lac_position_errors does; NaN if they cannot be computed); NULL stops it. */
+void lac_set_position_error_output(double* err);
 
 /* A sample input: both arms at the home pose, targets held at its flange poses. */
 extern const double lac_sample_q[LAC_NQ];
@@ -395,6 +398,9 @@ int lac_solve_packed(const double* x0, const double* p, const double* lam_x0,
 /* Flange position errors ||x_d - x|| [m] of a plan x [LAC_N * LAC_NQ] against the targets in p [LAC_NP]:
  * err [LAC_N * (LAC_NT / 12)], per step then per arm. Returns 0, or the failing function's code. */
 int lac_position_errors(const double* x, const double* p, double* err);
+/* From now on lac_solve_packed also writes the position errors of the plan it returns to err (as
+ * lac_position_errors does; NaN if they cannot be computed); NULL stops it. */
+void lac_set_position_error_output(double* err);
 
 /* A sample input: both arms at the home pose, targets held at its flange poses. */
 extern const double lac_sample_q[LAC_NQ];

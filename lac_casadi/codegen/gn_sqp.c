@@ -426,6 +426,10 @@ static double lac_projected_gradient(const double* x, const double* g) {
   return m;
 }
 
+/* Where lac_solve_packed writes the position errors of every plan it returns (NULL: nowhere). */
+static double* lac_err_out = 0;
+int lac_position_errors(const double* x, const double* p, double* err);
+
 int lac_solve_packed(const double* x0, const double* p, const double* lam_x0,
                      double* x_out, double* lam_x, lac_stats* stats) {
   static double lam[LAC_NV];
@@ -569,6 +573,8 @@ int lac_solve_packed(const double* x0, const double* p, const double* lam_x0,
   }
   memcpy(x_out, lac_x, sizeof(lac_x));
   if (lam_x) memcpy(lam_x, lam, sizeof(lam));
+  if (lac_err_out && lac_position_errors(lac_x, p, lac_err_out))
+    for (i = 0; i < LAC_N * (LAC_NT / 12); ++i) lac_err_out[i] = NAN;
   /* keep the evaluation at the returned plan for the next solve (see lac_cache) */
   lac_cache_valid = evaluated && !ret && status != 3;
   if (lac_cache_valid) {
@@ -600,6 +606,8 @@ int lac_solve_packed(const double* x0, const double* p, const double* lam_x0,
   }
   return LAC_RTI ? status == 3 : status > 1;
 }
+
+void lac_set_position_error_output(double* err) { lac_err_out = err; }
 
 int lac_position_errors(const double* x, const double* p, double* err) {
   double pos[LAC_NT / 4];

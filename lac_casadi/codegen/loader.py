@@ -133,10 +133,16 @@ class _GnBackend:
         pe.restype = ctypes.c_int
         self._pos_err = np.zeros((problem.horizon, problem.n_arms))
         self._pe_call = lambda: pe(ptr[2], ptr[1], self._pos_err.ctypes.data_as(dbl))
+        # Every solve also writes the position errors of its plan here (a few microseconds in C).
+        self._last_pos_err = np.full((problem.horizon, problem.n_arms), np.nan)
+        self._lib.lac_set_position_error_output(self._last_pos_err.ctypes.data_as(dbl))
 
     def position_errors(self, x: np.ndarray) -> np.ndarray:
         """(N, n_arms) flange position errors of plan ``x`` against the targets of the last solve [m]."""
-        self._x[:] = np.asarray(x, dtype=float).reshape(-1)
+        x = np.asarray(x, dtype=float).reshape(-1)
+        if np.array_equal(x, self._x):  # the plan the last solve returned: computed in that call
+            return self._last_pos_err.copy()
+        self._x[:] = x
         if self._pe_call():
             return np.full_like(self._pos_err, np.nan)
         return self._pos_err.copy()
