@@ -35,7 +35,7 @@ import numpy as np
 from .model import load_robot
 from .nlp import LacProblem, ProblemConfig, SolverOptions, interpolated_targets, rollout
 
-__all__ = ["BenchEntry", "BenchReport", "run_bench", "HOME", "ELBOWS_CLOSE", "TARGETS"]
+__all__ = ["BenchEntry", "BenchReport", "run_bench", "machine_reference_ms", "HOME", "ELBOWS_CLOSE", "TARGETS"]
 
 HOME = np.radians([0.0, 30.0, 0.0, -60.0, 0.0, 90.0, 0.0])
 # The left arm of a configuration whose upper arms are 2 cm apart (right arm mirrored).
@@ -95,6 +95,7 @@ class BenchReport:
     entries: list[BenchEntry]
     agreement: dict = field(default_factory=dict)  # gn against Ipopt on the gn instances
     closed_loop: dict = field(default_factory=dict)  # the MuJoCo runs: real-time factors, agreement
+    machine: dict = field(default_factory=dict)  # machine_reference_ms() at the start and after each part
     scaling: list[dict] = field(default_factory=list)  # per N: gn and gn-rti medians
     checks: list[dict] = field(default_factory=list)  # each target: name, value, limit, met
 
@@ -215,6 +216,23 @@ def ipopt_agreement(problem: LacProblem, calls, limit: int | None = None) -> dic
     }
 
 
+def machine_reference_ms() -> float:
+    """Median time of a fixed pure-Python workload [ms]: how fast the machine is right now.
+
+    Shared virtual machines change speed by up to 1.8x within minutes (seen here); the bench
+    prints this at its start and after each part, so that figures from different parts, or
+    different runs, can be read against the machine's state at the time.
+    """
+    times = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        s = 0
+        for i in range(200_000):
+            s += i * i
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times) * 1e3)
+
+
 def run_bench(
     horizon: int = 10,
     updates: int = 200,
@@ -223,6 +241,7 @@ def run_bench(
     entries: tuple[str, ...] = DEFAULT_ENTRIES,
     horizons: tuple[int, ...] = (),
     scaling_updates: int = 100,
+    scaling_rounds: int = 3,
     agreement_instances: int = 100,
     closed_loop: bool = True,
     progress=print,
@@ -235,7 +254,8 @@ def run_bench(
         out: Cache folder of the generated solvers.
         entries: Solvers of the main table; the first is the baseline the speed-ups divide by.
         horizons: N values of the scaling table (empty: no scaling table).
-        scaling_updates: Updates per solver and N in the scaling table.
+        scaling_updates: Updates per solver and N in the scaling table, per round.
+        scaling_rounds: Interleaved rounds of the scaling table.
         agreement_instances: How many of the gn updates Ipopt re-solves.
         closed_loop: Also measure the closed-loop targets (:func:`closed_loop_figures`).
     """
@@ -249,6 +269,7 @@ def run_bench(
 
         raise LacError(f"unknown bench solver(s) {', '.join(unknown)}; valid: {', '.join(makers)}")
     report = BenchReport(horizon, updates, [])
+    report.machine["start_ms"] = machine_reference_ms()
     baseline, gn_calls = None, None
     for name in entries:
         solver = makers[name]()
@@ -261,27 +282,39 @@ def run_bench(
         if name == "gn-generated" and rec is not None:
             gn_calls = rec.calls
         say(f"  {name}: {updates} updates in {time.perf_counter() - t0:.1f} s")
+    report.machine["after_table_ms"] = machine_reference_ms()
     if gn_calls:
         t0 = time.perf_counter()
         report.agreement = ipopt_agreement(problem, gn_calls, agreement_instances)
         say(f"  agreement with Ipopt: {report.agreement['instances']} instances in {time.perf_counter() - t0:.1f} s")
+    # The N values are measured in interleaved rounds (each a full rollout), so that a change
+    # of the machine's speed during the bench (seen here: up to 1.8x) falls on all of them alike.
+    runs = {}
     for n in horizons:
-        row = {"horizon": n}
         prob_n = LacProblem(problem.sym, ProblemConfig(horizon=n))
         q0n, targets_n = bench_start_and_targets(prob_n)
         for kind in ("gn", "gn-rti"):
             solver = _makers(prob_n, out)[f"{kind}-generated"]()
-            rec = _Recorder(solver._backend)
-            run = rollout(prob_n, solver, q0n, targets_n, scaling_updates)
-            row[f"{kind}_median_ms"] = float(np.median(run.wall_times) * 1e3)
+            runs[n, kind] = (prob_n, q0n, targets_n, solver, _Recorder(solver._backend), [])
+    for _ in range(scaling_rounds if horizons else 0):
+        for prob_n, q0n, targets_n, solver, _rec, results in runs.values():
+            results.extend(rollout(prob_n, solver, q0n, targets_n, scaling_updates).results)
+    for n in horizons:
+        row = {"horizon": n}
+        for kind in ("gn", "gn-rti"):
+            *_, rec, results = runs[n, kind]
+            wall = np.array([r.wall_time for r in results])
+            row[f"{kind}_median_ms"] = float(np.median(wall) * 1e3)
             row[f"{kind}_c_median_ms"] = float(np.median(np.array(rec.stats)[:, 0]) * 1e3)
-            row[f"{kind}_mean_iterations"] = float(run.iterations.mean())
-            row[f"{kind}_success_rate"] = run.success_rate
+            row[f"{kind}_mean_iterations"] = float(np.mean([r.iterations for r in results]))
+            row[f"{kind}_success_rate"] = float(np.mean([r.success for r in results]))
         report.scaling.append(row)
         say(f"  N = {n}: gn {row['gn_median_ms']:.3f} ms, gn-rti {row['gn-rti_median_ms']:.3f} ms")
+    report.machine["after_scaling_ms"] = machine_reference_ms()
     if closed_loop and "gn-generated" in entries:
         t0 = time.perf_counter()
         report.closed_loop = closed_loop_figures(out, agreement_instances)
+        report.machine["after_closed_loop_ms"] = machine_reference_ms()
         say(f"  closed loop: {time.perf_counter() - t0:.1f} s")
     report.checks = _checks(report)
     return report
@@ -471,6 +504,9 @@ def format_table(report: BenchReport) -> str:
             f"{a['max_rel_cost_diff']:.2e}, median {a['median_rel_cost_diff']:.2e} (Ipopt failed on "
             f"{a['ipopt_failed']}; precision limit on {a['ipopt_precision_limit']})",
         ]
+    if report.machine:
+        parts = ", ".join(f"{k.replace('_ms', '').replace('_', ' ')} {v:.1f}" for k, v in report.machine.items())
+        lines += ["", f"Machine reference (a fixed Python loop, ms; lower is faster): {parts}"]
     if report.checks:
         lines += ["", "| target | measured | limit | met |", "| --- | ---: | ---: | --- |"]
         for c in report.checks:
@@ -501,6 +537,7 @@ def write_json(report: BenchReport, path: str | Path) -> None:
                     "results": [asdict(e) for e in report.entries],
                     "agreement": report.agreement,
                     "closed_loop": report.closed_loop,
+                    "machine_reference_ms": report.machine,
                     "scaling": report.scaling,
                     "checks": report.checks,
                 }

@@ -235,3 +235,49 @@ def test_simulate_takes_a_solver_of_the_runs_horizon(robot, reach):
     right = LacProblem(robot, ProblemConfig(horizon=3, dt=0.01)).solver("rti")
     res = simulate(robot, traj, q0, RunSettings(duration=0.03, mode="rti", horizon=3, loop="python"), solver=right)
     assert len(res.log["solve_ms"]) == 3 and res.metrics["failed_solves"] == 0
+
+
+def test_two_loops_of_one_library_keep_their_own_state(robot, reach, cache):
+    """The library's state is process-wide: a loop rebinds it when another one used it since."""
+    import mujoco
+
+    from lac_casadi.codegen.loop import GeneratedLoop, build_loop
+
+    q0, traj = reach
+    folder = build_loop(robot, "kinematic", cache, log=False, progress=False)
+    ctrl = ImpedanceController(robot)
+    loops = []
+    for _ in range(2):
+        m = mujoco.MjModel.from_xml_path(str(robot.mjcf_path))
+        d = mujoco.MjData(m)
+        ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in robot.joint_names]
+        qa, va = [m.jnt_qposadr[j] for j in ids], [m.jnt_dofadr[j] for j in ids]
+        act = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in robot.joint_names]
+        d.qpos[qa] = q0
+        mujoco.mj_forward(m, d)
+        n = 40
+        p, R, v = traj.sample_many(np.arange(n) * m.opt.timestep)
+        target = np.concatenate([p, np.transpose(R, (0, 1, 3, 2)).reshape(n, 2, 9)], axis=2).reshape(n, 24)
+        loop = GeneratedLoop(folder, robot, m, d, qa, va, act, [], ctrl.gain_vector(), robot.effort_limit,
+                             m.opt.timestep, target, v.reshape(n, 12), n, n, 1, n)  # fmt: skip
+        loop.set_plan(np.array([0.0]), q0[None])
+        loops.append((loop, d, qa))
+    (a, da, qa), (b, db, _) = loops
+    assert a.run(0, 20) == 0 and b.run(0, 40) == 0 and a.run(20, 40) == 0
+    assert int(a.acc[2]) == 40 and int(b.acc[2]) == 40
+    np.testing.assert_allclose(a.log["q"], b.log["q"], atol=1e-12)
+    np.testing.assert_allclose(da.qpos[qa], db.qpos[qa], atol=1e-12)
+
+
+def test_two_solvers_of_one_library_report_their_own_position_errors(robot, problem, cache):
+    a = load_solver(problem, "gn", out=cache, log=False, progress=False)
+    b = load_solver(problem, "gn", out=cache, log=False, progress=False)
+    q0 = mirrored(HOME)
+    P, R = ImpedanceController(robot).flange_poses(q0)
+    near, far = problem.request(q0, q0, P, R), problem.request(q0, q0, P + [[0, 0, 0.5], [0, 0, 0]], R)
+    ra = a.solve(far, evaluate=False)
+    b.solve(near, evaluate=False)  # the same library's memory, other targets
+    assert ra.best_effort
+    np.testing.assert_allclose(
+        a._backend.position_errors(ra.q_traj), problem.position_errors(ra.q_traj, far.target_p), atol=1e-12
+    )

@@ -135,7 +135,10 @@ class _GnBackend:
         self._pe_call = lambda: pe(ptr[2], ptr[1], self._pos_err.ctypes.data_as(dbl))
         # Every solve also writes the position errors of its plan here (a few microseconds in C).
         self._last_pos_err = np.full((problem.horizon, problem.n_arms), np.nan)
-        self._lib.lac_set_position_error_output(self._last_pos_err.ctypes.data_as(dbl))
+        # The library's memory is shared by every backend loaded from the same file: each solve
+        # points the output at its own backend's array first.
+        set_out, out_ptr = self._lib.lac_set_position_error_output, self._last_pos_err.ctypes.data_as(dbl)
+        self._call = lambda: (set_out(out_ptr), fn(ptr[0], ptr[1], None, ptr[2], ptr[3], stats))
 
     def position_errors(self, x: np.ndarray) -> np.ndarray:
         """(N, n_arms) flange position errors of plan ``x`` against the targets of the last solve [m]."""

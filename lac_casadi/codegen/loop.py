@@ -20,6 +20,7 @@ import shutil
 import subprocess
 import sys
 import time
+import weakref
 from pathlib import Path
 
 import casadi as ca
@@ -165,6 +166,8 @@ def build_loop(
     return final
 
 
+# Library path -> the GeneratedLoop its process-wide state points at.
+_BOUND: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
 _INT = ctypes.POINTER(ctypes.c_int)
 _DBL = ctypes.POINTER(ctypes.c_double)
 
@@ -191,7 +194,9 @@ class GeneratedLoop:
         meta, why = validate_entry(Path(folder))
         if meta is None:
             raise LacError(f"refusing to load {folder}: {why}; delete it to rebuild")
-        self._lib = ctypes.CDLL(str(Path(folder) / "lac_loop.so"))
+        self._path = str(Path(folder).resolve() / "lac_loop.so")
+        self._lib = ctypes.CDLL(self._path)
+        self._plan = None
         nq, na = robot.nq, len(robot.arms)
         self._nq = nq
         self.m, self.d = m, d
@@ -221,7 +226,7 @@ class GeneratedLoop:
         self.samples = {"t": np.zeros(samples), "d": np.zeros(samples), "J": np.zeros((samples, nq, 6))}
         self.n_targets = len(self._keep["targets"])
         k = self._keep
-        self._lib.lac_loop_bind(
+        self._bind_args = (
             ctypes.c_void_p(m._address),
             ctypes.c_void_p(d._address),
             ctypes.c_double(dt),
@@ -234,15 +239,25 @@ class GeneratedLoop:
             *(self.log[n].ctypes.data_as(_DBL) for n in ("t", "q", "q_d", "tau", "tau_null", "pos_err", "rot_err")),
             *(self.samples[n].ctypes.data_as(_DBL) for n in ("t", "d", "J")),
         )
+        self._bind()
         fn = self._lib.lac_loop_run
         fn.argtypes = [ctypes.c_int, ctypes.c_int]
         fn.restype = ctypes.c_int
         self._run = fn
         self._set_plan = self._lib.lac_loop_set_plan
-        self._plan = None
+
+    def _bind(self) -> None:
+        """Point the library's (process-wide) state at this run's arrays."""
+        self._lib.lac_loop_bind(*self._bind_args)
+        _BOUND[self._path] = self
+        if self._plan is not None:
+            t, v = self._plan
+            self._set_plan(t.ctypes.data_as(_DBL), v.ctypes.data_as(_DBL), ctypes.c_int(len(t)))
 
     def set_plan(self, times: np.ndarray, values: np.ndarray) -> None:
         """The plan q_d(t) the next steps follow: knot times (K,) and values (K, nq)."""
+        if _BOUND.get(self._path) is not self:
+            self._bind()
         t = np.ascontiguousarray(times, dtype=float)
         v = np.ascontiguousarray(values, dtype=float)
         if v.shape != (len(t), self._nq):
@@ -254,6 +269,8 @@ class GeneratedLoop:
         """Run control steps i0 .. i1-1; 0, or the code of why it stopped (:attr:`stop_step` is the step)."""
         if i1 > self.n_targets or i0 < 0:
             raise LacError(f"steps {i0}..{i1} asked for, targets given for 0..{self.n_targets}")
+        if _BOUND.get(self._path) is not self:  # another run of the same library bound it since
+            self._bind()
         return self._run(i0, i1)
 
     @property
