@@ -446,6 +446,23 @@ def simulate(
             failures.append((t, res.status))
 
     planner = solver is not None or peer is not None
+
+    def begin(i: int):
+        """The start of control step i: the state, the stability check, a plan that became ready, a
+        planner update. ``(t, q, dq)``, or ``None`` when the run is over (``stopped`` says why)."""
+        nonlocal stopped, plan, pending
+        t = i * dt_sim
+        q, dq = d.qpos[qa].copy(), d.qvel[va].copy()
+        stopped = unstable(q, dq, t)
+        if stopped:
+            return None
+        if pending is not None and t >= pending[0]:
+            plan, pending = pending[1], None
+        # With realtime, a planner still busy with the last solve skips this update (one planner thread).
+        if planner and i % every == 0 and pending is None:
+            update(i, t, q)
+        return t, q, dq
+
     if fast is not None:
         na12 = np.concatenate([tp, np.transpose(tR, (0, 1, 3, 2)).reshape(n_targets, n_arms, 9)], axis=2)
         loop = fast(
@@ -458,15 +475,8 @@ def simulate(
         shown = None
         i = 0
         while i < steps:
-            t = i * dt_sim
-            q, dq = d.qpos[qa].copy(), d.qvel[va].copy()
-            stopped = unstable(q, dq, t)
-            if stopped:
+            if begin(i) is None:
                 break
-            if pending is not None and t >= pending[0]:
-                plan, pending = pending[1], None
-            if planner and i % every == 0 and pending is None:
-                update(i, t, q)
             # Run the control steps up to the next planner event in C.
             nxt = min(steps, (i // 100 + 1) * 100)
             if planner:
@@ -512,16 +522,10 @@ def simulate(
             keep = np.rint(st / dt_sim).astype(int) % every_slow == 0
             slow = {"t": st[keep], "min_distance": sd[keep], "mu": mus[keep]}
     for i in range(steps if fast is None else 0):
-        t = i * dt_sim
-        q, dq = d.qpos[qa].copy(), d.qvel[va].copy()
-        stopped = unstable(q, dq, t)
-        if stopped:
+        begun = begin(i)
+        if begun is None:
             break
-        if pending is not None and t >= pending[0]:
-            plan, pending = pending[1], None
-        # With realtime, a planner still busy with the last solve skips this update (one planner thread).
-        if planner and i % every == 0 and pending is None:
-            update(i, t, q)
+        t, q, dq = begun
         q_d = plan(t)
         out = ctrl.compute(q, dq, tp[i], tR[i], q_d, tv[i])
         tau = out.tau

@@ -255,6 +255,26 @@ class _Progress:
                 print(file=sys.stderr)
 
 
+def compile_library(argv: list, c_file: Path, so_file: Path, log_file: Path, label: str, progress: bool) -> float:
+    """Run the compiler ``argv`` in ``c_file``'s folder, its output to ``log_file``; returns the seconds it took.
+
+    Raises:
+        LacError: the compiler cannot run, or it failed (the message names the log).
+    """
+    tc = time.perf_counter()
+    with _Progress(label, progress):
+        with open(log_file, "w", encoding="utf-8") as fh:
+            fh.write("$ " + " ".join(argv) + "\n")
+            fh.flush()
+            try:
+                proc = subprocess.run(argv, cwd=c_file.parent, stdout=fh, stderr=subprocess.STDOUT, check=False)
+            except OSError as exc:
+                raise LacError(f"cannot run the C compiler {argv[0]}: {exc}") from exc
+    if proc.returncode != 0 or not so_file.is_file():
+        raise LacError(f"compiling {c_file} failed (exit code {proc.returncode}); the compiler's log is {log_file}")
+    return time.perf_counter() - tc
+
+
 def lookup(
     problem: LacProblem,
     kind: str = "sqp",
@@ -334,18 +354,8 @@ def generate(
         (tmp / fname).write_text(text, encoding="utf-8")
     c_file, so_file, log_file = tmp / f"{name}.c", tmp / f"{name}.so", tmp / "build.log"
     argv = [cc, *flags, str(c_file.name), "-o", str(so_file.name), "-lm"]
-    tc = time.perf_counter()
-    with _Progress(f"compiling {name}.c ({c_file.stat().st_size / 1e6:.1f} MB, {' '.join(flags)})", progress):
-        with open(log_file, "w", encoding="utf-8") as fh:
-            fh.write("$ " + " ".join(argv) + "\n")
-            fh.flush()
-            try:
-                proc = subprocess.run(argv, cwd=tmp, stdout=fh, stderr=subprocess.STDOUT, check=False)
-            except OSError as exc:
-                raise LacError(f"cannot run the C compiler {cc}: {exc}") from exc
-    compile_s = time.perf_counter() - tc
-    if proc.returncode != 0 or not so_file.is_file():
-        raise LacError(f"compiling {c_file} failed (exit code {proc.returncode}); the compiler's log is {log_file}")
+    label = f"compiling {name}.c ({c_file.stat().st_size / 1e6:.1f} MB, {' '.join(flags)})"
+    compile_s = compile_library(argv, c_file, so_file, log_file, label, progress)
     meta = {
         "format": FORMAT,
         "name": name,

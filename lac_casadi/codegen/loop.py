@@ -17,7 +17,6 @@ import hashlib
 import json
 import os
 import shutil
-import subprocess
 import sys
 import time
 import weakref
@@ -30,7 +29,15 @@ import numpy as np
 from ..controller import GAIN_SCALARS, controller_function
 from ..errors import LacError
 from ..model import RobotModel
-from .build import NATIVE_FLAGS, _compiler_identity, _Progress, _sha256, cpu_identity, find_compiler, validate_entry
+from .build import (
+    NATIVE_FLAGS,
+    _compiler_identity,
+    _sha256,
+    compile_library,
+    cpu_identity,
+    find_compiler,
+    validate_entry,
+)
 
 __all__ = ["GeneratedLoop", "load_loop", "loop_entry"]
 
@@ -137,24 +144,14 @@ def build_loop(
     c_file, so_file, log_file = tmp / f"{name}.c", tmp / f"{name}.so", tmp / "build.log"
     c_file.write_text(code + macros + _LOOP_C.read_text(encoding="utf-8"), encoding="utf-8")
     argv = [cc, *flags, c_file.name, "-o", so_file.name, f"-I{include}", str(lib), f"-Wl,-rpath,{lib.parent}", "-lm"]
-    tc = time.perf_counter()
-    with _Progress(f"compiling {name}.c (controller and control loop)", progress):
-        with open(log_file, "w", encoding="utf-8") as fh:
-            fh.write("$ " + " ".join(argv) + "\n")
-            fh.flush()
-            try:
-                proc = subprocess.run(argv, cwd=tmp, stdout=fh, stderr=subprocess.STDOUT, check=False)
-            except OSError as exc:
-                raise LacError(f"cannot run the C compiler {cc}: {exc}") from exc
-    if proc.returncode != 0 or not so_file.is_file():
-        raise LacError(f"compiling {c_file} failed (exit code {proc.returncode}); the compiler's log is {log_file}")
+    compile_s = compile_library(argv, c_file, so_file, log_file, f"compiling {name}.c (controller and loop)", progress)
     meta = {
         "format": FORMAT,
         "name": name,
         "kind": "loop",
         "hash": digest,
         "created": time.strftime("%Y-%m-%d %H:%M:%S"),
-        "compile_seconds": round(time.perf_counter() - tc, 3),
+        "compile_seconds": round(compile_s, 3),
         "settings": settings,
         "files": {f: _sha256(tmp / f) for f in (c_file.name, so_file.name)},
     }
