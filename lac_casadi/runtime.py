@@ -4,7 +4,10 @@ Every control step (the MJCF's 1 ms) reads q, dq from MuJoCo, computes the
 torques of :class:`~lac_casadi.controller.ImpedanceController` and steps the
 simulation. Every ``1 / lac_rate`` seconds the planner solves for the next N
 desired configurations (its horizon step equals its period); q_d(t) is the
-plan interpolated linearly between its knots at the control rate.
+plan interpolated linearly between its knots at the control rate. The control
+steps between two planner events run either in Python (the reference) or, by
+default when it is built, in one call to the compiled loop of
+:mod:`lac_casadi.codegen.loop` (the same law, generated; tested against it).
 
 Modes: ``none`` (q_d held at the initial configuration: a plain impedance
 controller), ``sequential`` (Algorithm 1), ``horizon`` (one NLP; the generated
