@@ -166,6 +166,13 @@ static int lac_eval_full(const double* x, const double* p, double* f, double* g,
   return ret;
 }
 
+/* The full-step trial was accepted: its evaluation becomes the one at x. */
+static void lac_take_trial(void) {
+  memcpy(lac_g, lac_gt, sizeof(lac_g));
+  memcpy(lac_hs, lac_hst, sizeof(lac_hs));
+  memcpy(&lac_rec, &lac_rect, sizeof(lac_rec));
+}
+
 /* Cost only at x. Returns 0 on success. */
 static int lac_eval_cost(const double* x, const double* p, double* f) {
   const double* w = p + 3 * LAC_NQ + LAC_N * LAC_NT;
@@ -538,9 +545,7 @@ int lac_solve_packed(const double* x0, const double* p, const double* lam_x0,
       /* stop without the QP that would confirm it; the full evaluation still serves the next solve */
       f = cost = ft;
       status = 0;
-      memcpy(lac_g, lac_gt, sizeof(lac_g));
-      memcpy(lac_hs, lac_hst, sizeof(lac_hs));
-      memcpy(&lac_rec, &lac_rect, sizeof(lac_rec));
+      lac_take_trial();
       evaluated = 1;
       break;
     }
@@ -549,18 +554,14 @@ int lac_solve_packed(const double* x0, const double* p, const double* lam_x0,
       f = cost = ft;
       status = 1;
       if (ls == 0) { /* the trial's evaluation is the one at the returned plan */
-        memcpy(lac_g, lac_gt, sizeof(lac_g));
-        memcpy(lac_hs, lac_hst, sizeof(lac_hs));
-        memcpy(&lac_rec, &lac_rect, sizeof(lac_rec));
+        lac_take_trial();
         evaluated = 1;
       }
       break;
     }
     if (ls == 0) {
       f = ft;
-      memcpy(lac_g, lac_gt, sizeof(lac_g));
-      memcpy(lac_hs, lac_hst, sizeof(lac_hs));
-      memcpy(&lac_rec, &lac_rect, sizeof(lac_rec));
+      lac_take_trial();
     } else {
       ret = lac_eval_full(lac_x, p, &f, lac_g, lac_hs, &lac_rec);
       ++n_eval;
