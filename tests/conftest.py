@@ -88,3 +88,14 @@ def hold_request(problem, q0, shift=None):
     if shift is not None:
         p = p + np.asarray(shift)
     return problem.request(q0, q0, p, np.array(R))
+
+
+class NanAfter:
+    """A trajectory whose target positions turn NaN from ``t_nan`` on (a broken target stream)."""
+
+    def __init__(self, trajectory, t_nan: float = 0.2):
+        self.trajectory, self.t_nan, self.duration = trajectory, t_nan, trajectory.duration
+
+    def sample(self, t):
+        p, R, v = self.trajectory.sample(t)
+        return (p * np.nan, R, v) if t >= self.t_nan else (p, R, v)

@@ -12,7 +12,7 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import HOME, mirrored
+from conftest import HOME, NanAfter, mirrored
 
 from lac_casadi.codegen import load_solver
 from lac_casadi.controller import ControllerGains, ImpedanceController, controller_function, log3_expr
@@ -187,15 +187,8 @@ def test_compiled_loop_switches_realtime_plans_at_the_same_step(robot, reach, ca
 def test_compiled_loop_stops_on_non_finite_torques_like_the_python_loop(robot, reach, cache):
     q0, traj = reach
 
-    class Broken:
-        duration = traj.duration
-
-        def sample(self, t):
-            p, R, v = traj.sample(t)
-            return (p * np.nan, R, v) if t >= 0.2 else (p, R, v)
-
     runs = [
-        simulate(robot, Broken(), q0, RunSettings(duration=0.5, mode="none", loop=loop, generated_dir=str(cache)))
+        simulate(robot, NanAfter(traj), q0, RunSettings(duration=0.5, mode="none", loop=loop, generated_dir=str(cache)))
         for loop in ("python", "compiled")
     ]
     assert "non-finite torques at t = 0.200" in runs[1].stopped_early and len(runs[1].log["t"]) == 200

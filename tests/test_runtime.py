@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import HOME, METRIC_KEYS, mirrored
+from conftest import HOME, METRIC_KEYS, NanAfter, mirrored
 
 from lac_casadi import LacError
 from lac_casadi.controller import ImpedanceController
@@ -61,14 +61,7 @@ def test_nan_stops_with_a_message_and_keeps_the_log(robot, reach):
     """A target stream that turns NaN at 0.2 s: the run stops there, says why, and keeps what it logged."""
     q0, traj = reach
 
-    class Broken:
-        duration = traj.duration
-
-        def sample(self, t):
-            p, R, v = traj.sample(t)
-            return (p * np.nan, R, v) if t >= 0.2 else (p, R, v)
-
-    res = simulate(robot, Broken(), q0, RunSettings(duration=1.0, mode="none"))
+    res = simulate(robot, NanAfter(traj), q0, RunSettings(duration=1.0, mode="none"))
     assert res.stopped_early is not None and "non-finite" in res.stopped_early and "t = 0.200" in res.stopped_early
     assert len(res.log["t"]) == 200 and np.all(np.isfinite(res.log["q"]))
 

@@ -40,16 +40,14 @@ class LacStats(ctypes.Structure):
 
 
 class GnStats(ctypes.Structure):
-    """Mirror of the C ``lac_stats`` struct of a ``gn`` / ``gn-rti`` library's ``lac_plan.h``."""
+    """Mirror of the C ``lac_stats`` struct of a ``gn`` / ``gn-rti`` library: the ``lac_stats`` fields, then these.
+
+    (One flat struct: a ctypes subclass of :class:`LacStats` would pad the base to 8 bytes and
+    move every added field off the C layout.)
+    """
 
     _fields_ = [
-        ("status", ctypes.c_int),
-        ("iterations", ctypes.c_int),
-        ("pr_inf", ctypes.c_double),
-        ("du_inf", ctypes.c_double),
-        ("step_inf", ctypes.c_double),
-        ("cost", ctypes.c_double),
-        ("return_code", ctypes.c_int),
+        *LacStats._fields_,
         ("qp_iterations", ctypes.c_int),
         ("evaluations", ctypes.c_int),
         ("cost_evaluations", ctypes.c_int),

@@ -39,7 +39,7 @@ from .build import (
     validate_entry,
 )
 
-__all__ = ["GeneratedLoop", "load_loop", "loop_entry"]
+__all__ = ["GeneratedLoop", "build_loop", "loop_entry"]
 
 _PACKAGE = Path(__file__).resolve().parent.parent
 _SOURCES = ("controller.py", "symbolic_model.py", "model.py", "codegen/loop.c", "codegen/loop.py")
@@ -273,8 +273,3 @@ class GeneratedLoop:
     @property
     def stop_step(self) -> int:
         return int(self.acc[7])
-
-
-def load_loop(folder, *args, **kwargs) -> GeneratedLoop:
-    """:class:`GeneratedLoop` of a built folder."""
-    return GeneratedLoop(folder, *args, **kwargs)
