@@ -83,30 +83,49 @@ def _clamp01(x):
     return ca.fmin(ca.fmax(x, 0), 1)
 
 
-def segment_closest_parameters(p1, q1, p2, q2):
+def segment_closest_parameters(p1, q1, p2, q2, lengths_sq=None):
     """Parameters ``(s, t)`` of the closest points ``p1 + s(q1-p1)``, ``p2 + t(q2-p2)``.
 
     The branch-free SX form of the standard clamped closest-point algorithm
     for two segments. It handles zero-length segments (points) and parallel
     segments; every division is guarded, so no branch produces inf or NaN.
+
+    ``lengths_sq``: the two squared segment lengths, when they are known
+    numbers (the segments of rigid capsules): the algorithm then uses them
+    instead of computing them, and drops the branches they decide (about a
+    quarter of the operations). They must equal ``|q1 - p1|^2`` and
+    ``|q2 - p2|^2``.
     """
     d1, d2, r = q1 - p1, q2 - p2, p1 - p2
-    a, e = ca.dot(d1, d1), ca.dot(d2, d2)
+    if lengths_sq is None:
+        a, e = ca.dot(d1, d1), ca.dot(d2, d2)
+        a_ok, e_ok = a > _POINT_EPS, e > _POINT_EPS
+        a_s, e_s = ca.if_else(a_ok, a, 1), ca.if_else(e_ok, e, 1)
+    else:
+        a, e = (float(v) for v in lengths_sq)
+        a_ok, e_ok = a > _POINT_EPS, e > _POINT_EPS  # Python bools: the branches fold away
+        a_s, e_s = (a if a_ok else 1.0), (e if e_ok else 1.0)
     b, c, f = ca.dot(d1, d2), ca.dot(d1, r), ca.dot(d2, r)
-    a_ok, e_ok = a > _POINT_EPS, e > _POINT_EPS
-    a_s, e_s = ca.if_else(a_ok, a, 1), ca.if_else(e_ok, e, 1)
     denom = a * e - b * b
     parallel = denom <= _PARALLEL_EPS * a_s * e_s
     # General case: the closest point of the infinite lines on segment 1
     # (any point when parallel), then the closest point on segment 2, then
     # segment 1 again if segment 2's parameter had to be clamped.
+    inv_a, inv_e = 1 / a_s, 1 / e_s  # constants when the lengths are known
     s = ca.if_else(parallel, 0, _clamp01((b * f - c * e) / ca.if_else(parallel, 1, denom)))
-    t = (b * s + f) / e_s
-    s = ca.if_else(t < 0, _clamp01(-c / a_s), ca.if_else(t > 1, _clamp01((b - c) / a_s), s))
+    t = (b * s + f) * inv_e
+    s = ca.if_else(t < 0, _clamp01(-c * inv_a), ca.if_else(t > 1, _clamp01((b - c) * inv_a), s))
     t = _clamp01(t)
-    s = ca.if_else(a_ok, ca.if_else(e_ok, s, _clamp01(-c / a_s)), 0)
-    t = ca.if_else(e_ok, ca.if_else(a_ok, t, _clamp01(f / e_s)), 0)
+    s = _select(a_ok, _select(e_ok, s, _clamp01(-c * inv_a)), 0)
+    t = _select(e_ok, _select(a_ok, t, _clamp01(f * inv_e)), 0)
     return s, t
+
+
+def _select(cond, a, b):
+    """``if_else`` that folds a condition known in Python (a bool) at build time."""
+    if isinstance(cond, bool):
+        return a if cond else b
+    return ca.if_else(cond, a, b)
 
 
 def capsule_distance_function() -> ca.Function:

@@ -101,6 +101,11 @@ class _SqpBackend:
         return self._x.copy(), self._lam.copy(), int(st.iterations), status, ok
 
 
+# Per loaded library (the handle CDLL returns, shared by every load of one file): the backend
+# whose position-error array the library writes into now.
+_ERR_OUTPUT_OWNER: dict[int, object] = {}
+
+
 class _GnBackend:
     """Calls ``lac_solve_packed`` of a generated ``gn`` / ``gn-rti`` library: one C call per update.
 
@@ -133,10 +138,19 @@ class _GnBackend:
         self._pe_call = lambda: pe(ptr[2], ptr[1], self._pos_err.ctypes.data_as(dbl))
         # Every solve also writes the position errors of its plan here (a few microseconds in C).
         self._last_pos_err = np.full((problem.horizon, problem.n_arms), np.nan)
-        # The library's memory is shared by every backend loaded from the same file: each solve
-        # points the output at its own backend's array first.
+        # The library's memory is shared by every backend loaded from the same file: a solve
+        # points the output at its own backend's array first, unless it was the last to.
         set_out, out_ptr = self._lib.lac_set_position_error_output, self._last_pos_err.ctypes.data_as(dbl)
-        self._call = lambda: (set_out(out_ptr), fn(ptr[0], ptr[1], None, ptr[2], ptr[3], stats))
+        token, handle = object(), self._lib._handle
+
+        def call():
+            if _ERR_OUTPUT_OWNER.get(handle) is not token:
+                set_out(out_ptr)
+                _ERR_OUTPUT_OWNER[handle] = token
+            return fn(ptr[0], ptr[1], None, ptr[2], ptr[3], stats)
+
+        self._call = call
+        self.params = self._p  # Solver.solve packs the parameters straight into this buffer
 
     def position_errors(self, x: np.ndarray) -> np.ndarray:
         """(N, n_arms) flange position errors of plan ``x`` against the targets of the last solve [m]."""
@@ -150,7 +164,8 @@ class _GnBackend:
 
     def solve(self, x0, p, lam_x0=None):
         self._x0[:] = x0
-        self._p[:] = p
+        if p is not self._p:
+            self._p[:] = p
         self._call()
         st = self.last_stats
         status = _GN_STATUS.get(st.status, f"error (code {st.return_code})")

@@ -86,27 +86,40 @@ TERM_NAMES = ("pose", "manipulability", "joint_limits", "collision", "jerk")
 TARGET_PER_ARM = 12  # position (3) and column-major rotation matrix (9)
 
 
+# Divisions are written as products with one reciprocal wherever a divisor repeats (or is a
+# constant): a division costs several times a multiplication, and forward derivatives of x / y
+# add a division per direction. This changes results by rounding only.
+
+
+def reciprocal(y):
+    """1 / y, written 2 / (2 y) (bitwise the same value): CasADi rewrites x * (1 / y) back into
+    x / y, but keeps a product with this."""
+    return 2 / (2 * y)
+
+
 def cholesky_sx(A):
-    """Lower Cholesky factor of a small symmetric positive definite SX matrix."""
+    """Lower Cholesky factor of a small symmetric positive definite SX matrix, and 1 / its diagonal."""
     n = A.shape[0]
     L = [[0] * n for _ in range(n)]
+    inv = [0] * n
     for j in range(n):
         s = A[j, j] - sum(L[j][k] ** 2 for k in range(j))
         L[j][j] = ca.sqrt(s)
+        inv[j] = reciprocal(L[j][j])
         for i in range(j + 1, n):
-            L[i][j] = (A[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) / L[j][j]
-    return L
+            L[i][j] = (A[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) * inv[j]
+    return L, inv
 
 
-def _inverse_lower_frobenius_sq(L):
-    """||L^-1||_F^2 of a lower-triangular factor, by forward substitution."""
+def _inverse_lower_frobenius_sq(L, inv):
+    """||L^-1||_F^2 of a lower-triangular factor (``inv``: 1 / its diagonal), by forward substitution."""
     n = len(L)
     total = 0
     for c in range(n):  # column c of L^-1 solves L x = e_c
         x = [0] * n
         for i in range(c, n):
             rhs = (1 if i == c else 0) - sum(L[i][k] * x[k] for k in range(c, i))
-            x[i] = rhs / L[i][i]
+            x[i] = rhs * inv[i]
             total = total + x[i] ** 2
     return total
 
@@ -114,14 +127,14 @@ def _inverse_lower_frobenius_sq(L):
 def manipulability_surrogate(J, damping: float):
     """tr(A) tr(A^-1) with A = J J^T + damping I: the squared Frobenius condition number."""
     A = ca.mtimes(J, J.T) + damping * ca.SX.eye(J.shape[0])
-    return ca.trace(A) * _inverse_lower_frobenius_sq(cholesky_sx(A))
+    return ca.trace(A) * _inverse_lower_frobenius_sq(*cholesky_sx(A))
 
 
 def joint_limit_residual(q, lower, upper, eps: float):
     """Piecewise-linear residual whose square is the epsilon-band cost of eq. 9."""
     lo = ca.DM(lower) + eps
     hi = ca.DM(upper) - eps
-    return ca.fmin(q - lo, 0) / eps + ca.fmax(q - hi, 0) / eps
+    return (ca.fmin(q - lo, 0) + ca.fmax(q - hi, 0)) * (1 / eps)
 
 
 def soft_min(d, beta: float):
@@ -130,12 +143,12 @@ def soft_min(d, beta: float):
     Lies in [min(d) - ln(len(d)) / beta, min(d)].
     """
     m = ca.mmin(d)
-    return m - ca.log(ca.sum1(ca.exp(-beta * (d - m)))) / beta
+    return m - ca.log(ca.sum1(ca.exp(-beta * (d - m)))) * (1 / beta)
 
 
 def _softplus(x, width: float):
     """width * ln(1 + exp(x / width)), computed without overflow."""
-    z = x / width
+    z = x * (1 / width)
     return width * (ca.fmax(z, 0) + ca.log1p(ca.exp(-ca.fabs(z))))
 
 
@@ -148,19 +161,21 @@ def smooth_clearance(m, floor: float, cap: float):
 
 
 def collision_outer(clearance, config: ProblemConfig):
-    """f4 as a convex outer function of the clearances: ``(f4, inner, phi2)``.
+    """f4 as a convex outer function of the clearances: ``(f4, inner, phi1, phi2)``.
 
-    ``f4 = phi(inner)``; ``phi2`` is phi'' at ``inner`` (elementwise), which the
-    generalised Gauss-Newton Hessian uses. Per capsule, phi(c) = K / (c + delta)^2
-    (convex for c > -delta, finite at c = 0). For the ``paper`` form, the inner
-    function is S = sum c_i^2 and phi(S) = K / (S + delta^2).
+    ``f4 = sum phi(inner)``; ``phi1`` and ``phi2`` are phi' and phi'' at ``inner``
+    (elementwise): the gradient is J_inner' phi1, and the generalised Gauss-Newton
+    Hessian uses phi2. Per capsule, phi(c) = K / (c + delta)^2 (convex for
+    c > -delta, finite at c = 0). For the ``paper`` form, the inner function is
+    S = sum c_i^2 and phi(S) = K / (S + delta^2).
     """
     k, delta = config.collision_k, config.distance_floor
     if config.collision_form == "paper":
-        S = ca.sumsqr(clearance) + delta**2
-        return k / S, ca.sumsqr(clearance), 2 * k / S**3
-    u = clearance + delta
-    return ca.sum1(k / u**2), clearance, 6 * k / u**4
+        iS = reciprocal(ca.sumsqr(clearance) + delta**2)
+        return k * iS, ca.sumsqr(clearance), -k * iS**2, 2 * k * iS**3
+    iu = reciprocal(clearance + delta)
+    iu2 = iu * iu
+    return ca.sum1(k * iu2), clearance, -2 * k * iu2 * iu, 6 * k * iu2 * iu2
 
 
 @dataclass(frozen=True)
@@ -251,7 +266,7 @@ def build_stage(sym: SymbolicModel, config: ProblemConfig) -> StageFunctions:
             m = soft_min(ca.vertcat(*[ds[k] for k in mine]), config.softmin_beta)
             clear.append(smooth_clearance(m, config.distance_floor, config.collision_range))
     if clear:
-        f4s, inner_s, phi2_s = collision_outer(ca.vertcat(*clear), config)
+        f4s, inner_s, _, phi2_s = collision_outer(ca.vertcat(*clear), config)
     else:
         f4s, inner_s, phi2_s = ca.SX(0), ca.SX(0, 1), ca.SX(0, 1)
     collision_fn = ca.Function("lac_collision", [ds], [f4s], ["d"], ["f4"])
@@ -401,15 +416,17 @@ def build_fused_stage(sym: SymbolicModel, config: ProblemConfig) -> FusedStage:
         A, B = sym.capsule_endpoints(q)
         J_A = [ca.jacobian(A[:, i], q) for i in range(A.shape[1])]
         J_B = [ca.jacobian(B[:, i], q) for i in range(B.shape[1])]
+        # squared segment lengths are constants of the rigid capsules
+        length_sq = [float(np.sum((np.array(c.b) - np.array(c.a)) ** 2)) for c in robot.capsules]
         d_list, grad_list = [], []
         for pair in pairs:
             i, j = pair.first, pair.second
             a1, b1, a2, b2 = A[:, i], B[:, i], A[:, j], B[:, j]
-            s, t = segment_closest_parameters(a1, b1, a2, b2)
+            s, t = segment_closest_parameters(a1, b1, a2, b2, (length_sq[i], length_sq[j]))
             gap = (a1 + s * (b1 - a1)) - (a2 + t * (b2 - a2))
             norm = ca.sqrt(ca.dot(gap, gap) + _NORM_EPS)
             d_list.append(norm - robot.capsules[i].radius - robot.capsules[j].radius)
-            n = gap / norm
+            n = gap * reciprocal(norm)
             grad_list.append(
                 (1 - s) * ca.mtimes(n.T, J_A[i])
                 + s * ca.mtimes(n.T, J_B[i])
@@ -424,16 +441,15 @@ def build_fused_stage(sym: SymbolicModel, config: ProblemConfig) -> FusedStage:
             if mine:
                 m = soft_min(ca.vertcat(*[ds[k] for k in mine]), config.softmin_beta)
                 clear.append(smooth_clearance(m, config.distance_floor, config.collision_range))
-        f4s, inner_s, phi2_s = collision_outer(ca.vertcat(*clear), config)
-        outer = ca.Function("lac_collision_outer", [ds], [f4s, ca.gradient(f4s, ds), phi2_s, ca.jacobian(inner_s, ds)])
-        f4, df4_dd, phi2, J_inner = outer(d)
+        f4s, inner_s, phi1_s, phi2_s = collision_outer(ca.vertcat(*clear), config)
+        outer = ca.Function("lac_collision_outer", [ds], [f4s, phi1_s, phi2_s, ca.jacobian(inner_s, ds)])
+        f4, phi1, phi2, J_inner = outer(d)
+        # the inner functions' Jacobian in q serves both the gradient (J' phi') and the GN rows
+        J_in_q = ca.mtimes(J_inner, dd_dq)
         f = f + w[3] * f4
-        value = value + w[3] * f4
-        g = g + w[3] * ca.mtimes(dd_dq.T, df4_dd)
-        rows.append(sw[3] * ca.diag(ca.sqrt(phi2 / 2)) @ ca.mtimes(J_inner, dd_dq))
-        # the value function needs no gradients: distances alone
-        d_value = sym.capsule_distances(q)
-        value = w[0] * f1 + w[1] * f2 + w[2] * f3 + w[3] * outer(d_value)[0]
+        g = g + w[3] * ca.mtimes(J_in_q.T, phi1)
+        rows.append(sw[3] * ca.diag(ca.sqrt(0.5 * phi2)) @ J_in_q)
+        value = value + w[3] * f4  # the value function keeps only what f4 needs: the distances
     G = ca.vertcat(*rows)
     H = ca.densify(ca.tril(2 * ca.mtimes(G.T, G)))  # dense column-major, upper part zero
     # common subexpressions shared by the terms (rotations, endpoint Jacobians) are merged: ~17 % fewer operations

@@ -205,11 +205,25 @@ class LacProblem:
         """The horizon NLP's parameter vector: history, targets, the weights and their square roots."""
         return self.pack_params_with(request, self.pack_weights(weights))
 
-    def pack_params_with(self, request: PlanRequest, packed_weights: np.ndarray) -> np.ndarray:
-        """:meth:`pack_params` with the weights already packed (:meth:`pack_weights`)."""
-        return np.concatenate(
-            [request.q_commanded.reshape(-1), self.pack_targets(request).T.reshape(-1), packed_weights]
-        )
+    def pack_params_with(
+        self, request: PlanRequest, packed_weights: np.ndarray, out: np.ndarray | None = None
+    ) -> np.ndarray:
+        """:meth:`pack_params` with the weights already packed (:meth:`pack_weights`).
+
+        ``out``: a float array of length ``n_params`` to write into (the hot loop's
+        preallocated buffer); a new array if ``None``.
+        """
+        N, na, nq = self.horizon, self.n_arms, self.nq
+        out = np.empty(self.n_params) if out is None else out
+        h = 3 * nq
+        out[:h] = request.q_commanded.reshape(-1)
+        blocks = out[h : h + N * self.n_target].reshape(N, na, TARGET_PER_ARM)
+        blocks[:, :, :3] = request.target_p
+        rot = blocks[:, :, 3:]
+        rot.shape = (N, na, 3, 3)  # a view (raises rather than copy): rot[..., c, r] = R[r, c]
+        rot[...] = np.swapaxes(request.target_R, 2, 3)
+        out[h + N * self.n_target :] = packed_weights
+        return out
 
     @staticmethod
     def pack_weights(weights: Weights) -> np.ndarray:

@@ -289,7 +289,8 @@ class Solver:
             if self.formulation == "horizon":
                 if self._packed_weights[0] is not weights:
                     self._packed_weights = (weights, prob.pack_weights(weights))
-                p = prob.pack_params_with(request, self._packed_weights[1])
+                # a generated backend offers its own parameter buffer: packed in place, no copy
+                p = prob.pack_params_with(request, self._packed_weights[1], getattr(self._backend, "params", None))
                 x, lam_x, iters, status, ok = self._backend.solve(
                     guess.reshape(-1), p, None if lam is None else lam.reshape(-1)
                 )
