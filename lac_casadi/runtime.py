@@ -40,7 +40,7 @@ from .nlp import LacProblem, ProblemConfig, SolverOptions, Weights
 from .nlp.problem import PlanRequest
 from .trajectory import PoseTrajectory
 
-__all__ = ["MODES", "FaultInjection", "Plan", "RunResult", "RunSettings", "planner_problem", "simulate"]
+__all__ = ["MODES", "FaultInjection", "Plan", "RunResult", "RunSettings", "planner_problem", "scene_model", "simulate"]
 
 MODES = ("none", "sequential", "horizon", "rti", "mink")
 # The generated solver of each planner mode: the banded Gauss-Newton SQP, converged or one step.
@@ -332,7 +332,7 @@ def simulate(
                 f"arm {arm.name} has 6 joints: its nullspace is empty, so the planner cannot move it "
                 "without leaving the flange pose; its q_d only follows the pose"
             )
-    m = mujoco.MjModel.from_xml_path(str(robot.mjcf_path))
+    m = scene_model(robot, attach_bar)
     d = mujoco.MjData(m)
     jids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in robot.joint_names]
     qa = np.array([m.jnt_qposadr[j] for j in jids])
@@ -631,6 +631,22 @@ def simulate(
         extra=extra,
         loop="python" if fast is None else "compiled",
     )
+
+
+def scene_model(robot: RobotModel, attach_bar: bool = False) -> mujoco.MjModel:
+    """The MuJoCo model a run simulates: the robot's MJCF, with the bar parked unless it is attached.
+
+    A parked bar keeps its place (gravity compensated, its contacts off) instead of resting on
+    the floor through four contacts, which cost about 30 % of each ``mj_step``; it touches
+    nothing, so the arms move exactly as beside a resting bar.
+    """
+    spec = mujoco.MjSpec.from_file(str(robot.mjcf_path))
+    bar = spec.body("bar")
+    if bar is not None and not attach_bar:
+        bar.gravcomp = 1.0
+        for geom in bar.geoms:
+            geom.contype = geom.conaffinity = 0
+    return spec.compile()
 
 
 def _attach_bar(m, d, robot: RobotModel) -> None:

@@ -84,3 +84,32 @@ def test_sequential_mode_runs_algorithm_1_in_the_loop(robot, reach):
     res = simulate(robot, traj, q0, RunSettings(duration=0.05, mode="sequential"))
     assert len(res.log["solve_ms"]) == 5 and res.stopped_early is None
     assert np.all(np.isfinite(res.log["q_d"]))
+
+
+def test_scene_model_parks_the_unattached_bar(robot):
+    """The parked bar keeps its place with its contacts off; the arms move exactly as beside the resting bar."""
+    import mujoco
+
+    from lac_casadi.runtime import scene_model
+
+    resting, parked = mujoco.MjModel.from_xml_path(str(robot.mjcf_path)), scene_model(robot)
+    bar = mujoco.mj_name2id(parked, mujoco.mjtObj.mjOBJ_BODY, "bar")
+    geoms = [g for g in range(parked.ngeom) if parked.geom_bodyid[g] == bar]
+    assert geoms and all(parked.geom_contype[g] == 0 == parked.geom_conaffinity[g] for g in geoms)
+    assert parked.body_gravcomp[bar] == 1.0
+    attached = scene_model(robot, attach_bar=True)
+    assert all(attached.geom_contype[g] == resting.geom_contype[g] for g in geoms)
+
+    jid = [mujoco.mj_name2id(resting, mujoco.mjtObj.mjOBJ_JOINT, n) for n in robot.joint_names]
+    qa = resting.jnt_qposadr[jid]
+    runs = []
+    for m in (resting, parked):
+        d = mujoco.MjData(m)
+        d.qpos[qa] = mirrored(HOME)
+        mujoco.mj_forward(m, d)
+        bar0 = d.xpos[bar].copy()
+        for _ in range(300):
+            mujoco.mj_step(m, d)
+        runs.append((d.qpos[qa].copy(), np.linalg.norm(d.xpos[bar] - bar0)))
+    assert np.array_equal(runs[0][0], runs[1][0])
+    assert runs[1][1] < 1e-9

@@ -49,13 +49,17 @@ __all__ = [
 ]
 
 FORMAT = 1
-PORTABLE_FLAGS = ("-O3", "-fPIC", "-shared")
+# -fno-semantic-interposition lets gcc inline the generated code's small helpers (casadi_sq,
+# casadi_fmin, ...) and call the stage functions directly: without it every call from inside the
+# shared library goes through the PLT, as if another library could replace the function. It
+# changes no arithmetic; the gn stage evaluation runs about 25 % faster with it.
+PORTABLE_FLAGS = ("-O3", "-fno-semantic-interposition", "-fPIC", "-shared")
 # The gn kinds compile for this machine's CPU: -march=native runs them 20-40 % faster than
 # portable flags (`lac-casadi bench` measures both). The cache hash then includes the CPU, so an
 # entry copied to a different CPU is rebuilt there, never loaded. The CasADi sqpmethod kinds keep
 # portable flags: they are the references whose iterations must match the in-process solver
 # exactly, and fused multiply-adds change their rounding.
-NATIVE_FLAGS = ("-O3", "-march=native", "-fPIC", "-shared")
+NATIVE_FLAGS = ("-O3", "-march=native", "-fno-semantic-interposition", "-fPIC", "-shared")
 DEFAULT_FLAGS = PORTABLE_FLAGS
 
 

@@ -226,15 +226,18 @@ static void lac_assemble(double hs[LAC_N][LAC_NQ * LAC_NQ], double w5, double lm
     for (i = 0; i < LAC_NQ; ++i) lac_HB[k][0][i][i] += shift;
 }
 
+/* The output of each block kernel never overlaps its inputs: restrict lets gcc vectorise the
+ * columns (without it the fully unrolled loops stay scalar). */
+
 /* y += M v (M by columns) */
-static void lac_gemv(lac_blk M, const double* v, double* y) {
+static void lac_gemv(lac_blk M, const double* restrict v, double* restrict y) {
   int c, r;
   for (c = 0; c < LAC_NQ; ++c)
     for (r = 0; r < LAC_NQ; ++r) y[r] += M[c][r] * v[c];
 }
 
 /* y += M' v */
-static void lac_gemv_t(lac_blk M, const double* v, double* y) {
+static void lac_gemv_t(lac_blk M, const double* restrict v, double* restrict y) {
   int c, r;
   for (c = 0; c < LAC_NQ; ++c) {
     double s = 0.0;
@@ -254,7 +257,7 @@ static void lac_block_mv(const double* v, double* y) {
 }
 
 /* C -= A B' */
-static void lac_sub_abt(lac_blk C, lac_blk A, lac_blk B) {
+static void lac_sub_abt(double C[restrict LAC_NQ][LAC_NQ], lac_blk A, lac_blk B) {
   int j, p, r;
   for (j = 0; j < LAC_NQ; ++j)
     for (p = 0; p < LAC_NQ; ++p) {
@@ -265,7 +268,7 @@ static void lac_sub_abt(lac_blk C, lac_blk A, lac_blk B) {
 
 /* X <- X L^-T for lower-triangular L: column j of the result is
  * (X(:, j) - sum_{p<j} Z(:, p) L(j, p)) / L(j, j) */
-static void lac_trsm_rt(lac_blk X, lac_blk L) {
+static void lac_trsm_rt(double X[restrict LAC_NQ][LAC_NQ], double L[restrict LAC_NQ][LAC_NQ]) {
   int j, p, r;
   for (j = 0; j < LAC_NQ; ++j) {
     const double inv = 1.0 / L[j][j];

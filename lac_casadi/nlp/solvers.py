@@ -7,6 +7,7 @@ never raises, it returns a result with ``success=False`` and a status text.
 
 from __future__ import annotations
 
+import math
 import time
 
 import casadi as ca
@@ -34,13 +35,15 @@ def shift_plan(q_traj: np.ndarray, extrapolate: bool = True) -> np.ndarray:
     """
     q_traj = np.asarray(q_traj, dtype=float)
     n = len(q_traj)
+    out = np.empty_like(q_traj)
+    out[:-1] = q_traj[1:]
     if not extrapolate or n == 1:
-        last = q_traj[-1:]
+        out[-1] = q_traj[-1]
     elif n == 2:
-        last = 2 * q_traj[-1:] - q_traj[-2:-1]
+        np.subtract(2 * q_traj[-1], q_traj[-2], out=out[-1])
     else:
-        last = 3 * q_traj[-1:] - 3 * q_traj[-2:-1] + q_traj[-3:-2]
-    return np.concatenate([q_traj[1:], last])
+        np.add(3 * (q_traj[-1] - q_traj[-2]), q_traj[-3], out=out[-1])
+    return out
 
 
 def _ipopt_options(options: SolverOptions, hess_lag, warm: bool) -> dict:
@@ -278,13 +281,17 @@ class Solver:
             raise LacError(f"weights must be a lac_casadi.nlp.Weights, got {type(weights).__name__}")
         N, nq = prob.horizon, prob.nq
         lo, hi = self._lo, self._hi
+        # a backend that takes no multipliers (the generated gn kinds) is not given shifted ones
+        wants_lam = getattr(self._backend, "uses_multipliers", True)
         if warm is not None:
-            guess = np.clip(shift_plan(warm.q_traj), lo, hi)
-            lam = shift_plan(warm.lam_x, extrapolate=False) if warm.lam_x is not None else None
+            guess = shift_plan(warm.q_traj)
+            np.minimum(np.maximum(guess, lo, out=guess), hi, out=guess)
+            lam = shift_plan(warm.lam_x, extrapolate=False) if wants_lam and warm.lam_x is not None else None
         else:
             guess = np.tile(np.clip(request.q_current, lo, hi), (N, 1))
             lam = None
         t0 = time.perf_counter()
+        solved = True  # q_traj is what the solver returned (not the guess, after a failure)
         try:
             if self.formulation == "horizon":
                 if self._packed_weights[0] is not weights:
@@ -300,11 +307,15 @@ class Solver:
                 q_traj, lam_traj, iters, status, ok = self._solve_sequential(request, weights, guess, lam)
         except Exception as exc:  # a solver must never take the loop down
             q_traj, lam_traj, iters, status, ok = guess, None, 0, f"solver error: {exc}", False
+            solved = False
         wall = time.perf_counter() - t0
 
-        if not np.all(np.isfinite(q_traj)):
-            status, ok, q_traj, lam_traj = f"{status}; non-finite solution discarded", False, guess, None
+        # one reduction covers both checks: max(lo - q, q - hi) is NaN or +inf exactly when q is not finite
         violation = float(np.max(np.maximum(lo - q_traj, q_traj - hi)))
+        if not math.isfinite(violation):
+            status, ok, q_traj, lam_traj = f"{status}; non-finite solution discarded", False, guess, None
+            solved = False
+            violation = float(np.max(np.maximum(lo - q_traj, q_traj - hi)))
         if violation > 1e-8:
             status, ok = f"{status}; joint bounds violated by {violation:.3g} rad", False
         if evaluate:
@@ -313,7 +324,13 @@ class Solver:
         else:
             cost, terms, paper, metrics, stage_costs = float("nan"), {}, {}, None, None
             fast = getattr(self._backend, "position_errors", None) if self.formulation == "horizon" else None
-            pos_err = fast(q_traj) if fast is not None else prob.position_errors(q_traj, request.target_p)
+            last = getattr(self._backend, "last_position_errors", None) if solved else None
+            if last is not None:  # computed in the solve call itself, for exactly this plan
+                pos_err = last()
+            elif fast is not None:
+                pos_err = fast(q_traj)
+            else:
+                pos_err = prob.position_errors(q_traj, request.target_p)
         best_effort = ok and bool(pos_err.max() > prob.config.pose_tolerance)
         if best_effort:
             status = (
