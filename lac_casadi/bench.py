@@ -432,6 +432,13 @@ def _checks(report: BenchReport) -> list[dict]:
             hi["gn_median_ms"] / lo["gn_median_ms"],
             TARGETS["scaling_ratio"],
         )
+        # one Gauss-Newton step per update: the cost of an iteration alone, without the
+        # iteration count's growth with N
+        check(
+            f"gn-rti time N = {hi['horizon']} / N = {lo['horizon']}",
+            hi["gn-rti_median_ms"] / lo["gn-rti_median_ms"],
+            TARGETS["scaling_ratio"],
+        )
     return checks
 
 

@@ -13,14 +13,14 @@ def _entry(name, median, p99=None, cost=1.0, speedup=1.0):
     return BenchEntry(name, median, median, p99 or median, 1.0, cost, 0.05, 1.0, speedup)
 
 
-def _scale(n, gn_ms):
+def _scale(n, gn_ms, rti_ms):
     return {
         "horizon": n,
         "gn_median_ms": gn_ms,
         "gn_c_median_ms": gn_ms,
         "gn_mean_iterations": 2.0,
-        "gn-rti_median_ms": gn_ms / 2,
-        "gn-rti_c_median_ms": gn_ms / 2,
+        "gn-rti_median_ms": rti_ms,
+        "gn-rti_c_median_ms": rti_ms,
     }
 
 
@@ -34,7 +34,7 @@ def _report(rtf_horizon, rtf_rti, rel_cost):
             _entry("gn-rti-generated", 0.3, cost=1.05, speedup=700.0),
         ],
         agreement={"instances": 100, "max_rel_cost_diff": 1e-8, "median_rel_cost_diff": 1e-11, "ipopt_failed": 0},
-        scaling=[_scale(5, 0.3), _scale(40, 6.0)],
+        scaling=[_scale(5, 0.3, 0.1), _scale(40, 6.0, 0.8)],
     )
     run = {
         "solve_ms_median": 0.5,
@@ -70,6 +70,7 @@ def test_checks_compare_each_target_in_its_direction():
     assert met["relative cost difference to Ipopt, closed loop"] and met["converged speed-up over SLSQP [x]"]
     assert not met["RTI update median [ms]"]  # 0.3 > 0.25
     assert not met["gn time N = 40 / N = 5"]  # 20 > 10
+    assert met["gn-rti time N = 40 / N = 5"]  # 8 <= 10
     assert met["realtime against instant plans, largest change"]
     met = {c["target"]: c["met"] for c in _checks(_report(8.0, 0.5, 2e-6))}
     assert not met["closed loop horizon real-time factor [x]"] and not met["closed loop rti 1 kHz real-time factor [x]"]

@@ -42,9 +42,13 @@
 #endif
 
 /* Levenberg-Marquardt damping of the Gauss-Newton Hessian (kind 'gn'): at least LAC_LM_MIN,
- * raised by Nielsen's rule when a step falls short of its prediction or needs backtracking. */
+ * raised by Nielsen's rule when a step falls short of its prediction or needs backtracking.
+ * The floor sits near the curvature the Gauss-Newton model misses along the self-motion (the
+ * exact Hessian's smallest eigenvalues there were 0.02-0.4 at N = 40, the model's 1e-3-6e-2):
+ * with 1e-2 the first step of a long-horizon update overshot and backtracked, and N = 40 took
+ * 5.7 iterations on average, 3.9 with 3e-2 (N = 5 to 20 unchanged or fewer). */
 #ifndef LAC_LM_MIN
-#define LAC_LM_MIN 1e-2
+#define LAC_LM_MIN 3e-2
 #endif
 #define LAC_NV (LAC_N * LAC_NQ)
 
