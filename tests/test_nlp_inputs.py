@@ -94,3 +94,17 @@ def test_result_is_typed_and_complete(problem, base):
     # exact 1/mu^2 from the SVD is what paper_terms reports
     assert res.paper_terms["manipulability"] == pytest.approx(np.sum(1 / m.mu**2))
     assert "horizon/sqp" in res.summary()
+
+
+def test_params_packed_in_place_equal_the_reference_layout(problem, base):
+    """The hot path's in-place packing gives exactly the documented layout: history, targets (per arm
+    position then column-major rotation, stage by stage), weights and their square roots."""
+    rng = np.random.default_rng(3)
+    R = np.linalg.qr(rng.normal(size=(problem.horizon, problem.n_arms, 3, 3)))[0]
+    req = problem.request(base.q_current, base.q_commanded, base.target_p + 0.01, R)
+    w = problem.pack_weights(Weights())
+    expected = np.concatenate([req.q_commanded.ravel(), problem.pack_targets(req).T.ravel(), w])
+    buf = np.full(problem.n_params, np.nan)
+    out = problem.pack_params_with(req, w, buf)
+    assert out is buf and np.array_equal(buf, expected)
+    assert np.array_equal(problem.pack_params(req, Weights()), expected)

@@ -219,9 +219,7 @@ class LacProblem:
         out[:h] = request.q_commanded.reshape(-1)
         blocks = out[h : h + N * self.n_target].reshape(N, na, TARGET_PER_ARM)
         blocks[:, :, :3] = request.target_p
-        rot = blocks[:, :, 3:]
-        rot.shape = (N, na, 3, 3)  # a view (raises rather than copy): rot[..., c, r] = R[r, c]
-        rot[...] = np.swapaxes(request.target_R, 2, 3)
+        blocks[:, :, 3:] = np.swapaxes(request.target_R, 2, 3).reshape(N, na, 9)  # column-major R
         out[h + N * self.n_target :] = packed_weights
         return out
 
