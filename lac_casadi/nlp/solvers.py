@@ -310,7 +310,8 @@ class Solver:
             solved = False
         wall = time.perf_counter() - t0
 
-        # one reduction covers both checks: max(lo - q, q - hi) is NaN or +inf exactly when q is not finite
+        # one reduction covers both checks: with finite bounds (the model requires them),
+        # max(lo - q, q - hi) is NaN or +inf exactly when q is not finite
         violation = float(np.max(np.maximum(lo - q_traj, q_traj - hi)))
         if not math.isfinite(violation):
             status, ok, q_traj, lam_traj = f"{status}; non-finite solution discarded", False, guess, None
