@@ -154,10 +154,6 @@ class _GnBackend:
 
     uses_multipliers = False  # lam_x0 is not used: the QP starts its working set from the bounds
 
-    def last_position_errors(self) -> np.ndarray:
-        """(N, n_arms) flange position errors of the plan the last solve returned [m] (computed in that call)."""
-        return self._last_pos_err.copy()
-
     def position_errors(self, x: np.ndarray) -> np.ndarray:
         """(N, n_arms) flange position errors of plan ``x`` against the targets of the last solve [m]."""
         x = np.asarray(x, dtype=float).reshape(-1)

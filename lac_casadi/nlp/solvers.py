@@ -291,7 +291,6 @@ class Solver:
             guess = np.tile(np.clip(request.q_current, lo, hi), (N, 1))
             lam = None
         t0 = time.perf_counter()
-        solved = True  # q_traj is what the solver returned (not the guess, after a failure)
         try:
             if self.formulation == "horizon":
                 if self._packed_weights[0] is not weights:
@@ -307,7 +306,6 @@ class Solver:
                 q_traj, lam_traj, iters, status, ok = self._solve_sequential(request, weights, guess, lam)
         except Exception as exc:  # a solver must never take the loop down
             q_traj, lam_traj, iters, status, ok = guess, None, 0, f"solver error: {exc}", False
-            solved = False
         wall = time.perf_counter() - t0
 
         # one reduction covers both checks: with finite bounds (the model requires them),
@@ -315,7 +313,6 @@ class Solver:
         violation = float(np.max(np.maximum(lo - q_traj, q_traj - hi)))
         if not math.isfinite(violation):
             status, ok, q_traj, lam_traj = f"{status}; non-finite solution discarded", False, guess, None
-            solved = False
             violation = float(np.max(np.maximum(lo - q_traj, q_traj - hi)))
         if violation > 1e-8:
             status, ok = f"{status}; joint bounds violated by {violation:.3g} rad", False
@@ -325,13 +322,8 @@ class Solver:
         else:
             cost, terms, paper, metrics, stage_costs = float("nan"), {}, {}, None, None
             fast = getattr(self._backend, "position_errors", None) if self.formulation == "horizon" else None
-            last = getattr(self._backend, "last_position_errors", None) if solved else None
-            if last is not None:  # computed in the solve call itself, for exactly this plan
-                pos_err = last()
-            elif fast is not None:
-                pos_err = fast(q_traj)
-            else:
-                pos_err = prob.position_errors(q_traj, request.target_p)
+            # the gn backend returns the errors its solve call computed when q_traj is its plan
+            pos_err = fast(q_traj) if fast is not None else prob.position_errors(q_traj, request.target_p)
         best_effort = ok and bool(pos_err.max() > prob.config.pose_tolerance)
         if best_effort:
             status = (
