@@ -79,6 +79,10 @@ class ProblemConfig:
             bounds the manipulability surrogate at exact singularities.
         pose_tolerance: A solution whose position error exceeds this is
             flagged best-effort (not successful) [m].
+        velocity_fraction: The planned motion's joint speed limit, as a
+            fraction of the robot model's velocity limits [-]: every kind
+            enforces |q_k - q_{k-1}| <= velocity_fraction * v_max * dt for
+            k = 1..N, q_0 being the last command, as hard constraints.
     """
 
     horizon: int = 10
@@ -92,6 +96,7 @@ class ProblemConfig:
     pose_length: float = 0.01
     jacobian_damping: float = 1e-6
     pose_tolerance: float = 0.01
+    velocity_fraction: float = 1.0
 
     def __post_init__(self):
         if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or self.horizon < 1:
@@ -105,6 +110,7 @@ class ProblemConfig:
             "pose_length",
             "jacobian_damping",
             "pose_tolerance",
+            "velocity_fraction",
         ):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:

@@ -326,6 +326,17 @@ class LacProblem:
         """Joint bounds q_min, q_max [rad]."""
         return self.robot.lower.copy(), self.robot.upper.copy()
 
+    def max_step(self) -> np.ndarray:
+        """(nq,) the largest change of a joint between two horizon steps [rad]:
+        ``velocity_fraction * v_max * dt``, from the robot model's velocity limits.
+
+        A joint whose model gives no velocity limit (0, negative or not finite) has none
+        here either (``inf``).
+        """
+        v = np.asarray(self.robot.velocity_limit, dtype=float)
+        step = np.where(np.isfinite(v) & (v > 0), v, np.inf) * self.config.velocity_fraction * self.config.dt
+        return step
+
     def evaluate(self, q_traj: np.ndarray, request: PlanRequest, weights: Weights):
         """Terms (optimised, weighted), the method's exact terms, and exact metrics of a plan.
 
