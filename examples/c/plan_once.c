@@ -2,7 +2,7 @@
  *
  * This is the integration point for a real-time loop (ros2_control, FRI): link
  * the generated library, fill the last three commands and the targets, call
- * lac_plan() once per look-ahead update.
+ * lac_plan() once per look-ahead update on a solver instance from lac_create().
  *
  * Build against a generated solver folder DIR (from `lac-casadi generate`):
  *     cc -O2 -I DIR examples/c/plan_once.c DIR/lac_sqp_n10.so -Wl,-rpath,DIR -lm -o plan_once
@@ -31,6 +31,7 @@ int main(int argc, char** argv) {
   double weights[5] = LAC_DEFAULT_WEIGHTS;
   int use_init = 0, k, j, rc;
   lac_stats st;
+  lac_solver* solver;
 
   if (argc > 1) {
     FILE* fh = fopen(argv[1], "r");
@@ -53,7 +54,13 @@ int main(int argc, char** argv) {
     for (k = 0; k < LAC_N * LAC_NT; ++k) targets[k] = lac_sample_targets[k];
   }
 
-  rc = lac_plan(q_cmd, targets, weights, use_init ? q_init : NULL, q_traj, &st);
+  solver = lac_create();
+  if (!solver) {
+    fprintf(stderr, "plan_once: lac_create failed (out of memory)\n");
+    return 2;
+  }
+  rc = lac_plan(solver, q_cmd, targets, weights, use_init ? q_init : NULL, q_traj, &st);
+  lac_free(solver);
   printf("status %d iterations %d cost %.17g return %d\n", st.status, st.iterations, st.cost, rc);
   for (k = 0; k < LAC_N; ++k) {
     for (j = 0; j < LAC_NQ; ++j) printf(j ? " %.17g" : "%.17g", q_traj[k * LAC_NQ + j]);

@@ -80,6 +80,8 @@ _SOURCES = (
     "codegen/emit.py",
     "codegen/build.py",
     "codegen/gn_sqp.c",
+    "codegen/gn_qp.h",
+    "codegen/templates/lac_plan.h",
 )
 
 

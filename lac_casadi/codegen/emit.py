@@ -35,19 +35,32 @@ __all__ = ["KINDS", "emit"]
 KINDS = ("gn", "gn-rti", "sqp", "rti", "ipopt")
 GN_KINDS = ("gn", "gn-rti")
 _GN_TEMPLATE = Path(__file__).with_name("gn_sqp.c")
+_GN_QP = Path(__file__).with_name("gn_qp.h")
+_HEADER = Path(__file__).parent / "templates" / "lac_plan.h"
 
+# Statistics of the last solve of each CasADi memory slot, recorded at sqpmethod's convergence
+# test: a table beside CasADi's own per-slot table, each lac_solver reading its own slot.
 _STATS_DECL = """
-/* lac_casadi: statistics of the last solve, recorded at sqpmethod's convergence test. */
-static casadi_int lac_stat_iter = -1;
-static casadi_real lac_stat_pr = 0, lac_stat_du = 0, lac_stat_dx = 0;
+/* lac_casadi: statistics of each memory slot's last solve, recorded at sqpmethod's convergence test. */
+static struct { casadi_int iter; casadi_real pr, du, dx; } lac_stat_slot[CASADI_MAX_NUM_THREADS];
 """
 _STATS_RECORD = (
-    "    lac_stat_iter = iter_count; lac_stat_pr = pr_inf; lac_stat_du = du_inf; lac_stat_dx = dx_norminf;\n"
+    "    lac_stat_slot[mem].iter = iter_count; lac_stat_slot[mem].pr = pr_inf; lac_stat_slot[mem].du = du_inf;"
+    " lac_stat_slot[mem].dx = dx_norminf;\n"
 )
+# Memory slots of a generated sqpmethod: solver instances that may exist at once in one process.
+MAX_INSTANCES = 64
+
+
+def _c_number(v: float) -> str:
+    """A double as C source (math.h's INFINITY for an unbounded value)."""
+    if np.isinf(v):
+        return "INFINITY" if v > 0 else "-INFINITY"
+    return repr(float(v))
 
 
 def _c_list(values) -> str:
-    return ", ".join(repr(float(v)) for v in np.asarray(values, dtype=float).ravel())
+    return ", ".join(_c_number(v) for v in np.asarray(values, dtype=float).ravel())
 
 
 def _c_array(name: str, values, ctype: str = "double") -> str:
@@ -86,140 +99,134 @@ def _sample(problem: LacProblem):
     return q, problem.pack_targets(req).T  # (N, n_target)
 
 
-def _api(problem: LacProblem, fname: str, kind: str, options: SolverOptions, solver: ca.Function) -> tuple[str, str]:
-    """The lac_plan C API (source appended to the CasADi code, and its header)."""
-    N, nq, nt = problem.horizon, problem.nq, problem.n_target
+def _api(problem: LacProblem, kind: str, options: SolverOptions, solver: ca.Function) -> str:
+    """The lac_plan C API of an sqpmethod kind, appended to the CasADi code (the header is :func:`_header`).
+
+    Each ``lac_solver`` holds its own work arrays and checks out its own CasADi memory slot (the
+    generated sqpmethod keeps its per-call data in a static table indexed by that slot, and the
+    statistics patch records into a table beside it); checkouts are serialised by a mutex.
+    """
     lo, hi = problem.bounds()
+    step = problem.max_step()
     sample_q, sample_t = _sample(problem)
     max_iter = options.rti_steps if kind == "rti" else options.max_iter
-    header = f"""/* lac_plan.h: C API of a generated look-ahead nullspace solver (lac_casadi, kind '{kind}').
- *
- * Joint order: {", ".join(problem.robot.joint_names)}.
- * Units: rad, m. Arrays are row-major and contiguous.
- */
-#ifndef LAC_PLAN_H
-#define LAC_PLAN_H
-#ifdef __cplusplus
-extern "C" {{
-#endif
-
-#define LAC_N {N}          /* horizon steps */
-#define LAC_NQ {nq}        /* joints of both arms */
-#define LAC_NT {nt}        /* target values per step: per arm position (3) and column-major rotation (9) */
-#define LAC_NP {problem.n_params}  /* packed parameters */
-#define LAC_DT {problem.config.dt!r} /* horizon step [s] */
-/* The default weights of lac_casadi.nlp.Weights, in the order of the weights argument. */
-#define LAC_DEFAULT_WEIGHTS {{{", ".join(repr(float(v)) for v in Weights().as_tuple())}}}
-
-typedef struct {{
-  int status;        /* 0 converged, 1 converged (zero step), 2 iteration cap reached, 3 error */
-  int iterations;    /* SQP iterations taken */
-  double pr_inf;     /* bound violation at the solution [rad] */
-  double du_inf;     /* inf-norm of the Lagrangian gradient */
-  double step_inf;   /* inf-norm of the last step [rad] */
-  double cost;       /* objective at the solution */
-  int return_code;   /* return value of the CasADi function */
-}} lac_stats;
-
-/* Plan q_{{t+1..t+N}}.
- *   q_commanded  [3 * LAC_NQ]      the last three commanded configurations, oldest first
- *   targets      [LAC_N * LAC_NT]  desired flange poses at steps t+1..t+N
- *   weights      [5]               w_pose, w_manipulability, w_joint_limits, w_collision, w_jerk (>= 0)
- *   q_init       [LAC_N * LAC_NQ]  initial guess (the previous plan shifted), or NULL to start from q_commanded[2]
- *   q_traj       [LAC_N * LAC_NQ]  output plan
- *   stats        may be NULL
- * Returns 0 when the plan is usable (status 0 or 1, or any finished step for kind 'rti'), non-zero otherwise.
- * Not thread-safe: one caller at a time (static work memory, no allocation). */
-int lac_plan(const double* q_commanded, const double* targets, const double* weights,
-             const double* q_init, double* q_traj, lac_stats* stats);
-
-/* The same on the packed NLP vectors x [LAC_N * LAC_NQ] and p [LAC_NP] (what lac_casadi's Python side uses).
- * lam_x0 and lam_x [LAC_N * LAC_NQ] may be NULL. */
-int lac_solve_packed(const double* x0, const double* p, const double* lam_x0,
-                     double* x, double* lam_x, lac_stats* stats);
-
-/* Flange position errors ||x_d - x|| [m] of a plan x [LAC_N * LAC_NQ] against the targets in p [LAC_NP]:
- * err [LAC_N * (LAC_NT / 12)], per step then per arm. Returns 0, or the failing function's code. */
-int lac_position_errors(const double* x, const double* p, double* err);
-/* From now on lac_solve_packed also writes the position errors of the plan it returns to err (as
- * lac_position_errors does; NaN if they cannot be computed); NULL stops it. */
-void lac_set_position_error_output(double* err);
-
-/* A sample input: both arms at the home pose, targets held at its flange poses. */
-extern const double lac_sample_q[LAC_NQ];
-extern const double lac_sample_targets[LAC_N * LAC_NT];
-
-#ifdef __cplusplus
-}}
-#endif
-#endif
-"""
-    src = f"""
+    fname = solver.name()
+    return f"""
 /* ---- lac_casadi C API (see lac_plan.h) ---------------------------------- */
-#define LAC_N {N}
-#define LAC_NQ {nq}
-#define LAC_NT {nt}
-#define LAC_NP {problem.n_params}
-typedef struct {{ int status; int iterations; double pr_inf; double du_inf; double step_inf; double cost;
-  int return_code; }} lac_stats;
-{_c_array("lac_lbx", lo)}{_c_array("lac_ubx", hi)}const double lac_sample_q[LAC_NQ] = {{{_c_list(sample_q)}}};
+#include <pthread.h>
+#include <stdlib.h>
+#define LAC_PLAN_IMPLEMENTATION
+#include "lac_plan.h"
+#define LAC_NV (LAC_N * LAC_NQ)
+{_c_array("lac_lbx", lo)}{_c_array("lac_ubx", hi)}{_c_array("lac_max_step", step)}\
+const double lac_sample_q[LAC_NQ] = {{{_c_list(sample_q)}}};
 const double lac_sample_targets[LAC_N * LAC_NT] = {{{_c_list(sample_t)}}};
-static const casadi_real* lac_arg[{solver.sz_arg()}];
-static casadi_real* lac_res[{solver.sz_res()}];
-static casadi_int lac_iw[{max(1, solver.sz_iw())}];
-static casadi_real lac_w[{max(1, solver.sz_w())}];
-static int lac_mem = -1;
-static casadi_real lac_lb[LAC_N * LAC_NQ], lac_ub[LAC_N * LAC_NQ];
 
-int lac_solve_packed(const double* x0, const double* p, const double* lam_x0,
-                     double* x, double* lam_x, lac_stats* stats) {{
-  int k, ret;
-  casadi_real cost = 0;
-  if (lac_mem < 0) {{
-    {fname}_incref();
-    lac_mem = {fname}_checkout();
-    for (k = 0; k < LAC_N * LAC_NQ; ++k) {{ lac_lb[k] = lac_lbx[k % LAC_NQ]; lac_ub[k] = lac_ubx[k % LAC_NQ]; }}
+struct lac_solver {{
+  const casadi_real* arg[{solver.sz_arg()}];
+  casadi_real* res[{solver.sz_res()}];
+  casadi_int iw[{max(1, solver.sz_iw())}];
+  casadi_real w[{max(1, solver.sz_w())}];
+  int mem;
+  casadi_real lb[LAC_NV], ub[LAC_NV], lbg[LAC_NV], ubg[LAC_NV];
+  double p[LAC_NP], x0[LAC_NV], lam_g[LAC_NV];
+}};
+
+/* CasADi's checkout and release update its slot table: one thread at a time. */
+static pthread_mutex_t lac_checkout_lock = PTHREAD_MUTEX_INITIALIZER;
+
+lac_solver* lac_create(void) {{
+  lac_solver* s = (lac_solver*) calloc(1, sizeof(lac_solver));
+  int k;
+  if (!s) return 0;
+  pthread_mutex_lock(&lac_checkout_lock);
+  {fname}_incref();
+  s->mem = {fname}_checkout();
+  if (s->mem < 0) {fname}_decref();
+  pthread_mutex_unlock(&lac_checkout_lock);
+  if (s->mem < 0) {{
+    free(s);
+    return 0;
   }}
-  lac_arg[0] = x0; lac_arg[1] = p; lac_arg[2] = lac_lb; lac_arg[3] = lac_ub;
-  lac_arg[4] = 0; lac_arg[5] = 0; lac_arg[6] = lam_x0; lac_arg[7] = 0;
-  lac_res[0] = x; lac_res[1] = &cost; lac_res[2] = 0; lac_res[3] = lam_x; lac_res[4] = 0; lac_res[5] = 0;
-  lac_stat_iter = -1;
-  ret = {fname}(lac_arg, lac_res, lac_iw, lac_w, lac_mem);
+  for (k = 0; k < LAC_NV; ++k) {{
+    s->lb[k] = lac_lbx[k % LAC_NQ];
+    s->ub[k] = lac_ubx[k % LAC_NQ];
+    s->lbg[k] = -lac_max_step[k % LAC_NQ];
+    s->ubg[k] = lac_max_step[k % LAC_NQ];
+  }}
+  return s;
+}}
+
+void lac_free(lac_solver* s) {{
+  if (!s) return;
+  pthread_mutex_lock(&lac_checkout_lock);
+  {fname}_release(s->mem);
+  {fname}_decref();
+  pthread_mutex_unlock(&lac_checkout_lock);
+  free(s);
+}}
+
+int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const double* lam_x0,
+                     double* x, double* lam_x, lac_stats* stats) {{
+  int k, ret, status;
+  casadi_real cost = 0;
+  const double* w = p + 3 * LAC_NQ + LAC_N * LAC_NT;
+  int bad = 0;
+  for (k = 0; k < LAC_NV; ++k) bad |= !isfinite(x0[k]);
+  for (k = 0; k < LAC_NP; ++k) bad |= !isfinite(p[k]);
+  for (k = 0; k < 10; ++k) bad |= w[k] < 0;
+  if (stats) memset(stats, 0, sizeof(*stats));
+  if (bad) {{ /* refused: the plan returned holds q_0 */
+    for (k = 0; k < LAC_NV; ++k) x[k] = p[2 * LAC_NQ + k % LAC_NQ];
+    if (stats) {{ stats->status = 7; stats->cost = NAN; }}
+    return 1;
+  }}
+  s->arg[0] = x0; s->arg[1] = p; s->arg[2] = s->lb; s->arg[3] = s->ub;
+  s->arg[4] = s->lbg; s->arg[5] = s->ubg; s->arg[6] = lam_x0; s->arg[7] = 0;
+  s->res[0] = x; s->res[1] = &cost; s->res[2] = 0; s->res[3] = lam_x; s->res[4] = s->lam_g; s->res[5] = 0;
+  lac_stat_slot[s->mem].iter = -1;
+  ret = {fname}(s->arg, s->res, s->iw, s->w, s->mem);
   {{
-    int status;
-    if (ret != 0 || lac_stat_iter < 0) status = 3;
-    else if (lac_stat_pr < {options.tol!r} && lac_stat_du < {options.tol!r}) status = 0;
-    else if (lac_stat_iter >= {max_iter}) status = 2;
-    else if (lac_stat_iter >= 1 && lac_stat_dx <= 1e-10) status = 1;
+    const casadi_int it = lac_stat_slot[s->mem].iter;
+    const casadi_real pr = lac_stat_slot[s->mem].pr, du = lac_stat_slot[s->mem].du, dx = lac_stat_slot[s->mem].dx;
+    if (ret != 0 || it < 0) status = 3;
+    else if (pr < {options.tol!r} && du < {options.tol!r}) status = 0;
+    else if (it >= {max_iter}) status = 2;
+    else if (it >= 1 && dx <= 1e-10) status = 1;
     else status = 3;
-    for (k = 0; k < LAC_N * LAC_NQ; ++k) if (!(x[k] == x[k])) status = 3; /* NaN */
+    for (k = 0; k < LAC_NV; ++k) if (!isfinite(x[k])) status = 3;
+    if (!isfinite(cost)) status = 3;
     if (stats) {{
-      stats->status = status; stats->iterations = (int) lac_stat_iter; stats->pr_inf = lac_stat_pr;
-      stats->du_inf = lac_stat_du; stats->step_inf = lac_stat_dx; stats->cost = cost; stats->return_code = ret;
+      stats->status = status; stats->iterations = (int) it; stats->pr_inf = pr;
+      stats->du_inf = du; stats->step_inf = dx; stats->cost = cost; stats->return_code = ret;
     }}
     return {"status == 3" if kind == "rti" else "status > 1"};
   }}
 }}
 
-int lac_plan(const double* q_commanded, const double* targets, const double* weights,
+int lac_plan(lac_solver* s, const double* q_commanded, const double* targets, const double* weights,
              const double* q_init, double* q_traj, lac_stats* stats) {{
-  static double p[LAC_NP], x0[LAC_N * LAC_NQ];
   int k;
-  for (k = 0; k < 3 * LAC_NQ; ++k) p[k] = q_commanded[k];
-  for (k = 0; k < LAC_N * LAC_NT; ++k) p[3 * LAC_NQ + k] = targets[k];
-  for (k = 0; k < 5; ++k) {{
-    double wk = weights[k] > 0 ? weights[k] : 0;
-    p[3 * LAC_NQ + LAC_N * LAC_NT + k] = wk;
-    p[3 * LAC_NQ + LAC_N * LAC_NT + 5 + k] = sqrt(wk);
+  for (k = 0; k < 3 * LAC_NQ; ++k) s->p[k] = q_commanded[k];
+  for (k = 0; k < LAC_N * LAC_NT; ++k) s->p[3 * LAC_NQ + k] = targets[k];
+  for (k = 0; k < 5; ++k) {{ /* a NaN or negative weight is refused, never replaced */
+    s->p[3 * LAC_NQ + LAC_N * LAC_NT + k] = weights[k];
+    s->p[3 * LAC_NQ + LAC_N * LAC_NT + 5 + k] = weights[k] >= 0 ? sqrt(weights[k]) : weights[k];
   }}
-  for (k = 0; k < LAC_N * LAC_NQ; ++k) {{
+  for (k = 0; k < LAC_NV; ++k) {{
     double v = q_init ? q_init[k] : q_commanded[2 * LAC_NQ + k % LAC_NQ];
-    x0[k] = v < lac_lbx[k % LAC_NQ] ? lac_lbx[k % LAC_NQ] : (v > lac_ubx[k % LAC_NQ] ? lac_ubx[k % LAC_NQ] : v);
+    s->x0[k] = v < lac_lbx[k % LAC_NQ] ? lac_lbx[k % LAC_NQ] : (v > lac_ubx[k % LAC_NQ] ? lac_ubx[k % LAC_NQ] : v);
   }}
-  return lac_solve_packed(x0, p, 0, q_traj, 0, stats);
+  return lac_solve_packed(s, s->x0, s->p, 0, q_traj, 0, stats);
 }}
+
+/* Flange position errors: not generated for the sqpmethod kinds (the gn kinds have them). */
+int lac_position_errors(lac_solver* s, const double* x, const double* p, double* err) {{
+  (void) s; (void) x; (void) p; (void) err;
+  return -1;
+}}
+void lac_set_position_error_output(lac_solver* s, double* err) {{ (void) s; (void) err; }}
 """
-    return src, header
 
 
 def emit(problem: LacProblem, kind: str, options: SolverOptions, name: str) -> dict[str, str]:
@@ -259,33 +266,14 @@ def emit(problem: LacProblem, kind: str, options: SolverOptions, name: str) -> d
         return {f"{name}.c": cg.dump()}
     if options.hessian != "gauss-newton":
         raise LacError(f"kind '{kind}' uses the Gauss-Newton Hessian; the exact Hessian is for kind 'ipopt'")
-    nlp = {"x": fns.x, "p": fns.p, "f": fns.cost(fns.x, fns.p)}
+    nlp = {"x": fns.x, "p": fns.p, "f": fns.cost(fns.x, fns.p), "g": fns.g(fns.x, fns.p)}
     solver = ca.nlpsol(name, "sqpmethod", nlp, sqp_options(options, fns.gn_hessian, rti=kind == "rti"))
     cg.add(solver)
     code = _patch_stats(cg.dump(), name)
-    src, header = _api(problem, name, kind, options, solver)
+    code = f"#define CASADI_MAX_NUM_THREADS {MAX_INSTANCES}\n" + code
     if "#include <math.h>" not in code:
         code = "#include <math.h>\n" + code
-    return {f"{name}.c": code + src, "lac_plan.h": header}
-
-
-_GN_STATS = """typedef struct {
-  int status;           /* 0 converged (step below tolerance), 1 converged (no decrease left), 2 iteration cap,
-                           3 error, 4 line search failed */
-  int iterations;       /* SQP iterations (QP solves) */
-  double pr_inf;        /* bound violation of the returned plan [rad] */
-  double du_inf;        /* inf-norm of the projected gradient at the last linearisation point */
-  double step_inf;      /* inf-norm of the last step [rad] */
-  double cost;          /* objective at the returned plan (gn-rti: the QP model's prediction) */
-  int return_code;      /* 0, or the failing evaluation's code */
-  int qp_iterations;    /* active-set iterations (banded factorisations), all QPs */
-  int evaluations;      /* full stage evaluations of the horizon */
-  int cost_evaluations; /* cost-only evaluations of the horizon (backtracking) */
-  double t_eval;        /* seconds in stage evaluations */
-  double t_qp;          /* seconds in the QPs */
-  double t_total;       /* seconds in lac_solve_packed */
-  int stage_reuses;     /* stage evaluations copied from the previous solve's (bitwise the same inputs) */
-} lac_stats;"""
+    return {f"{name}.c": code + _api(problem, kind, options, solver), "lac_plan.h": _header(problem, kind)}
 
 
 # A step whose predicted decrease is below this fraction of the cost is the last one (see gn_sqp.c):
@@ -322,20 +310,18 @@ def _emit_gn(problem: LacProblem, kind: str, options: SolverOptions, name: str) 
     fns = (fused.evaluate, fused.value, flanges)
     if max(f.sz_arg() for f in fns) > 64 or max(f.sz_res() for f in fns) > 64:
         raise LacError("the stage functions need more than 64 argument slots; raise the limit in gn_sqp.c")
-    N, nq, nt = problem.horizon, problem.nq, problem.n_target
     lo, hi = problem.bounds()
     sample_q, sample_t = _sample(problem)
     rti = kind == "gn-rti"
     tol_step, tol_dec = gn_tolerances(options)
     macros = f"""
 /* ---- lac_casadi banded Gauss-Newton SQP (kind '{kind}') ---------------------- */
-#define LAC_N {N}
-#define LAC_NQ {nq}
-#define LAC_NT {nt}
-#define LAC_NP {problem.n_params}
-#define LAC_DT {problem.config.dt!r}
+#define LAC_PLAN_IMPLEMENTATION
+#include "lac_plan.h"
 #define LAC_MAX_ITER {options.rti_steps if rti else options.max_iter}
+#ifndef LAC_MAX_LS
 #define LAC_MAX_LS 10
+#endif
 #define LAC_TOL_STEP {tol_step!r}
 #define LAC_TOL_DEC {tol_dec!r}
 #ifndef LAC_TOL_FINAL
@@ -344,70 +330,35 @@ def _emit_gn(problem: LacProblem, kind: str, options: SolverOptions, name: str) 
 #define LAC_RTI {int(rti)}
 #define LAC_IW_SIZE {max(1, *(f.sz_iw() for f in fns))}
 #define LAC_W_SIZE {max(1, *(f.sz_w() for f in fns))}
-{_c_array("lac_lbx", lo)}{_c_array("lac_ubx", hi)}const double lac_sample_q[LAC_NQ] = {{{_c_list(sample_q)}}};
+{_c_array("lac_lbx", lo)}{_c_array("lac_ubx", hi)}{_c_array("lac_max_step", problem.max_step())}\
+const double lac_sample_q[LAC_NQ] = {{{_c_list(sample_q)}}};
 const double lac_sample_targets[LAC_N * LAC_NT] = {{{_c_list(sample_t)}}};
 """
     code = cg.dump()
     if "#include <math.h>" not in code:
         code = "#include <math.h>\n" + code
     solver = _GN_TEMPLATE.read_text(encoding="utf-8")
-    header = _gn_header(problem, kind)
-    return {f"{name}.c": code + macros + solver, "lac_plan.h": header}
+    header = _header(problem, kind)
+    return {
+        f"{name}.c": code + macros + solver,
+        "lac_plan.h": header,
+        "gn_qp.h": _GN_QP.read_text(encoding="utf-8"),
+    }
 
 
-def _gn_header(problem: LacProblem, kind: str) -> str:
-    N, nq, nt = problem.horizon, problem.nq, problem.n_target
-    return f"""/* lac_plan.h: C API of a generated look-ahead nullspace solver (lac_casadi, kind '{kind}').
- *
- * Joint order: {", ".join(problem.robot.joint_names)}.
- * Units: rad, m. Arrays are row-major and contiguous.
- */
-#ifndef LAC_PLAN_H
-#define LAC_PLAN_H
-#ifdef __cplusplus
-extern "C" {{
-#endif
-
-#define LAC_N {N}          /* horizon steps */
-#define LAC_NQ {nq}        /* joints of both arms */
-#define LAC_NT {nt}        /* target values per step: per arm position (3) and column-major rotation (9) */
-#define LAC_NP {problem.n_params}  /* packed parameters */
-#define LAC_DT {problem.config.dt!r} /* horizon step [s] */
-/* The default weights of lac_casadi.nlp.Weights, in the order of the weights argument. */
-#define LAC_DEFAULT_WEIGHTS {{{", ".join(repr(float(v)) for v in Weights().as_tuple())}}}
-
-{_GN_STATS}
-
-/* Plan q_{{t+1..t+N}}.
- *   q_commanded  [3 * LAC_NQ]      the last three commanded configurations, oldest first
- *   targets      [LAC_N * LAC_NT]  desired flange poses at steps t+1..t+N
- *   weights      [5]               w_pose, w_manipulability, w_joint_limits, w_collision, w_jerk (>= 0)
- *   q_init       [LAC_N * LAC_NQ]  initial guess (the previous plan shifted), or NULL to start from q_commanded[2]
- *   q_traj       [LAC_N * LAC_NQ]  output plan
- *   stats        may be NULL
- * Returns 0 when the plan is usable (status 0 or 1; for kind 'gn-rti' any finished step), non-zero otherwise.
- * Not thread-safe: one caller at a time (static work memory, no allocation). */
-int lac_plan(const double* q_commanded, const double* targets, const double* weights,
-             const double* q_init, double* q_traj, lac_stats* stats);
-
-/* The same on the packed NLP vectors x [LAC_N * LAC_NQ] and p [LAC_NP] (what lac_casadi's Python side uses).
- * lam_x0 is ignored; lam_x [LAC_N * LAC_NQ] (may be NULL) receives the last QP's bound multipliers. */
-int lac_solve_packed(const double* x0, const double* p, const double* lam_x0,
-                     double* x, double* lam_x, lac_stats* stats);
-
-/* Flange position errors ||x_d - x|| [m] of a plan x [LAC_N * LAC_NQ] against the targets in p [LAC_NP]:
- * err [LAC_N * (LAC_NT / 12)], per step then per arm. Returns 0, or the failing function's code. */
-int lac_position_errors(const double* x, const double* p, double* err);
-/* From now on lac_solve_packed also writes the position errors of the plan it returns to err (as
- * lac_position_errors does; NaN if they cannot be computed); NULL stops it. */
-void lac_set_position_error_output(double* err);
-
-/* A sample input: both arms at the home pose, targets held at its flange poses. */
-extern const double lac_sample_q[LAC_NQ];
-extern const double lac_sample_targets[LAC_N * LAC_NT];
-
-#ifdef __cplusplus
-}}
-#endif
-#endif
-"""
+def _header(problem: LacProblem, kind: str) -> str:
+    """lac_plan.h of a generated library: the template ``templates/lac_plan.h`` with this problem's sizes."""
+    values = {
+        "KIND": kind,
+        "JOINTS": ", ".join(problem.robot.joint_names),
+        "N": str(problem.horizon),
+        "NQ": str(problem.nq),
+        "NT": str(problem.n_target),
+        "NP": str(problem.n_params),
+        "DT": repr(problem.config.dt),
+        "DEFAULT_WEIGHTS": ", ".join(repr(float(v)) for v in Weights().as_tuple()),
+    }
+    text = _HEADER.read_text(encoding="utf-8")
+    for key, value in values.items():
+        text = text.replace(f"@{key}@", value)
+    return text

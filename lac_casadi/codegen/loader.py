@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ctypes
+import weakref
 from pathlib import Path
 
 import casadi as ca
@@ -14,19 +15,28 @@ from ..nlp.solvers import _ipopt_options, run_nlpsol
 from .build import BuildInfo, generate, validate_entry
 from .emit import GN_KINDS
 
-__all__ = ["LacStats", "load_solver", "make_solver"]
+__all__ = ["GN_STATUS", "LacStats", "check_stats_layout", "load_solver", "make_solver"]
 
 _STATUS = {0: "Solve_Succeeded", 1: "Search_Direction_Becomes_Too_Small", 2: "Maximum_Iterations_Exceeded"}
-_GN_STATUS = {
+# The statuses of templates/lac_plan.h (LAC_STATUS_*), and of its QP (lac_stats.qp_status).
+GN_STATUS = {
     0: "Solve_Succeeded",
     1: "Solved_To_Decrease_Tolerance",
     2: "Maximum_Iterations_Exceeded",
+    3: "Non_Finite_Evaluation",
     4: "Line_Search_Failed",
+    5: "QP_Failed",
+    6: "Infeasible",
+    7: "Invalid_Input",
 }
+GN_QP_STATUS = {0: "optimal", 1: "iteration cap", 2: "Hessian not positive definite", 3: "infeasible", 4: "non-finite input"}
 
 
 class LacStats(ctypes.Structure):
-    """Mirror of the C ``lac_stats`` struct of ``lac_plan.h``."""
+    """Mirror of the C ``lac_stats`` struct of ``templates/lac_plan.h`` (every generated kind).
+
+    Checked against the library's own layout (``lac_stats_layout``) whenever a library is loaded.
+    """
 
     _fields_ = [
         ("status", ctypes.c_int),
@@ -36,18 +46,6 @@ class LacStats(ctypes.Structure):
         ("step_inf", ctypes.c_double),
         ("cost", ctypes.c_double),
         ("return_code", ctypes.c_int),
-    ]
-
-
-class GnStats(ctypes.Structure):
-    """Mirror of the C ``lac_stats`` struct of a ``gn`` / ``gn-rti`` library: the ``lac_stats`` fields, then these.
-
-    (One flat struct: a ctypes subclass of :class:`LacStats` would pad the base to 8 bytes and
-    move every added field off the C layout.)
-    """
-
-    _fields_ = [
-        *LacStats._fields_,
         ("qp_iterations", ctypes.c_int),
         ("evaluations", ctypes.c_int),
         ("cost_evaluations", ctypes.c_int),
@@ -55,7 +53,47 @@ class GnStats(ctypes.Structure):
         ("t_qp", ctypes.c_double),
         ("t_total", ctypes.c_double),
         ("stage_reuses", ctypes.c_int),
+        ("qp_active", ctypes.c_int),
+        ("qp_status", ctypes.c_int),
+        ("vel_inf", ctypes.c_double),
     ]
+
+
+GnStats = LacStats  # the name the gn kinds' statistics had; one struct serves every kind
+
+
+def check_stats_layout(lib: ctypes.CDLL, path: Path) -> None:
+    """Compare :class:`GnStats` with the library's ``lac_stats`` (``lac_stats_layout``): size and every offset.
+
+    Raises:
+        BuildError: on any difference (the library was built from another ``lac_plan.h``).
+    """
+    fn = lib.lac_stats_layout
+    fn.argtypes = [ctypes.POINTER(ctypes.c_int)]
+    fn.restype = ctypes.c_int
+    offsets = (ctypes.c_int * len(LacStats._fields_))()
+    size = fn(offsets)
+    want = [getattr(LacStats, name).offset for name, _ in LacStats._fields_]
+    if size != ctypes.sizeof(LacStats) or list(offsets) != want:
+        raise LacError(
+            f"{path}: its lac_stats (size {size}, offsets {list(offsets)}) does not match lac_casadi's mirror "
+            f"(size {ctypes.sizeof(LacStats)}, offsets {want}); delete the cache entry to rebuild it"
+        )
+
+
+class _Instance:
+    """A library's ``lac_solver`` instance: created on construction, freed once with its owner."""
+
+    def __init__(self, owner, lib: ctypes.CDLL, path: Path):
+        check_stats_layout(lib, path)
+        create, free = lib.lac_create, lib.lac_free
+        create.restype, create.argtypes = ctypes.c_void_p, []
+        free.restype, free.argtypes = None, [ctypes.c_void_p]
+        handle = create()
+        if not handle:
+            raise LacError(f"lac_create of {path} returned NULL (out of memory, or more than the library's instances)")
+        self.handle = ctypes.c_void_p(handle)
+        weakref.finalize(owner, free, self.handle)
 
 
 def _checked_library(build: BuildInfo) -> Path:
@@ -67,20 +105,27 @@ def _checked_library(build: BuildInfo) -> Path:
 
 
 class _SqpBackend:
-    """Calls ``lac_solve_packed`` of a generated sqp/rti library through ctypes (no CasADi in the call)."""
+    """Calls ``lac_solve_packed`` of a generated sqp/rti library through ctypes (no CasADi in the call).
+
+    Each backend owns a solver instance of the library, as :class:`_GnBackend` does.
+    """
+
+    uses_multipliers = True
 
     def __init__(self, build: BuildInfo, problem: LacProblem):
         self.build, self.kind = build, build.kind
-        self._lib = ctypes.CDLL(str(_checked_library(build)))
+        so = _checked_library(build)
+        self._lib = ctypes.CDLL(str(so))
+        self._handle = _Instance(self, self._lib, so).handle
         fn = self._lib.lac_solve_packed
         dbl = ctypes.POINTER(ctypes.c_double)
-        fn.argtypes = [dbl, dbl, dbl, dbl, dbl, ctypes.POINTER(LacStats)]
+        fn.argtypes = [ctypes.c_void_p, dbl, dbl, dbl, dbl, dbl, ctypes.POINTER(LacStats)]
         fn.restype = ctypes.c_int
         self._fn = fn
         n = problem.n_variables
         self._x = np.zeros(n)
         self._lam = np.zeros(n)
-        self._stats = LacStats()
+        self.last_stats = LacStats()
 
     def solve(self, x0, p, lam_x0=None):
         x0 = np.ascontiguousarray(x0, dtype=float)
@@ -88,71 +133,66 @@ class _SqpBackend:
         dbl = ctypes.POINTER(ctypes.c_double)
         lam_ptr = None if lam_x0 is None else np.ascontiguousarray(lam_x0, dtype=float).ctypes.data_as(dbl)
         self._fn(
+            self._handle,
             x0.ctypes.data_as(dbl),
             p.ctypes.data_as(dbl),
             lam_ptr,
             self._x.ctypes.data_as(dbl),
             self._lam.ctypes.data_as(dbl),
-            ctypes.byref(self._stats),
+            ctypes.byref(self.last_stats),
         )
-        st = self._stats
+        st = self.last_stats
         status = _STATUS.get(st.status, f"error (return code {st.return_code})")
-        ok = st.status != 3 if self.kind == "rti" else st.status in (0, 1)
+        if st.status == 7:
+            status = GN_STATUS[7]
+        ok = st.status not in (3, 7) if self.kind == "rti" else st.status in (0, 1)
         return self._x.copy(), self._lam.copy(), int(st.iterations), status, ok
-
-
-# Per loaded library (the handle CDLL returns, shared by every load of one file): the backend
-# whose position-error array the library writes into now.
-_ERR_OUTPUT_OWNER: dict[int, object] = {}
 
 
 class _GnBackend:
     """Calls ``lac_solve_packed`` of a generated ``gn`` / ``gn-rti`` library: one C call per update.
 
-    The argument pointers are bound once; a solve copies x0 and p into
-    preallocated arrays, so the call allocates nothing but the returned copies.
+    Each backend owns a solver instance of the library (``lac_create``; freed with the backend),
+    so backends loaded from the same file share no memory and may solve on separate threads.
+    The argument pointers are bound once; a solve copies x0 into a preallocated array and the
+    parameters are packed straight into :attr:`params`, so the call allocates nothing but the
+    returned copies.
 
     Attributes:
-        last_stats: The :class:`GnStats` of the last solve (iterations, QP
-            iterations, evaluations, and the time split measured inside C).
+        last_stats: The :class:`GnStats` of the last solve (iterations, QP iterations and active
+            constraints, evaluations, and the time split measured inside C).
+        params: The parameter buffer a solve reads (:meth:`Solver.solve` packs into it).
     """
+
+    uses_multipliers = False  # lam_x0 is not used: the dual QP starts from the unconstrained step
 
     def __init__(self, build: BuildInfo, problem: LacProblem):
         self.build, self.kind = build, build.kind
-        self._lib = ctypes.CDLL(str(_checked_library(build)))
+        so = _checked_library(build)
+        self._lib = ctypes.CDLL(str(so))
+        self._handle = _Instance(self, self._lib, so).handle
+        vp, dbl = ctypes.c_void_p, ctypes.POINTER(ctypes.c_double)
         fn = self._lib.lac_solve_packed
-        dbl = ctypes.POINTER(ctypes.c_double)
-        fn.argtypes = [dbl, dbl, dbl, dbl, dbl, ctypes.POINTER(GnStats)]
+        fn.argtypes = [vp, dbl, dbl, dbl, dbl, dbl, ctypes.POINTER(LacStats)]
         fn.restype = ctypes.c_int
         n = problem.n_variables
         self._x0, self._p = np.zeros(n), np.zeros(problem.n_params)
         self._x, self._lam = np.zeros(n), np.zeros(n)
-        self.last_stats = GnStats()
+        self.last_stats = LacStats()
         ptr = [a.ctypes.data_as(dbl) for a in (self._x0, self._p, self._x, self._lam)]
         stats = ctypes.byref(self.last_stats)
-        self._call = lambda: fn(ptr[0], ptr[1], None, ptr[2], ptr[3], stats)
+        self._call = lambda: fn(self._handle, ptr[0], ptr[1], None, ptr[2], ptr[3], stats)
         pe = self._lib.lac_position_errors
-        pe.argtypes = [dbl, dbl, dbl]
+        pe.argtypes = [vp, dbl, dbl, dbl]
         pe.restype = ctypes.c_int
         self._pos_err = np.zeros((problem.horizon, problem.n_arms))
-        self._pe_call = lambda: pe(ptr[2], ptr[1], self._pos_err.ctypes.data_as(dbl))
+        self._pe_call = lambda: pe(self._handle, ptr[2], ptr[1], self._pos_err.ctypes.data_as(dbl))
         # Every solve also writes the position errors of its plan here (a few microseconds in C).
         self._last_pos_err = np.full((problem.horizon, problem.n_arms), np.nan)
-        # The library's memory is shared by every backend loaded from the same file: a solve
-        # points the output at its own backend's array first, unless it was the last to.
-        set_out, out_ptr = self._lib.lac_set_position_error_output, self._last_pos_err.ctypes.data_as(dbl)
-        token, handle = object(), self._lib._handle
-
-        def call():
-            if _ERR_OUTPUT_OWNER.get(handle) is not token:
-                set_out(out_ptr)
-                _ERR_OUTPUT_OWNER[handle] = token
-            return fn(ptr[0], ptr[1], None, ptr[2], ptr[3], stats)
-
-        self._call = call
-        self.params = self._p  # Solver.solve packs the parameters straight into this buffer
-
-    uses_multipliers = False  # lam_x0 is not used: the QP starts its working set from the bounds
+        set_out = self._lib.lac_set_position_error_output
+        set_out.argtypes, set_out.restype = [vp, dbl], None
+        set_out(self._handle, self._last_pos_err.ctypes.data_as(dbl))
+        self.params = self._p
 
     def position_errors(self, x: np.ndarray) -> np.ndarray:
         """(N, n_arms) flange position errors of plan ``x`` against the targets of the last solve [m]."""
@@ -170,8 +210,12 @@ class _GnBackend:
             self._p[:] = p
         self._call()
         st = self.last_stats
-        status = _GN_STATUS.get(st.status, f"error (code {st.return_code})")
-        ok = st.status != 3 if self.kind == "gn-rti" else st.status in (0, 1)
+        status = GN_STATUS.get(st.status, f"unknown status {st.status}")
+        if st.status == 3 and st.return_code > 0:
+            status += f" (stage function code {st.return_code})"
+        if st.status == 5:
+            status += f" ({GN_QP_STATUS.get(st.qp_status, st.qp_status)})"
+        ok = st.status == 0 if self.kind == "gn-rti" else st.status in (0, 1)
         return self._x.copy(), self._lam.copy(), int(st.iterations), status, ok
 
 
@@ -186,16 +230,20 @@ class _IpoptBackend:
         hess = ca.external(f"{name}_hess_l", so)
         x = ca.MX.sym("x", problem.n_variables)
         p = ca.MX.sym("p", problem.n_params)
-        nlp = {"x": x, "p": p, "f": f(x, p)}
+        # the rate-limit constraints are linear: built in-process, no generated code needed
+        nlp = {"x": x, "p": p, "f": f(x, p), "g": problem.horizon_functions().g(x, p)}
         extra = {"grad_f": grad, "calc_lam_p": False, "calc_lam_x": False}
         self.cold = ca.nlpsol(f"{name}_cold", "ipopt", nlp, {**_ipopt_options(options, hess, warm=False), **extra})
         self.warm = ca.nlpsol(f"{name}_warm", "ipopt", nlp, {**_ipopt_options(options, hess, warm=True), **extra})
         lo, hi = problem.bounds()
         self.lbx, self.ubx = np.tile(lo, problem.horizon), np.tile(hi, problem.horizon)
+        self.lbg, self.ubg = problem.step_constraint_bounds()
         self.options = options
 
     def solve(self, x0, p, lam_x0=None):
-        return run_nlpsol(self.cold, self.warm, "ipopt", self.options, x0, p, self.lbx, self.ubx, lam_x0)
+        return run_nlpsol(
+            self.cold, self.warm, "ipopt", self.options, x0, p, self.lbx, self.ubx, lam_x0, lbg=self.lbg, ubg=self.ubg
+        )
 
 
 def load_solver(

@@ -1,0 +1,431 @@
+/* Banded box-and-rate-constrained QP of lac_casadi's Gauss-Newton SQP (kinds 'gn' and 'gn-rti').
+ *
+ *   min_d  1/2 d'Hd + g'd,   d = (d_0, ..., d_{N-1}), d_k in R^NQ
+ *   s.t.   lo <= d <= hi,
+ *          vlo_k <= d_k - d_{k-1} <= vhi_k   (k = 1..N-1, elementwise; the rows of k = 0 are unused)
+ *
+ * H is symmetric positive definite and block-banded (block (k, m) = 0 for |k - m| > 3), given by
+ * its lower blocks HB[k][l] = H(k, k - l), l = 0..3, stored by columns (B[c][r]: row r, column c).
+ * The sizes LAC_N and LAC_NQ are macros defined before this file is included.
+ *
+ * Method: the dual active-set method of Goldfarb and Idnani (Math. Programming 27, 1983), in
+ * range-space form on the banded Cholesky factor H = L L'. It starts at the unconstrained
+ * minimiser -H^-1 g and adds the most violated constraint at each step, keeping every iterate
+ * optimal for its active set; the dual objective rises at every step, so the working set never
+ * returns to an earlier one (no cycling, and no anti-cycling rule to need). H is factorised once
+ * per QP: a working-set change costs one forward solve with L (of the constraint's normal, which
+ * is sparse), one backward solve, and O(NV m) work on U, an orthonormal basis of L^-1 N for the
+ * m active normals N, kept with the triangular R of L^-1 N = U R (Gram-Schmidt with one
+ * reorthogonalisation when needed, Givens rotations when a constraint is dropped). With no
+ * constraint violated at the unconstrained minimiser, the QP costs one factorisation and one solve.
+ * Linearly dependent constraints (a bound and a rate limit on the same joint chain) are the
+ * method's partial steps: the dependent candidate moves only the multipliers until an active
+ * constraint can leave; when none can, the QP is infeasible.
+ *
+ * Tolerances are relative: a constraint is violated when it is off by more than LAC_QP_TOL_FEAS
+ * times (1 + |its bound|), and a candidate's normal is dependent on the active ones when its
+ * component outside their span is below LAC_QP_TOL_DEP times its norm (both in the metric of H).
+ *
+ * Multipliers in CasADi's convention: H d + g + lam_box + D' lam_vel = 0, lam > 0 where an upper
+ * side is active, < 0 where a lower side is, 0 where inactive; (D d)_k = d_k - d_{k-1}.
+ *
+ * All memory is in the caller's lac_qp_work: nothing static, safe to run concurrently on separate
+ * work structs.
+ */
+#ifndef LAC_GN_QP_H
+#define LAC_GN_QP_H
+
+#include <math.h>
+#include <string.h>
+
+#ifndef LAC_NV
+#define LAC_NV (LAC_N * LAC_NQ)
+#endif
+#define LAC_NC (2 * LAC_NV) /* constraint rows: NV box rows, then NV rate rows (the first NQ unused) */
+#ifndef LAC_QP_TOL_FEAS
+#define LAC_QP_TOL_FEAS 1e-11
+#endif
+#ifndef LAC_QP_TOL_DEP
+#define LAC_QP_TOL_DEP 1e-10
+#endif
+
+enum { LAC_QP_OPTIMAL = 0, LAC_QP_CAP = 1, LAC_QP_NOT_PD = 2, LAC_QP_INFEASIBLE = 3, LAC_QP_NONFINITE = 4 };
+
+typedef double lac_blk[LAC_NQ][LAC_NQ]; /* M[c][r]: row r, column c */
+
+typedef struct {
+  int status;         /* LAC_QP_* */
+  int iterations;     /* working-set changes (additions, drops and dual-only steps) */
+  int factorizations; /* banded Cholesky factorisations of H (1 unless H is not positive definite) */
+  int n_active;       /* active constraints at the returned point */
+} lac_qp_info;
+
+typedef struct {
+  lac_blk L[LAC_N][4];       /* the banded Cholesky factor of H, blocks as HB */
+  double U[LAC_NV][LAC_NV];  /* U[i]: column i of the orthonormal basis of L^-1 N */
+  double R[LAC_NV][LAC_NV];  /* R[j][i]: row i, column j of the triangular factor */
+  int act[LAC_NV];           /* the active constraints' rows (0..LAC_NC-1), in the order of U and R */
+  signed char side[LAC_NV];  /* +1 upper side active, -1 lower */
+  signed char state[LAC_NC]; /* per constraint row: 0 inactive, else its active side */
+  double u[LAC_NV];          /* the active constraints' multipliers (>= 0) */
+  double x[LAC_NV], z[LAC_NV], v[LAC_NV], w[LAC_NV], r[LAC_NV], rv[LAC_NV];
+} lac_qp_work;
+
+/* --- block kernels --------------------------------------------------------------------
+ * The output of each kernel never overlaps its inputs: restrict lets gcc vectorise the columns. */
+
+/* y += M v */
+static void lac_gemv(const lac_blk M, const double* restrict v, double* restrict y) {
+  int c, r;
+  for (c = 0; c < LAC_NQ; ++c)
+    for (r = 0; r < LAC_NQ; ++r) y[r] += M[c][r] * v[c];
+}
+
+/* y += M' v */
+static void lac_gemv_t(const lac_blk M, const double* restrict v, double* restrict y) {
+  int c, r;
+  for (c = 0; c < LAC_NQ; ++c) {
+    double s = 0.0;
+    for (r = 0; r < LAC_NQ; ++r) s += M[c][r] * v[r];
+    y[c] += s;
+  }
+}
+
+/* y = H v for the block-banded H of blocks HB */
+static void lac_band_mv(const lac_blk HB[LAC_N][4], const double* v, double* y) {
+  int k, l;
+  memset(y, 0, LAC_NV * sizeof(double));
+  for (k = 0; k < LAC_N; ++k) {
+    for (l = 0; l <= 3 && l <= k; ++l) lac_gemv(HB[k][l], v + (k - l) * LAC_NQ, y + k * LAC_NQ);
+    for (l = 1; l <= 3 && k + l < LAC_N; ++l) lac_gemv_t(HB[k + l][l], v + (k + l) * LAC_NQ, y + k * LAC_NQ);
+  }
+}
+
+/* C -= A B' */
+static void lac_sub_abt(double C[restrict LAC_NQ][LAC_NQ], const lac_blk A, const lac_blk B) {
+  int j, p, r;
+  for (j = 0; j < LAC_NQ; ++j)
+    for (p = 0; p < LAC_NQ; ++p) {
+      const double b = B[p][j];
+      for (r = 0; r < LAC_NQ; ++r) C[j][r] -= A[p][r] * b;
+    }
+}
+
+/* X <- X L^-T for lower-triangular L */
+static void lac_trsm_rt(double X[restrict LAC_NQ][LAC_NQ], const double L[restrict LAC_NQ][LAC_NQ]) {
+  int j, p, r;
+  for (j = 0; j < LAC_NQ; ++j) {
+    const double inv = 1.0 / L[j][j];
+    for (p = 0; p < j; ++p) {
+      const double b = L[p][j];
+      for (r = 0; r < LAC_NQ; ++r) X[j][r] -= X[p][r] * b;
+    }
+    for (r = 0; r < LAC_NQ; ++r) X[j][r] *= inv;
+  }
+}
+
+/* In-place lower Cholesky factor of one block (left-looking, by columns); 1 if not positive definite. */
+static int lac_potrf(lac_blk A) {
+  int j, p, r;
+  for (j = 0; j < LAC_NQ; ++j) {
+    double d, inv;
+    for (p = 0; p < j; ++p) {
+      const double b = A[p][j];
+      for (r = j; r < LAC_NQ; ++r) A[j][r] -= A[p][r] * b;
+    }
+    d = A[j][j];
+    if (!(d > 0.0) || !isfinite(d)) return 1;
+    d = sqrt(d);
+    inv = 1.0 / d;
+    A[j][j] = d;
+    for (r = j + 1; r < LAC_NQ; ++r) A[j][r] *= inv;
+    for (r = 0; r < j; ++r) A[j][r] = 0.0;
+  }
+  return 0;
+}
+
+/* L = the banded Cholesky factor of the H of blocks HB; 1 if H is not positive definite.
+ * L(k, k-l) = (H(k, k-l) - sum_{m>l} L(k, k-m) L(k-l, k-m)') L(k-l, k-l)^-T */
+static int lac_band_factor(lac_blk L[LAC_N][4], const lac_blk HB[LAC_N][4]) {
+  int k, l, m;
+  memcpy(L, HB, sizeof(lac_blk) * LAC_N * 4);
+  for (k = 0; k < LAC_N; ++k) {
+    const int lmax = k < 3 ? k : 3;
+    for (l = lmax; l >= 1; --l) {
+      for (m = l + 1; m <= lmax; ++m) lac_sub_abt(L[k][l], L[k][m], L[k - l][m - l]);
+      lac_trsm_rt(L[k][l], L[k - l][0]);
+    }
+    for (m = 1; m <= lmax; ++m) lac_sub_abt(L[k][0], L[k][m], L[k][m]);
+    if (lac_potrf(L[k][0])) return 1;
+  }
+  return 0;
+}
+
+/* y <- L^-1 y in place, for a y that is zero before stage k0 (the result is too). */
+static void lac_band_fwd(const lac_blk L[LAC_N][4], double* y, int k0) {
+  int k, l, i, j;
+  for (k = k0; k < LAC_N; ++k) {
+    double* yk = y + k * LAC_NQ;
+    double acc[LAC_NQ];
+    memset(acc, 0, sizeof(acc));
+    for (l = 1; l <= 3 && k - l >= k0; ++l) lac_gemv(L[k][l], y + (k - l) * LAC_NQ, acc);
+    for (i = 0; i < LAC_NQ; ++i) yk[i] -= acc[i];
+    for (j = 0; j < LAC_NQ; ++j) {
+      yk[j] /= L[k][0][j][j];
+      for (i = j + 1; i < LAC_NQ; ++i) yk[i] -= L[k][0][j][i] * yk[j];
+    }
+  }
+}
+
+/* x <- L^-T x in place. */
+static void lac_band_bwd(const lac_blk L[LAC_N][4], double* x) {
+  int k, l, i, j;
+  for (k = LAC_N - 1; k >= 0; --k) {
+    double* xk = x + k * LAC_NQ;
+    double acc[LAC_NQ];
+    memset(acc, 0, sizeof(acc));
+    for (l = 1; l <= 3 && k + l < LAC_N; ++l) lac_gemv_t(L[k + l][l], x + (k + l) * LAC_NQ, acc);
+    for (i = 0; i < LAC_NQ; ++i) xk[i] -= acc[i];
+    for (i = LAC_NQ - 1; i >= 0; --i) {
+      double s = xk[i];
+      for (j = i + 1; j < LAC_NQ; ++j) s -= L[k][0][i][j] * xk[j];
+      xk[i] = s / L[k][0][i][i];
+    }
+  }
+}
+
+/* --- constraint rows ------------------------------------------------------------------
+ * Row c < NV is the box row of d_c; row c >= NV is the rate row r = c - NV, d_r - d_{r - NQ}
+ * (stage r / NQ >= 1). a_c is the row's coefficient vector. */
+
+static double lac_row_value(const double* x, int c) {
+  return c < LAC_NV ? x[c] : x[c - LAC_NV] - x[c - LAC_NV - LAC_NQ];
+}
+
+/* The violation of row c at x (> 0 when violated; the side in *side), scaled by the row's norm. */
+static double lac_row_violation(const double* x, int c, const double* lo, const double* hi, const double* vlo,
+                                const double* vhi, signed char* side) {
+  const double val = lac_row_value(x, c);
+  const double l = c < LAC_NV ? lo[c] : vlo[c - LAC_NV], h = c < LAC_NV ? hi[c] : vhi[c - LAC_NV];
+  const double scale = c < LAC_NV ? 1.0 : 0.70710678118654752; /* 1 / ||a_c|| */
+  if (val < l && l - val > LAC_QP_TOL_FEAS * (1.0 + fabs(l))) {
+    *side = -1;
+    return (l - val) * scale;
+  }
+  if (val > h && val - h > LAC_QP_TOL_FEAS * (1.0 + fabs(h))) {
+    *side = 1;
+    return (val - h) * scale;
+  }
+  return 0.0;
+}
+
+/* The slack n'x - b of row c's side in Goldfarb-Idnani form n'x >= b (lower: n = a, b = lo;
+ * upper: n = -a, b = -hi); < 0 when violated. */
+static double lac_row_slack(const double* x, int c, int side, const double* lo, const double* hi, const double* vlo,
+                            const double* vhi) {
+  const double val = lac_row_value(x, c);
+  if (side < 0) return val - (c < LAC_NV ? lo[c] : vlo[c - LAC_NV]);
+  return (c < LAC_NV ? hi[c] : vhi[c - LAC_NV]) - val;
+}
+
+/* v = L^-1 n for the signed normal n of row c's side; returns the first stage v is nonzero in. */
+static int lac_row_solve(const lac_qp_work* wk, int c, int side, double* v) {
+  const double s = side < 0 ? 1.0 : -1.0;
+  int k0;
+  memset(v, 0, LAC_NV * sizeof(double));
+  if (c < LAC_NV) {
+    v[c] = s;
+    k0 = c / LAC_NQ;
+  } else {
+    const int r = c - LAC_NV;
+    v[r] = s;
+    v[r - LAC_NQ] = -s;
+    k0 = r / LAC_NQ - 1;
+  }
+  lac_band_fwd(wk->L, v, k0);
+  return k0;
+}
+
+static double lac_dot(const double* a, const double* b, int from) {
+  double s = 0.0;
+  int i;
+  for (i = from; i < LAC_NV; ++i) s += a[i] * b[i];
+  return s;
+}
+
+/* Drop active constraint k: delete column k of U R, restore the triangle by Givens rotations. */
+static void lac_qp_drop(lac_qp_work* wk, int* m, int k) {
+  int j, i, col;
+  const int n = *m;
+  wk->state[wk->act[k]] = 0;
+  for (j = k; j < n - 1; ++j) {
+    memcpy(wk->R[j], wk->R[j + 1], (size_t) (j + 2) * sizeof(double));
+    wk->act[j] = wk->act[j + 1];
+    wk->side[j] = wk->side[j + 1];
+    wk->u[j] = wk->u[j + 1];
+  }
+  /* column j (j >= k) now has a subdiagonal entry at row j + 1 */
+  for (j = k; j < n - 1; ++j) {
+    const double a = wk->R[j][j], b = wk->R[j][j + 1], h = hypot(a, b);
+    const double c = h > 0.0 ? a / h : 1.0, s = h > 0.0 ? b / h : 0.0;
+    for (col = j; col < n - 1; ++col) {
+      const double r1 = wk->R[col][j], r2 = wk->R[col][j + 1];
+      wk->R[col][j] = c * r1 + s * r2;
+      wk->R[col][j + 1] = -s * r1 + c * r2;
+    }
+    wk->R[j][j + 1] = 0.0;
+    for (i = 0; i < LAC_NV; ++i) {
+      const double u1 = wk->U[j][i], u2 = wk->U[j + 1][i];
+      wk->U[j][i] = c * u1 + s * u2;
+      wk->U[j + 1][i] = -s * u1 + c * u2;
+    }
+  }
+  *m = n - 1;
+}
+
+/* Solve the QP (see the top of this file). Returns info->status. d, lam_box and lam_vel
+ * [LAC_NV] receive the solution and its multipliers (on failure: the last iterate, multipliers 0).
+ * max_iter <= 0: the default cap on working-set changes, 4 NV + 20. */
+static int lac_qp_solve(lac_qp_work* wk, const lac_blk HB[LAC_N][4], const double* g, const double* lo,
+                        const double* hi, const double* vlo, const double* vhi, int max_iter, double* d,
+                        double* lam_box, double* lam_vel, lac_qp_info* info) {
+  double* x = wk->x;
+  int i, k, l, c, m = 0, status = LAC_QP_OPTIMAL;
+  if (max_iter <= 0) max_iter = 4 * LAC_NV + 20;
+  info->iterations = info->factorizations = info->n_active = 0;
+  memset(lam_box, 0, LAC_NV * sizeof(double));
+  memset(lam_vel, 0, LAC_NV * sizeof(double));
+  memset(wk->state, 0, sizeof(wk->state));
+  for (i = 0; i < LAC_NV; ++i) d[i] = 0.0;
+  /* the inputs: H and g finite, no NaN bound, every interval non-empty */
+  for (k = 0; k < LAC_N; ++k)
+    for (l = 0; l <= 3 && l <= k; ++l)
+      for (c = 0; c < LAC_NQ; ++c)
+        for (i = 0; i < LAC_NQ; ++i)
+          if (!isfinite(HB[k][l][c][i])) status = LAC_QP_NONFINITE;
+  for (i = 0; i < LAC_NV; ++i) {
+    if (!isfinite(g[i]) || lo[i] != lo[i] || hi[i] != hi[i]) status = LAC_QP_NONFINITE;
+    if (i >= LAC_NQ && (vlo[i] != vlo[i] || vhi[i] != vhi[i])) status = LAC_QP_NONFINITE;
+  }
+  if (status == LAC_QP_OPTIMAL)
+    for (i = 0; i < LAC_NV; ++i)
+      if (lo[i] > hi[i] || (i >= LAC_NQ && vlo[i] > vhi[i])) status = LAC_QP_INFEASIBLE;
+  if (status != LAC_QP_OPTIMAL) {
+    info->status = status;
+    return status;
+  }
+  if (lac_band_factor(wk->L, HB)) {
+    info->status = LAC_QP_NOT_PD;
+    return LAC_QP_NOT_PD;
+  }
+  info->factorizations = 1;
+  /* the unconstrained minimiser */
+  for (i = 0; i < LAC_NV; ++i) x[i] = -g[i];
+  lac_band_fwd(wk->L, x, 0);
+  lac_band_bwd(wk->L, x);
+
+  for (;;) {
+    int p = -1, k0;
+    signed char p_side = 0;
+    double worst = 0.0, u_p = 0.0, vn;
+    for (c = 0; c < LAC_NC; ++c) {
+      signed char s;
+      double viol;
+      if (c >= LAC_NV && c < LAC_NV + LAC_NQ) continue; /* rate rows of stage 0: unused */
+      if (wk->state[c]) continue;
+      viol = lac_row_violation(x, c, lo, hi, vlo, vhi, &s);
+      if (viol > worst) {
+        worst = viol;
+        p = c;
+        p_side = s;
+      }
+    }
+    if (p < 0) break; /* every constraint holds: optimal */
+    k0 = lac_row_solve(wk, p, p_side, wk->v);
+    vn = sqrt(lac_dot(wk->v, wk->v, k0 * LAC_NQ));
+    for (;;) { /* steps until p is active */
+      double wn2, wn, t1 = INFINITY, t2 = INFINITY, t, rvmax = 0.0;
+      int j, drop = -1;
+      if (++info->iterations > max_iter) {
+        status = LAC_QP_CAP;
+        goto done;
+      }
+      /* r = U'v, w = v - U r: the part of L^-1 n_p outside the active normals' span */
+      memcpy(wk->w, wk->v, sizeof(wk->w));
+      for (j = 0; j < m; ++j) wk->r[j] = lac_dot(wk->U[j], wk->v, k0 * LAC_NQ);
+      for (j = 0; j < m; ++j)
+        for (i = 0; i < LAC_NV; ++i) wk->w[i] -= wk->r[j] * wk->U[j][i];
+      wn2 = lac_dot(wk->w, wk->w, 0);
+      if (m && wn2 < 0.5 * vn * vn) { /* cancellation: orthogonalise once more */
+        for (j = 0; j < m; ++j) {
+          const double s = lac_dot(wk->U[j], wk->w, 0);
+          wk->r[j] += s;
+          for (i = 0; i < LAC_NV; ++i) wk->w[i] -= s * wk->U[j][i];
+        }
+        wn2 = lac_dot(wk->w, wk->w, 0);
+      }
+      wn = sqrt(wn2);
+      /* rv = R^-1 r: how the active multipliers change per unit of u_p */
+      for (j = m - 1; j >= 0; --j) {
+        double s = wk->r[j];
+        for (i = j + 1; i < m; ++i) s -= wk->R[i][j] * wk->rv[i];
+        wk->rv[j] = s / wk->R[j][j];
+        if (fabs(wk->rv[j]) > rvmax) rvmax = fabs(wk->rv[j]);
+      }
+      for (j = 0; j < m; ++j)
+        if (wk->rv[j] > 1e-12 * rvmax) {
+          const double ratio = wk->u[j] / wk->rv[j];
+          if (ratio < t1) {
+            t1 = ratio;
+            drop = j;
+          }
+        }
+      if (wn > LAC_QP_TOL_DEP * vn) {
+        const double slack = lac_row_slack(x, p, p_side, lo, hi, vlo, vhi);
+        t2 = slack < 0.0 ? -slack / wn2 : 0.0;
+        memcpy(wk->z, wk->w, sizeof(wk->z)); /* the primal direction L^-T w */
+        lac_band_bwd(wk->L, wk->z);
+      }
+      if (t1 == INFINITY && t2 == INFINITY) {
+        status = LAC_QP_INFEASIBLE;
+        goto done;
+      }
+      t = t2 < t1 ? t2 : t1;
+      if (t2 < INFINITY)
+        for (i = 0; i < LAC_NV; ++i) x[i] += t * wk->z[i];
+      for (j = 0; j < m; ++j) wk->u[j] -= t * wk->rv[j];
+      u_p += t;
+      if (t2 <= t1) { /* full step: p joins the active set */
+        const double inv = 1.0 / wn;
+        for (i = 0; i < LAC_NV; ++i) wk->U[m][i] = wk->w[i] * inv;
+        memcpy(wk->R[m], wk->r, (size_t) m * sizeof(double));
+        wk->R[m][m] = wn;
+        wk->act[m] = p;
+        wk->side[m] = p_side;
+        wk->u[m] = u_p;
+        wk->state[p] = p_side;
+        ++m;
+        break;
+      }
+      wk->u[drop] = 0.0; /* partial step: the blocking constraint leaves */
+      lac_qp_drop(wk, &m, drop);
+    }
+  }
+done:
+  info->status = status;
+  info->n_active = m;
+  for (i = 0; i < LAC_NV; ++i) {
+    d[i] = x[i];
+    if (!isfinite(x[i]) && status == LAC_QP_OPTIMAL) status = info->status = LAC_QP_NONFINITE;
+  }
+  if (status == LAC_QP_OPTIMAL)
+    for (i = 0; i < m; ++i) {
+      const double lam = wk->side[i] * wk->u[i];
+      c = wk->act[i];
+      if (c < LAC_NV) lam_box[c] = lam;
+      else lam_vel[c - LAC_NV] = lam;
+    }
+  return status;
+}
+
+#endif

@@ -1,0 +1,258 @@
+"""The generated gn solver's guarantees: per-instance state, statuses, non-finite values, rate limits.
+
+Two instances of one library on two threads against one instance alone (bit for bit); every
+SQP status reached, each with its reason; non-finite values and bad weights refused; the
+interface struct checked against the library's own layout; no mutable static data in the
+generated C; planned joint speeds within the limits.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import re
+import threading
+
+import numpy as np
+import pytest
+from conftest import HOME, hold_request, mirrored
+
+from lac_casadi.codegen import load_solver
+from lac_casadi.codegen.build import NATIVE_FLAGS
+from lac_casadi.codegen.loader import LacStats, check_stats_layout
+from lac_casadi.nlp import LacProblem, ProblemConfig, SolverOptions, Weights
+
+N = 5
+
+
+@pytest.fixture(scope="module")
+def small(sym):
+    return LacProblem(sym, ProblemConfig(horizon=N))
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("gn_hardening")
+
+
+def _load(problem, cache, kind="gn", options=None, extra_flags=()):
+    flags = (*NATIVE_FLAGS, *extra_flags) if extra_flags else None
+    return load_solver(problem, kind, options or SolverOptions(), out=cache, flags=flags, progress=False, log=False)
+
+
+@pytest.fixture(scope="module")
+def gn(small, cache):
+    return _load(small, cache)
+
+
+def _moving_requests(problem, n, seed):
+    """n requests along a random sweep of both flanges, fast enough that the rate limits bind at times."""
+    rng = np.random.default_rng(seed)
+    q0 = mirrored(HOME)
+    reqs = []
+    for k in range(n):
+        shift = 0.08 * np.sin(0.3 * k + rng.uniform(0, 0.2, size=(2, 3)))
+        reqs.append(hold_request(problem, q0, shift=shift))
+    return reqs
+
+
+def _closed_loop(solver, requests):
+    """Plans of a warm-started sequence whose history follows the plans' first steps (as the loop runs)."""
+    q0 = requests[0].q_current
+    history = [q0.copy(), q0.copy(), q0.copy()]
+    last, plans = None, []
+    problem = solver.problem
+    for req in requests:
+        req = problem.request(req.q_current, np.array(history), req.target_p, req.target_R)
+        res = solver.solve(req, Weights(), warm=last, skip_checks=True, evaluate=False)
+        assert res.status and not res.status.startswith("solver error"), res.status
+        plans.append(res.q_traj.copy())
+        if res.success or res.best_effort:
+            last = res
+            history = history[1:] + [res.q_traj[0].copy()]
+    return np.array(plans)
+
+
+def test_two_instances_on_two_threads_match_one_instance_alone(small, cache):
+    """The bug this guards: instances shared the library's static work memory, and ctypes releases the GIL."""
+    requests = _moving_requests(small, 150, 1)
+    alone = _closed_loop(_load(small, cache), requests)
+    a, b = _load(small, cache), _load(small, cache)
+    assert a._backend._handle.value != b._backend._handle.value, "each backend owns its own C instance"
+    out = {}
+    start = threading.Barrier(2)
+
+    def run(name, solver):
+        start.wait()
+        out[name] = _closed_loop(solver, requests)
+
+    threads = [threading.Thread(target=run, args=(n, s)) for n, s in (("a", a), ("b", b))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert np.array_equal(out["a"], alone) and np.array_equal(out["b"], alone)
+
+
+def test_generated_sqp_instances_on_two_threads_match_one_alone(small, cache):
+    requests = _moving_requests(small, 12, 2)
+    alone = _closed_loop(_load(small, cache, "sqp"), requests)
+    a, b = _load(small, cache, "sqp"), _load(small, cache, "sqp")
+    out = {}
+    start = threading.Barrier(2)
+
+    def run(name, solver):
+        start.wait()
+        out[name] = _closed_loop(solver, requests)
+
+    threads = [threading.Thread(target=run, args=(n, s)) for n, s in (("a", a), ("b", b))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert np.array_equal(out["a"], alone) and np.array_equal(out["b"], alone)
+
+
+def test_the_stats_mirror_matches_the_library_layout(gn, cache, small):
+    lib = gn._backend._lib
+    check_stats_layout(lib, gn.build.so_path)  # raises on any difference
+
+    class Short(ctypes.Structure):
+        _fields_ = LacStats._fields_[:-1]
+
+    fn = lib.lac_stats_layout
+    fn.restype = ctypes.c_int
+    assert fn(None) == ctypes.sizeof(LacStats) != ctypes.sizeof(Short)
+
+
+_STATIC_DATA = re.compile(r"^\s*static\s+(?!const\b)(?!inline\b)[^(]*[;=]", re.M)
+
+
+@pytest.mark.parametrize("kind", ["gn", "gn-rti"])
+def test_generated_gn_code_has_no_mutable_static_data(small, cache, kind):
+    solver = _load(small, cache, kind)
+    sources = [solver.build.c_path, solver.build.directory / "gn_qp.h", solver.build.header_path]
+    offenders = [m.group(0).strip() for path in sources for m in _STATIC_DATA.finditer(path.read_text())]
+    assert offenders == [], offenders[:5]
+    # the check finds what it looks for
+    assert _STATIC_DATA.search("static double lac_x[10];\n") and not _STATIC_DATA.search("static const int a[2] = {1, 2};")
+
+
+def test_planned_joint_speeds_stay_within_the_limits(small, gn, cache):
+    """A target 10 cm away: unconstrained, the first steps would run far above the limits."""
+    fast = LacProblem(small.sym, ProblemConfig(horizon=N, velocity_fraction=1e3))
+    unlimited = _load(fast, cache)
+    q0 = mirrored(HOME)
+    req = hold_request(small, q0, shift=np.array([[0.1, 0.0, -0.05], [0.0, -0.1, 0.05]]))
+    step = small.max_step()
+    free_plan = unlimited.solve(req).q_traj
+    assert (np.abs(np.diff(np.vstack([q0, free_plan]), axis=0)) / step).max() > 2.0, "the instance must need the limits"
+    for kind in ("gn", "gn-rti"):
+        solver = gn if kind == "gn" else _load(small, cache, kind)
+        res = solver.solve(req)
+        ratio = np.abs(np.diff(np.vstack([q0, res.q_traj]), axis=0)) / step
+        assert ratio.max() <= 1.0 + 1e-9, (kind, ratio.max())
+        assert solver.last_stats.qp_active > 0 and solver.last_stats.vel_inf <= 1e-9 * step.max()
+        assert "violated" not in res.status, res.status
+
+
+def _status_of(solver, req, weights=None):
+    res = solver.solve(req, weights or Weights())
+    return res, solver.last_stats.status
+
+
+def test_converged_statuses_are_successes(small, gn):
+    res, status = _status_of(gn, hold_request(small, mirrored(HOME)))
+    assert status in (0, 1) and res.success, res.status
+    res, status = _status_of(gn, hold_request(small, mirrored(HOME), shift=np.array([[0.01, 0, 0], [0, 0.01, 0]])))
+    assert status in (0, 1) and res.success, res.status
+
+
+def test_both_convergence_statuses_are_reached(small, gn):
+    seen = set()
+    for req in _moving_requests(small, 40, 3):
+        seen.add(_status_of(gn, req)[1])
+    assert {0, 1} <= seen, seen
+
+
+def test_iteration_cap_is_status_2_and_not_a_success(small, cache):
+    capped = _load(small, cache, options=SolverOptions(max_iter=1))
+    res, status = _status_of(capped, hold_request(small, mirrored(HOME), shift=np.array([[0.05, 0, 0], [0, 0, 0]])))
+    assert status == 2 and not res.success and res.status.startswith("Maximum_Iterations_Exceeded"), res.status
+
+
+def test_an_unreachable_far_target_is_a_non_finite_failure(small, gn):
+    """A target at 1e307 m: the cost overflows to inf. It used to come back as status 0, cost inf."""
+    req = hold_request(small, mirrored(HOME))
+    req = small.request(req.q_current, req.q_commanded, np.full_like(req.target_p, 1e307), req.target_R)
+    res, status = _status_of(gn, req)
+    assert status == 3 and not res.success and res.status.startswith("Non_Finite_Evaluation"), res.status
+    assert np.all(np.isfinite(res.q_traj))
+
+
+def test_line_search_failure_is_status_4(small, cache):
+    """The line search disabled at build time (no trial step taken): every step is refused."""
+    broken = _load(small, cache, extra_flags=("-DLAC_MAX_LS=-1",))
+    res, status = _status_of(broken, hold_request(small, mirrored(HOME), shift=np.array([[0.02, 0, 0], [0, 0, 0]])))
+    assert status == 4 and not res.success and res.status.startswith("Line_Search_Failed"), res.status
+
+
+def test_qp_cap_is_status_5_with_the_qp_status(small, cache):
+    """A QP cap of one working-set change on an update where the rate limits bind."""
+    capped = _load(small, cache, extra_flags=("-DLAC_QP_MAX_ITER=1",))
+    req = hold_request(small, mirrored(HOME), shift=np.array([[0.1, 0.0, -0.05], [0.0, -0.1, 0.05]]))
+    res, status = _status_of(capped, req)
+    assert status == 5 and capped.last_stats.qp_status == 1, (status, capped.last_stats.qp_status)
+    assert not res.success and res.status.startswith("QP_Failed (iteration cap)"), res.status
+
+
+def test_a_command_far_outside_the_bounds_is_infeasible(small, gn):
+    q = mirrored(HOME)
+    req = hold_request(small, q)
+    bad = req.q_commanded.copy()
+    bad[:, 0] = small.robot.upper[0] + 5 * small.max_step()[0]  # five steps' reach outside the upper bound
+    req = small.request(q, bad, req.target_p, req.target_R)
+    res, status = _status_of(gn, req)
+    assert status == 6 and not res.success and res.status.startswith("Infeasible"), res.status
+
+
+def test_invalid_packed_inputs_are_refused_before_any_evaluation(small, gn):
+    """NaN in the parameters, or a negative weight, reach the C solver only through its packed API."""
+    backend = gn._backend
+    req = hold_request(small, mirrored(HOME))
+    p = small.pack_params(req, Weights())
+    x0 = np.tile(req.q_current, N)
+    for broken in ("nan_target", "negative_weight", "nan_weight", "inf_history"):
+        q = p.copy()
+        if broken == "nan_target":
+            q[3 * small.nq + 1] = np.nan
+        elif broken == "negative_weight":
+            q[-10 + 1] = -1.0
+        elif broken == "nan_weight":
+            q[-10 + 3] = np.nan
+        else:
+            q[0] = np.inf
+        x, _, _, status, ok = backend.solve(x0, q)
+        assert not ok and status == "Invalid_Input" and backend.last_stats.evaluations == 0, (broken, status)
+        assert np.all(np.isfinite(x)), broken  # the plan returned holds q_0
+
+
+def test_lac_plan_refuses_bad_weights(small, gn):
+    """The C entry point lac_plan: a NaN or negative weight gives a non-zero return, never a clamped solve."""
+    lib = gn._backend._lib
+    dbl = ctypes.POINTER(ctypes.c_double)
+    fn = lib.lac_plan
+    fn.argtypes = [ctypes.c_void_p, dbl, dbl, dbl, dbl, dbl, ctypes.POINTER(LacStats)]
+    fn.restype = ctypes.c_int
+    req = hold_request(small, mirrored(HOME))
+    q_cmd = np.ascontiguousarray(req.q_commanded.ravel())
+    targets = np.ascontiguousarray(small.pack_targets(req).T.ravel())
+    out = np.zeros(small.n_variables)
+    stats = LacStats()
+    for weights, expect in (
+        (np.array(Weights().as_tuple()), 0),
+        (np.array([1000.0, 1e-3, -1.0, 1.0, 1e-8]), 7),
+        (np.array([1000.0, np.nan, 1.0, 1.0, 1e-8]), 7),
+    ):
+        rc = fn(gn._backend._handle, q_cmd.ctypes.data_as(dbl), targets.ctypes.data_as(dbl),
+                weights.ctypes.data_as(dbl), None, out.ctypes.data_as(dbl), ctypes.byref(stats))  # fmt: skip
+        assert stats.status == expect and (rc != 0) == (expect != 0), (weights, stats.status, rc)
