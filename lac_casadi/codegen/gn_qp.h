@@ -13,8 +13,8 @@
  * minimiser -H^-1 g and adds the most violated constraint at each step, keeping every iterate
  * optimal for its active set; the dual objective rises at every step, so the working set never
  * returns to an earlier one (no cycling, and no anti-cycling rule to need). H is factorised once
- * per QP: a working-set change costs one forward solve with L (of the constraint's normal, which
- * is sparse), one backward solve, and O(NV m) work on U, an orthonormal basis of L^-1 N for the
+ * per QP (and the inverses of its diagonal blocks kept): adding a constraint costs one forward solve
+ * with L (of the constraint's normal, which is sparse), one backward solve, and O(NV m) work on U, an orthonormal basis of L^-1 N for the
  * m active normals N, kept with the triangular R of L^-1 N = U R (Gram-Schmidt with one
  * reorthogonalisation when needed, Givens rotations when a constraint is dropped). With no
  * constraint violated at the unconstrained minimiser, the QP costs one factorisation and one solve.
@@ -45,6 +45,9 @@
 #ifndef LAC_QP_TOL_FEAS
 #define LAC_QP_TOL_FEAS 1e-11
 #endif
+#ifndef LAC_QP_REORTH
+#define LAC_QP_REORTH 0.5
+#endif
 #ifndef LAC_QP_TOL_DEP
 #define LAC_QP_TOL_DEP 1e-10
 #endif
@@ -62,6 +65,8 @@ typedef struct {
 
 typedef struct {
   lac_blk L[LAC_N][4];       /* the banded Cholesky factor of H, blocks as HB */
+  lac_blk Linv[LAC_N];       /* the inverses of its diagonal blocks (lower triangular, by columns) */
+  lac_blk LT[LAC_N][4];      /* the transposes: LT[k][l] = L(k + l, k)', LT[k][0] = L(k, k)^-T (backward solves) */
   double U[LAC_NV][LAC_NV];  /* U[i]: column i of the orthonormal basis of L^-1 N */
   double R[LAC_NV][LAC_NV];  /* R[j][i]: row i, column j of the triangular factor */
   int act[LAC_NV];           /* the active constraints' rows (0..LAC_NC-1), in the order of U and R */
@@ -161,36 +166,62 @@ static int lac_band_factor(lac_blk L[LAC_N][4], const lac_blk HB[LAC_N][4]) {
   return 0;
 }
 
+/* Linv[k] = L(k, k)^-1. The triangular solves inside the band then become block products,
+ * which run in parallel lanes instead of one long chain of dependent divisions. */
+static void lac_band_invert_diagonal(const lac_blk L[LAC_N][4], lac_blk Linv[LAC_N]) {
+  int k, i, j, l;
+  for (k = 0; k < LAC_N; ++k) {
+    const lac_blk* D = &L[k][0];
+    memset(Linv[k], 0, sizeof(lac_blk));
+    for (j = 0; j < LAC_NQ; ++j) { /* column j of the inverse: L x = e_j by forward substitution */
+      Linv[k][j][j] = 1.0 / (*D)[j][j];
+      for (i = j + 1; i < LAC_NQ; ++i) {
+        double sum = 0.0;
+        for (l = j; l < i; ++l) sum += (*D)[l][i] * Linv[k][j][l];
+        Linv[k][j][i] = -sum / (*D)[i][i];
+      }
+    }
+  }
+}
+
 /* y <- L^-1 y in place, for a y that is zero before stage k0 (the result is too). */
-static void lac_band_fwd(const lac_blk L[LAC_N][4], double* y, int k0) {
-  int k, l, i, j;
+static void lac_band_fwd(const lac_blk L[LAC_N][4], const lac_blk Linv[LAC_N], double* y, int k0) {
+  int k, l, i;
   for (k = k0; k < LAC_N; ++k) {
     double* yk = y + k * LAC_NQ;
     double acc[LAC_NQ];
     memset(acc, 0, sizeof(acc));
     for (l = 1; l <= 3 && k - l >= k0; ++l) lac_gemv(L[k][l], y + (k - l) * LAC_NQ, acc);
-    for (i = 0; i < LAC_NQ; ++i) yk[i] -= acc[i];
-    for (j = 0; j < LAC_NQ; ++j) {
-      yk[j] /= L[k][0][j][j];
-      for (i = j + 1; i < LAC_NQ; ++i) yk[i] -= L[k][0][j][i] * yk[j];
-    }
+    for (i = 0; i < LAC_NQ; ++i) acc[i] = yk[i] - acc[i];
+    memset(yk, 0, LAC_NQ * sizeof(double));
+    lac_gemv(Linv[k], acc, yk);
   }
 }
 
-/* x <- L^-T x in place. */
-static void lac_band_bwd(const lac_blk L[LAC_N][4], double* x) {
-  int k, l, i, j;
+/* LT: the blocks the backward solve needs, transposed, so that it runs on column updates (which
+ * vectorise) rather than on dot products (which the compiler may not reorder). */
+static void lac_band_transpose(const lac_blk L[LAC_N][4], const lac_blk Linv[LAC_N], lac_blk LT[LAC_N][4]) {
+  int k, l, r, c;
+  for (k = 0; k < LAC_N; ++k) {
+    for (c = 0; c < LAC_NQ; ++c)
+      for (r = 0; r < LAC_NQ; ++r) LT[k][0][c][r] = Linv[k][r][c];
+    for (l = 1; l <= 3 && k + l < LAC_N; ++l)
+      for (c = 0; c < LAC_NQ; ++c)
+        for (r = 0; r < LAC_NQ; ++r) LT[k][l][c][r] = L[k + l][l][r][c];
+  }
+}
+
+/* x <- L^-T x in place, from the transposed blocks LT. */
+static void lac_band_bwd(const lac_blk LT[LAC_N][4], double* x) {
+  int k, l, i;
   for (k = LAC_N - 1; k >= 0; --k) {
     double* xk = x + k * LAC_NQ;
     double acc[LAC_NQ];
     memset(acc, 0, sizeof(acc));
-    for (l = 1; l <= 3 && k + l < LAC_N; ++l) lac_gemv_t(L[k + l][l], x + (k + l) * LAC_NQ, acc);
-    for (i = 0; i < LAC_NQ; ++i) xk[i] -= acc[i];
-    for (i = LAC_NQ - 1; i >= 0; --i) {
-      double s = xk[i];
-      for (j = i + 1; j < LAC_NQ; ++j) s -= L[k][0][i][j] * xk[j];
-      xk[i] = s / L[k][0][i][i];
-    }
+    for (l = 1; l <= 3 && k + l < LAC_N; ++l) lac_gemv(LT[k][l], x + (k + l) * LAC_NQ, acc);
+    for (i = 0; i < LAC_NQ; ++i) acc[i] = xk[i] - acc[i];
+    memset(xk, 0, LAC_NQ * sizeof(double));
+    lac_gemv(LT[k][0], acc, xk);
   }
 }
 
@@ -200,23 +231,6 @@ static void lac_band_bwd(const lac_blk L[LAC_N][4], double* x) {
 
 static double lac_row_value(const double* x, int c) {
   return c < LAC_NV ? x[c] : x[c - LAC_NV] - x[c - LAC_NV - LAC_NQ];
-}
-
-/* The violation of row c at x (> 0 when violated; the side in *side), scaled by the row's norm. */
-static double lac_row_violation(const double* x, int c, const double* lo, const double* hi, const double* vlo,
-                                const double* vhi, signed char* side) {
-  const double val = lac_row_value(x, c);
-  const double l = c < LAC_NV ? lo[c] : vlo[c - LAC_NV], h = c < LAC_NV ? hi[c] : vhi[c - LAC_NV];
-  const double scale = c < LAC_NV ? 1.0 : 0.70710678118654752; /* 1 / ||a_c|| */
-  if (val < l && l - val > LAC_QP_TOL_FEAS * (1.0 + fabs(l))) {
-    *side = -1;
-    return (l - val) * scale;
-  }
-  if (val > h && val - h > LAC_QP_TOL_FEAS * (1.0 + fabs(h))) {
-    *side = 1;
-    return (val - h) * scale;
-  }
-  return 0.0;
 }
 
 /* The slack n'x - b of row c's side in Goldfarb-Idnani form n'x >= b (lower: n = a, b = lo;
@@ -242,15 +256,19 @@ static int lac_row_solve(const lac_qp_work* wk, int c, int side, double* v) {
     v[r - LAC_NQ] = -s;
     k0 = r / LAC_NQ - 1;
   }
-  lac_band_fwd(wk->L, v, k0);
+  lac_band_fwd((const lac_blk(*)[4]) wk->L, (const lac_blk*) wk->Linv, v, k0);
   return k0;
 }
 
+/* a'b over [from, NV), in eight interleaved partial sums: independent chains instead of one (the
+ * compiler may not reorder a floating-point sum itself); the order is fixed, so is the result. */
 static double lac_dot(const double* a, const double* b, int from) {
-  double s = 0.0;
-  int i;
-  for (i = from; i < LAC_NV; ++i) s += a[i] * b[i];
-  return s;
+  double s[8] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0};
+  int i = from, j;
+  for (; i + 8 <= LAC_NV; i += 8)
+    for (j = 0; j < 8; ++j) s[j] += a[i + j] * b[i + j];
+  for (; i < LAC_NV; ++i) s[0] += a[i] * b[i];
+  return ((s[0] + s[1]) + (s[2] + s[3])) + ((s[4] + s[5]) + (s[6] + s[7]));
 }
 
 /* Drop active constraint k: delete column k of U R, restore the triangle by Givens rotations. */
@@ -319,57 +337,95 @@ static int lac_qp_solve(lac_qp_work* wk, const lac_blk HB[LAC_N][4], const doubl
     return LAC_QP_NOT_PD;
   }
   info->factorizations = 1;
+  lac_band_invert_diagonal((const lac_blk(*)[4]) wk->L, wk->Linv);
+  lac_band_transpose((const lac_blk(*)[4]) wk->L, (const lac_blk*) wk->Linv, wk->LT);
   /* the unconstrained minimiser */
   for (i = 0; i < LAC_NV; ++i) x[i] = -g[i];
-  lac_band_fwd(wk->L, x, 0);
-  lac_band_bwd(wk->L, x);
+  lac_band_fwd((const lac_blk(*)[4]) wk->L, (const lac_blk*) wk->Linv, x, 0);
+  lac_band_bwd((const lac_blk(*)[4]) wk->LT, x);
 
   for (;;) {
     int p = -1, k0;
     signed char p_side = 0;
-    double worst = 0.0, u_p = 0.0, vn;
-    for (c = 0; c < LAC_NC; ++c) {
-      signed char s;
-      double viol;
-      if (c >= LAC_NV && c < LAC_NV + LAC_NQ) continue; /* rate rows of stage 0: unused */
-      if (wk->state[c]) continue;
-      viol = lac_row_violation(x, c, lo, hi, vlo, vhi, &s);
-      if (viol > worst) {
+    double worst = 0.0, u_p = 0.0, vn, slack;
+    /* the most violated constraint (scaled by its normal's length); two tight loops, no calls */
+    for (i = 0; i < LAC_NV; ++i) {
+      const double val = x[i], l = lo[i], h = hi[i];
+      double viol = 0.0;
+      signed char sd = 0;
+      if (val < l) {
+        viol = l - val;
+        sd = -1;
+        if (!(viol > LAC_QP_TOL_FEAS * (1.0 + fabs(l)))) viol = 0.0;
+      } else if (val > h) {
+        viol = val - h;
+        sd = 1;
+        if (!(viol > LAC_QP_TOL_FEAS * (1.0 + fabs(h)))) viol = 0.0;
+      }
+      if (viol > worst && !wk->state[i]) {
         worst = viol;
-        p = c;
-        p_side = s;
+        p = i;
+        p_side = sd;
+      }
+    }
+    for (i = LAC_NQ; i < LAC_NV; ++i) {
+      const double val = x[i] - x[i - LAC_NQ], l = vlo[i], h = vhi[i];
+      double viol = 0.0;
+      signed char sd = 0;
+      if (val < l) {
+        viol = l - val;
+        sd = -1;
+        if (!(viol > LAC_QP_TOL_FEAS * (1.0 + fabs(l)))) viol = 0.0;
+      } else if (val > h) {
+        viol = val - h;
+        sd = 1;
+        if (!(viol > LAC_QP_TOL_FEAS * (1.0 + fabs(h)))) viol = 0.0;
+      }
+      viol *= 0.70710678118654752; /* 1 / ||a_c|| */
+      if (viol > worst && !wk->state[LAC_NV + i]) {
+        worst = viol;
+        p = LAC_NV + i;
+        p_side = sd;
       }
     }
     if (p < 0) break; /* every constraint holds: optimal */
     k0 = lac_row_solve(wk, p, p_side, wk->v);
     vn = sqrt(lac_dot(wk->v, wk->v, k0 * LAC_NQ));
+    slack = lac_row_slack(x, p, p_side, lo, hi, vlo, vhi);
+    /* The primal steps taken for p, in the factor's coordinates: x moves by L^-T y, applied once p
+     * joins the active set (one backward solve per addition, none per drop); p's slack meanwhile
+     * moves by v'y, since n_p' L^-T y = (L^-1 n_p)' y. */
+    memset(wk->z, 0, sizeof(wk->z));
     for (;;) { /* steps until p is active */
       double wn2, wn, t1 = INFINITY, t2 = INFINITY, t, rvmax = 0.0;
       int j, drop = -1;
-      if (++info->iterations > max_iter) {
+      const int from = k0 * LAC_NQ;
+      if (info->iterations >= max_iter) { /* the cap: reported, never taken for an optimum */
         status = LAC_QP_CAP;
         goto done;
       }
-      /* r = U'v, w = v - U r: the part of L^-1 n_p outside the active normals' span */
+      ++info->iterations;
+      /* r = U'v, w = v - U r (classical Gram-Schmidt, its m products independent of each other):
+       * the part of L^-1 n_p outside the active normals' span */
       memcpy(wk->w, wk->v, sizeof(wk->w));
-      for (j = 0; j < m; ++j) wk->r[j] = lac_dot(wk->U[j], wk->v, k0 * LAC_NQ);
+      for (j = 0; j < m; ++j) wk->r[j] = lac_dot(wk->U[j], wk->v, from);
       for (j = 0; j < m; ++j)
         for (i = 0; i < LAC_NV; ++i) wk->w[i] -= wk->r[j] * wk->U[j][i];
       wn2 = lac_dot(wk->w, wk->w, 0);
-      if (m && wn2 < 0.5 * vn * vn) { /* cancellation: orthogonalise once more */
+      if (m && wn2 < LAC_QP_REORTH * vn * vn) { /* cancellation: orthogonalise once more ("twice is enough") */
         for (j = 0; j < m; ++j) {
-          const double s = lac_dot(wk->U[j], wk->w, 0);
-          wk->r[j] += s;
-          for (i = 0; i < LAC_NV; ++i) wk->w[i] -= s * wk->U[j][i];
+          const double sj = lac_dot(wk->U[j], wk->w, 0);
+          wk->r[j] += sj;
+          for (i = 0; i < LAC_NV; ++i) wk->w[i] -= sj * wk->U[j][i];
         }
         wn2 = lac_dot(wk->w, wk->w, 0);
       }
       wn = sqrt(wn2);
       /* rv = R^-1 r: how the active multipliers change per unit of u_p */
       for (j = m - 1; j >= 0; --j) {
-        double s = wk->r[j];
-        for (i = j + 1; i < m; ++i) s -= wk->R[i][j] * wk->rv[i];
-        wk->rv[j] = s / wk->R[j][j];
+        double sr = wk->r[j];
+        for (i = j + 1; i < m; ++i) sr -= wk->R[i][j] * wk->rv[i];
+        wk->rv[j] = sr / wk->R[j][j];
         if (fabs(wk->rv[j]) > rvmax) rvmax = fabs(wk->rv[j]);
       }
       for (j = 0; j < m; ++j)
@@ -381,10 +437,8 @@ static int lac_qp_solve(lac_qp_work* wk, const lac_blk HB[LAC_N][4], const doubl
           }
         }
       if (wn > LAC_QP_TOL_DEP * vn) {
-        const double slack = lac_row_slack(x, p, p_side, lo, hi, vlo, vhi);
-        t2 = slack < 0.0 ? -slack / wn2 : 0.0;
-        memcpy(wk->z, wk->w, sizeof(wk->z)); /* the primal direction L^-T w */
-        lac_band_bwd(wk->L, wk->z);
+        const double sp = slack + lac_dot(wk->v, wk->z, from);
+        t2 = sp < 0.0 ? -sp / wn2 : 0.0;
       }
       if (t1 == INFINITY && t2 == INFINITY) {
         status = LAC_QP_INFEASIBLE;
@@ -392,7 +446,7 @@ static int lac_qp_solve(lac_qp_work* wk, const lac_blk HB[LAC_N][4], const doubl
       }
       t = t2 < t1 ? t2 : t1;
       if (t2 < INFINITY)
-        for (i = 0; i < LAC_NV; ++i) x[i] += t * wk->z[i];
+        for (i = 0; i < LAC_NV; ++i) wk->z[i] += t * wk->w[i];
       for (j = 0; j < m; ++j) wk->u[j] -= t * wk->rv[j];
       u_p += t;
       if (t2 <= t1) { /* full step: p joins the active set */
@@ -410,6 +464,8 @@ static int lac_qp_solve(lac_qp_work* wk, const lac_blk HB[LAC_N][4], const doubl
       wk->u[drop] = 0.0; /* partial step: the blocking constraint leaves */
       lac_qp_drop(wk, &m, drop);
     }
+    lac_band_bwd((const lac_blk(*)[4]) wk->LT, wk->z);
+    for (i = 0; i < LAC_NV; ++i) x[i] += wk->z[i];
   }
 done:
   info->status = status;

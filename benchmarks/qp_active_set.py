@@ -1,0 +1,128 @@
+"""The gn QP's cost when constraints bind, against the same QP with none binding.
+
+The Hessian is the real one: the Gauss-Newton Hessian of the N = 10 horizon NLP at the home pose of
+the bundled dual iiwa 14, with the solver's Levenberg-Marquardt floor on its diagonal. The gradient
+is a random one; its unconstrained step sets the reference. Then joint bounds are placed so that k
+(k = 5, 10, 20, 40) are active at the solution, and, separately,
+rate limits between neighbouring steps are tightened so that k of them bind (each case takes the
+fewest cuts, each to a tenth of the free value, that leave k constraints active). Each QP is solved
+``--reps`` times, timed in C around the whole lac_qp_solve call (the factorisation, every working-set
+change, the multipliers), and the median time is printed with its ratio to the QP with nothing binding
+(the baseline, run first, in the same process).
+
+    python benchmarks/qp_active_set.py [--reps 2000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from lac_casadi import load_robot
+from lac_casadi.codegen.build import NATIVE_FLAGS, find_compiler
+from lac_casadi.nlp import LacProblem, ProblemConfig, Weights
+
+ROOT = Path(__file__).resolve().parent.parent
+LM_MIN = 3e-2  # gn_sqp.c's damping floor: the QP the solver solves carries it
+
+
+def _library(n: int, nq: int, folder: Path) -> ctypes.CDLL:
+    so = folder / f"qp_bench_{n}_{nq}.so"
+    argv = [find_compiler(), *NATIVE_FLAGS, f"-DLAC_N={n}", f"-DLAC_NQ={nq}", f"-I{ROOT / 'lac_casadi' / 'codegen'}"]
+    subprocess.run([*argv, str(ROOT / "benchmarks" / "qp_bench.c"), "-o", str(so), "-lm"], check=True)
+    lib = ctypes.CDLL(str(so))
+    lib.qp_time.restype = ctypes.c_int
+    return lib
+
+
+def _hessian(problem: LacProblem) -> np.ndarray:
+    home = np.radians([0.0, 30.0, 0.0, -60.0, 0.0, 90.0, 0.0])
+    q = np.concatenate([home, home * np.array([-1, 1, -1, 1, -1, 1, -1])])
+    p_list, R_list = [], []
+    for arm in problem.robot.arms:
+        p, R = problem.sym.fk(arm.flange_frame)(q)
+        p_list.append(np.asarray(p).ravel())
+        R_list.append(np.asarray(R))
+    req = problem.request(q, q, np.array(p_list), np.array(R_list))
+    fns = problem.horizon_functions()
+    x = np.tile(q, problem.horizon)
+    lam_g = np.zeros(fns.gn_hessian.size1_in(3))
+    H = np.asarray(fns.gn_hessian(x, problem.pack_params(req, Weights()), 1.0, lam_g))
+    return H + LM_MIN * np.eye(len(H))
+
+
+def _run(lib, H, g, lo, hi, vlo, vhi, reps):
+    nv = len(g)
+    d, times, info = np.zeros(nv), np.zeros(reps), (ctypes.c_int * 4)()
+    arrays = [np.ascontiguousarray(a, dtype=float) for a in (H, g, lo, hi, vlo, vhi)]
+    dbl = ctypes.POINTER(ctypes.c_double)
+    rc = lib.qp_time(*[a.ctypes.data_as(dbl) for a in arrays], reps, d.ctypes.data_as(dbl),
+                     times.ctypes.data_as(dbl), info)  # fmt: skip
+    if rc:
+        raise MemoryError("qp_time: out of memory")
+    return float(np.median(times)), list(info), d
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--reps", type=int, default=2000)
+    args = ap.parse_args(argv)
+    problem = LacProblem(load_robot(), ProblemConfig(horizon=10))
+    N, nq = problem.horizon, problem.nq
+    nv = N * nq
+    H = _hessian(problem)
+    rng = np.random.default_rng(7)
+    g = rng.normal(size=nv) * np.sqrt(np.diag(H)) * 0.05
+    inf = np.full(nv, np.inf)
+    with tempfile.TemporaryDirectory() as tmp:
+        lib = _library(N, nq, Path(tmp))
+        base_ms, info, d_free = _run(lib, H, g, -inf, inf, -inf, inf, args.reps)
+        base_ms *= 1e3
+        print(f"QP N = {N}, nq = {nq} ({nv} variables), real Gauss-Newton Hessian; median of {args.reps} solves")
+        print(f"{'case':<34}{'active':>7}{'changes':>8}{'ms':>9}{'ratio':>7}")
+        print(f"{'nothing binds (baseline)':<34}{info[3]:>7}{info[1]:>8}{base_ms:>9.4f}{1.0:>7.2f}")
+        order = np.argsort(-np.abs(d_free))  # the largest components of the free step bind first
+        step = np.diff(d_free.reshape(N, nq), axis=0).ravel()
+        order_v = np.argsort(-np.abs(step))
+
+        def bounds_case(k):
+            lo, hi = -inf.copy(), inf.copy()
+            for i in order[:k]:  # each of the k largest coordinates cut to a tenth of its free value
+                if d_free[i] > 0:
+                    hi[i] = 0.1 * d_free[i]
+                else:
+                    lo[i] = 0.1 * d_free[i]
+            return lo, hi, -inf, inf
+
+        def rates_case(k):
+            vlo, vhi = -inf.copy(), inf.copy()
+            for i in order_v[:k]:
+                if step[i] > 0:
+                    vhi[nq + i] = 0.1 * step[i]
+                else:
+                    vlo[nq + i] = 0.1 * step[i]
+            return -inf, inf, vlo, vhi
+
+        results = {}
+        for target in (5, 10, 20, 40):
+            for label, case in (("joint bounds", bounds_case), ("rate limits", rates_case)):
+                for k in range(target, 3 * nv):  # the fewest cuts that leave `target` constraints active
+                    args_k = case(k)
+                    _, info, _ = _run(lib, H, g, *args_k, 1)
+                    if info[0] == 0 and info[3] >= target:
+                        break
+                ms, info, _ = _run(lib, H, g, *args_k, args.reps)
+                results[(target, label)] = (info, 1e3 * ms)
+                name = f"{info[3]} active {label} ({k} cut)"
+                print(f"{name:<34}{info[3]:>7}{info[1]:>8}{1e3 * ms:>9.4f}{1e3 * ms / base_ms:>7.2f}")
+        info, ms = results[(20, "joint bounds")]
+        print(f"target: {info[3]} active joint bounds cost {ms / base_ms:.2f} x the QP with none (limit 2)")
+
+
+if __name__ == "__main__":
+    main()
