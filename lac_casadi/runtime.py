@@ -20,6 +20,12 @@ busy at the next update skips it. A best-effort plan (converged, but the
 targets are out of reach) is applied and counted. A failed solve, or one over the time budget,
 keeps the last good plan (it is a function of time, so it carries on shifted)
 and is counted; the loop never stops because of the solver.
+
+The planned motion respects the joint velocity limits between its knots (the NLP bounds
+each horizon step), but a plan that takes effect later than the time it was computed from
+(``realtime``) can make q_d jump at the switch. The applied q_d therefore passes a safety
+rate limit (:func:`rate_limit_q_d`) in both loops: per control step it moves at most
+``velocity_fraction * v_max * dt`` from the q_d applied at the step before.
 """
 
 from __future__ import annotations
@@ -40,7 +46,17 @@ from .nlp import LacProblem, ProblemConfig, SolverOptions, Weights
 from .nlp.problem import PlanRequest
 from .trajectory import PoseTrajectory
 
-__all__ = ["MODES", "FaultInjection", "Plan", "RunResult", "RunSettings", "planner_problem", "scene_model", "simulate"]
+__all__ = [
+    "MODES",
+    "FaultInjection",
+    "Plan",
+    "RunResult",
+    "RunSettings",
+    "planner_problem",
+    "rate_limit_q_d",
+    "scene_model",
+    "simulate",
+]
 
 MODES = ("none", "sequential", "horizon", "rti", "mink")
 # The generated solver of each planner mode: the banded Gauss-Newton SQP, converged or one step.
@@ -179,6 +195,31 @@ class Plan:
         return (1 - s) * self.values[k] + s * self.values[k + 1]
 
 
+def rate_limit_q_d(q_d: np.ndarray, previous: np.ndarray, max_step: np.ndarray) -> tuple[np.ndarray, bool]:
+    """The applied q_d: ``q_d`` moved at most ``max_step`` from the q_d applied at the step before.
+
+    Per joint j, ``previous[j] + clip(q_d[j] - previous[j], -max_step[j], max_step[j])``; a
+    joint the clip leaves alone keeps ``q_d[j]`` itself (not ``previous + (q_d - previous)``,
+    which can differ in the last bit), so q_d is the plan's exactly wherever the limit is
+    idle. The compiled loop (``lac_rate_limit`` in ``codegen/loop.c``) does the same
+    operations, bit for bit.
+
+    Args:
+        q_d: (nq,) the plan's q_d at this step [rad].
+        previous: (nq,) the q_d applied at the step before (q_init before the first) [rad].
+        max_step: (nq,) the largest change in one step [rad]; ``inf`` for no limit.
+
+    Returns:
+        ``(q_d, limited)``: the applied q_d (nq,) [rad], and whether the limit changed it.
+    """
+    delta = q_d - previous
+    step = np.minimum(np.maximum(delta, -max_step), max_step)
+    clipped = step != delta
+    if not clipped.any():
+        return q_d, False
+    return np.where(clipped, previous + step, q_d), True
+
+
 @dataclass
 class RunResult:
     """Metrics, time series and notices of one run."""
@@ -283,7 +324,7 @@ def _pick_loop(robot, settings: RunSettings, ctrl, external_force, attach_bar, o
     except LacError as exc:  # no compiler, no MuJoCo headers: the Python loop still runs
         notices.append(f"could not build the compiled control loop ({exc}); the Python loop runs instead")
         return None
-    return lambda *args: GeneratedLoop(folder, *args)
+    return lambda *args, **kwargs: GeneratedLoop(folder, *args, **kwargs)
 
 
 def simulate(
@@ -310,7 +351,9 @@ def simulate(
         settings: Scheduling.
         weights: Objective weights of the planner.
         gains: Controller gains.
-        problem_config: Planner settings; horizon and dt come from ``settings``.
+        problem_config: Planner settings; horizon and dt come from ``settings``. Its
+            ``velocity_fraction`` (that of the given solver's problem, with ``solver``) also
+            sets the applied q_d's rate limit, in every mode (:func:`rate_limit_q_d`).
         external_force: ``f(t) -> (body_name, force (3,) [N]) or None``: a disturbance.
         attach_bar: Place the bar between the flanges and activate the grasp welds.
         progress: ``f(fraction)`` called every simulated 0.1 s.
@@ -381,6 +424,15 @@ def simulate(
         if peer is not None:
             peer = _FaultySolver(peer, settings.faults, settings.budget_ms)
             peer.horizon = 1
+    # The safety rate limit of the applied q_d [rad per control step], and the planned speed's
+    # reference for qd_velocity_ratio_max: the planner's velocity fraction of the model's limits.
+    run_config = problem.config if problem is not None else (problem_config or ProblemConfig())
+    velocity_fraction = run_config.velocity_fraction
+    v_max = np.asarray(robot.velocity_limit, dtype=float)
+    has_limit = np.isfinite(v_max) & (v_max > 0)
+    q_d_step = np.where(has_limit, v_max, np.inf) * velocity_fraction * dt_sim
+    q_d_prev = q_init.copy()
+    ratio_max = 0.0
     plan = Plan([0.0], [q_init])
     pending: tuple[float, Plan] | None = None
     history = [q_init.copy(), q_init.copy(), q_init.copy()]
@@ -390,7 +442,7 @@ def simulate(
     log = {k: [] for k in ("t", "q", "q_d", "tau", "tau_null", "pos_err", "rot_err")}
     slow = {k: [] for k in ("t", "min_distance", "mu")}
     solve_ms, failures = [], []
-    counts = {"clip": 0, "violations": 0, "best_effort": 0}
+    counts = {"clip": 0, "violations": 0, "best_effort": 0, "rate_limited": 0}
     lo, hi = robot.lower, robot.upper
     min_margin = np.inf
     pe_max, pe_sq, rot_max, n_steps = np.zeros(n_arms), np.zeros(n_arms), 0.0, 0
@@ -419,7 +471,7 @@ def simulate(
 
     def update(i: int, t: float, q: np.ndarray) -> None:
         """One look-ahead update at control step i (the plan, or a pending one with realtime)."""
-        nonlocal plan, pending, history, last_good
+        nonlocal plan, pending, history, last_good, ratio_max
         history = history[1:] + [plan(t)]
         idx = i + offsets
         if peer is not None:
@@ -436,6 +488,9 @@ def simulate(
         counts["best_effort"] += bool(getattr(res, "best_effort", False)) and usable and not over
         if usable and not over and np.all(np.isfinite(res.q_traj)):
             new = Plan(t + knots, np.concatenate([history[-1][None], res.q_traj]))
+            speed = np.abs(np.diff(new.values, axis=0))[:, has_limit] / np.diff(new.times)[:, None]
+            if speed.size:
+                ratio_max = max(ratio_max, float(np.max(speed / (v_max[has_limit] * velocity_fraction))))
             last_good = res
             if settings.realtime:
                 pending = (t + res.wall_time, new)
@@ -472,7 +527,7 @@ def simulate(
             robot, m, d, qa, va, act, pair_geoms, ctrl.gain_vector(), robot.effort_limit, dt_sim,
             na12.reshape(n_targets, 12 * n_arms), tv.reshape(n_targets, 6 * n_arms),
             -(-steps // settings.log_every), -(-steps // settings.distance_every),
-            settings.log_every, settings.distance_every,
+            settings.log_every, settings.distance_every, q_init=q_init, q_d_step=q_d_step,
         )  # fmt: skip
         d.xfrc_applied[:] = 0
         shown = None
@@ -507,11 +562,16 @@ def simulate(
                     if j % 100 == 0:
                         progress(j / steps)
             i = nxt
+        from .codegen import loop as loop_lib
+
         acc = loop.acc
-        counts["clip"], counts["violations"], n_steps = int(acc[0]), int(acc[1]), int(acc[2])
-        min_margin, rot_max = float(acc[3]), float(acc[4])
-        pe_max, pe_sq = acc[8 : 8 + n_arms].copy(), acc[8 + n_arms : 8 + 2 * n_arms].copy()
-        n_log, n_sample = int(acc[5]), int(acc[6])
+        counts["clip"], counts["violations"] = int(acc[loop_lib.ACC_CLIP]), int(acc[loop_lib.ACC_VIOL])
+        n_steps, counts["rate_limited"] = int(acc[loop_lib.ACC_STEPS]), int(acc[loop_lib.ACC_QDLIM])
+        min_margin, rot_max = float(acc[loop_lib.ACC_MARGIN]), float(acc[loop_lib.ACC_ROT])
+        pe = loop_lib.ACC_PEMAX
+        pe_max, pe_sq = acc[pe : pe + n_arms].copy(), acc[pe + n_arms : pe + 2 * n_arms].copy()
+        n_log, n_sample = int(acc[loop_lib.ACC_NLOG]), int(acc[loop_lib.ACC_NSAMPLE])
+        loop.close()
         log = {k: v[:n_log].copy() for k, v in loop.log.items()}
         st, sd, sJ = (loop.samples[k][:n_sample] for k in ("t", "d", "J"))
         mus = np.zeros((n_sample, n_arms))
@@ -529,7 +589,9 @@ def simulate(
         if begun is None:
             break
         t, q, dq = begun
-        q_d = plan(t)
+        q_d, limited = rate_limit_q_d(plan(t), q_d_prev, q_d_step)
+        counts["rate_limited"] += limited
+        q_d_prev = q_d
         out = ctrl.compute(q, dq, tp[i], tR[i], q_d, tv[i])
         tau = out.tau
         if not np.all(np.isfinite(tau)):
@@ -614,6 +676,11 @@ def simulate(
         "solve_ms_p99": float(np.percentile(solve_ms, 99)) if solve_ms else 0.0,
         "failed_solves": len(failures),
         "best_effort_solves": int(counts["best_effort"]),
+        # The fastest planned joint speed over velocity_fraction * v_max, over every plan accepted
+        # (applied, or pending with realtime); <= 1 when the planner met its limits.
+        "qd_velocity_ratio_max": float(ratio_max),
+        # Control steps in which the rate limit changed q_d (a jump at a plan switch, say).
+        "qd_rate_limited_steps": int(counts["rate_limited"]),
         "real_time_factor": float(sim_time / wall) if wall > 0 else float("inf"),
     }
     extra = {}

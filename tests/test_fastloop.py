@@ -2,8 +2,9 @@
 
 The generated controller against :class:`ImpedanceController` (Pinocchio), the SX dynamics
 against Pinocchio's RNEA and CRBA, vectorised trajectory sampling against the scalar one,
-the compiled loop against the Python loop, and the evaluate=False fast path of a solve
-against the full evaluation.
+the compiled loop against the Python loop (also where the q_d rate limit works), and the
+evaluate=False fast path of a solve against the full evaluation. The compiled loop's
+threads and per-instance state are in test_loop_threads.py.
 """
 
 from __future__ import annotations
@@ -13,11 +14,12 @@ import numpy as np
 import pinocchio as pin
 import pytest
 from conftest import HOME, NanAfter, mirrored
+from test_runtime import RATE_KEYS, JumpPlanner, jump_goal
 
 from lac_casadi.codegen import load_solver
 from lac_casadi.controller import ControllerGains, ImpedanceController, controller_function, log3_expr
 from lac_casadi.nlp import LacProblem, ProblemConfig
-from lac_casadi.runtime import RunSettings, simulate
+from lac_casadi.runtime import RunSettings, planner_problem, simulate
 from lac_casadi.symbolic_model import mass_matrix_function, nonlinear_effects_function
 from lac_casadi.trajectory import PoseTrajectory, min_jerk
 
@@ -184,6 +186,66 @@ def test_compiled_loop_switches_realtime_plans_at_the_same_step(robot, reach, ca
     _same_runs(*runs, tol=1e-8)
 
 
+class _Delayed:
+    """A solver whose every plan takes ``delay`` [s] of simulated time (with realtime)."""
+
+    def __init__(self, solver, delay: float):
+        self.solver, self.delay, self.problem = solver, delay, solver.problem
+
+    def solve(self, *args, **kwargs):
+        import dataclasses
+
+        return dataclasses.replace(self.solver.solve(*args, **kwargs), wall_time=self.delay)
+
+
+def test_compiled_loop_rate_limits_realtime_plan_switches_like_the_python_loop(robot, reach, cache):
+    """Plans within 0.3 of the speed limits, each applied 3.5 ms late: q_d jumps at the switches
+    (the first plan's jump from rest is 0.4 of a horizon step in one control step), and both
+    loops bridge the jumps at the same steps."""
+    q0, traj = reach
+    config = ProblemConfig(velocity_fraction=0.3)
+    runs = []
+    for loop in ("python", "compiled"):
+        settings = RunSettings(duration=0.1, mode="rti", loop=loop, realtime=True, generated_dir=str(cache))
+        solver = _Delayed(planner_problem(robot, settings, config).solver("rti", "horizon"), 0.0035)
+        runs.append(simulate(robot, traj, q0, settings, problem_config=config, solver=solver))
+    a, b = runs
+    assert RATE_KEYS <= set(b.metrics) and b.metrics["qd_velocity_ratio_max"] > 0, "plans were applied"
+    assert b.metrics["qd_rate_limited_steps"] > 0, "the plan switches make q_d jump here"
+    assert a.metrics["qd_rate_limited_steps"] == b.metrics["qd_rate_limited_steps"]
+    assert a.metrics["qd_velocity_ratio_max"] == b.metrics["qd_velocity_ratio_max"]
+    max_step = robot.velocity_limit * 0.3 * 1e-3  # [rad per control step]
+    for run in runs:
+        assert np.all(np.abs(np.diff(np.vstack([q0, run.log["q_d"]]), axis=0)) <= max_step * (1 + 1e-9))
+    _same_runs(a, b, tol=1e-8)
+
+
+def test_compiled_loop_applies_the_python_loops_q_d_bit_for_bit(robot, reach, cache):
+    """A planner stub whose plans do not depend on the state, so both loops see the same plans:
+    the applied q_d (plan interpolation and rate limit) is then the same to the bit, also while
+    the rate limit bridges a jump across several compiled stretches and a late plan switch."""
+    q0, traj = reach
+    fraction = 0.5
+    goal = jump_goal(robot, q0, fraction)
+    runs = [
+        simulate(
+            robot,
+            traj,
+            q0,
+            RunSettings(duration=0.06, mode="horizon", loop=loop, realtime=True, generated_dir=str(cache)),
+            problem_config=ProblemConfig(velocity_fraction=fraction),
+            solver=JumpPlanner(goal, velocity_fraction=fraction, delay=0.0035),
+        )  # fmt: skip
+        for loop in ("python", "compiled")
+    ]
+    a, b = runs
+    assert b.loop == "compiled" and b.metrics["qd_rate_limited_steps"] > 10  # longer than a stretch (10 steps)
+    assert np.array_equal(a.log["q_d"], b.log["q_d"])
+    for key in RATE_KEYS:
+        assert a.metrics[key] == b.metrics[key], key
+    _same_runs(a, b, tol=1e-8)
+
+
 def test_compiled_loop_stops_on_non_finite_torques_like_the_python_loop(robot, reach, cache):
     q0, traj = reach
 
@@ -228,38 +290,6 @@ def test_simulate_takes_a_solver_of_the_runs_horizon(robot, reach):
     right = LacProblem(robot, ProblemConfig(horizon=3, dt=0.01)).solver("rti")
     res = simulate(robot, traj, q0, RunSettings(duration=0.03, mode="rti", horizon=3, loop="python"), solver=right)
     assert len(res.log["solve_ms"]) == 3 and res.metrics["failed_solves"] == 0
-
-
-def test_two_loops_of_one_library_keep_their_own_state(robot, reach, cache):
-    """The library's state is process-wide: a loop rebinds it when another one used it since."""
-    import mujoco
-
-    from lac_casadi.codegen.loop import GeneratedLoop, build_loop
-
-    q0, traj = reach
-    folder = build_loop(robot, "kinematic", cache, log=False, progress=False)
-    ctrl = ImpedanceController(robot)
-    loops = []
-    for _ in range(2):
-        m = mujoco.MjModel.from_xml_path(str(robot.mjcf_path))
-        d = mujoco.MjData(m)
-        ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in robot.joint_names]
-        qa, va = [m.jnt_qposadr[j] for j in ids], [m.jnt_dofadr[j] for j in ids]
-        act = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in robot.joint_names]
-        d.qpos[qa] = q0
-        mujoco.mj_forward(m, d)
-        n = 40
-        p, R, v = traj.sample_many(np.arange(n) * m.opt.timestep)
-        target = np.concatenate([p, np.transpose(R, (0, 1, 3, 2)).reshape(n, 2, 9)], axis=2).reshape(n, 24)
-        loop = GeneratedLoop(folder, robot, m, d, qa, va, act, [], ctrl.gain_vector(), robot.effort_limit,
-                             m.opt.timestep, target, v.reshape(n, 12), n, n, 1, n)  # fmt: skip
-        loop.set_plan(np.array([0.0]), q0[None])
-        loops.append((loop, d, qa))
-    (a, da, qa), (b, db, _) = loops
-    assert a.run(0, 20) == 0 and b.run(0, 40) == 0 and a.run(20, 40) == 0
-    assert int(a.acc[2]) == 40 and int(b.acc[2]) == 40
-    np.testing.assert_allclose(a.log["q"], b.log["q"], atol=1e-12)
-    np.testing.assert_allclose(da.qpos[qa], db.qpos[qa], atol=1e-12)
 
 
 def test_two_solvers_of_one_library_report_their_own_position_errors(robot, problem, cache):

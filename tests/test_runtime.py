@@ -2,14 +2,47 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 from conftest import HOME, METRIC_KEYS, NanAfter, mirrored
 
 from lac_casadi import LacError
 from lac_casadi.controller import ImpedanceController
-from lac_casadi.runtime import Plan, RunSettings, simulate
+from lac_casadi.nlp import ProblemConfig
+from lac_casadi.runtime import Plan, RunSettings, rate_limit_q_d, simulate
 from lac_casadi.trajectory import min_jerk
+
+# The metrics of the q_d rate limit, beside the runtime issue's list.
+RATE_KEYS = frozenset({"qd_velocity_ratio_max", "qd_rate_limited_steps"})
+
+
+class JumpPlanner:
+    """A planner stub: every plan puts q_d at ``goal`` from its first horizon step on, whatever
+    the state, and reports ``delay`` as its solve time [s]. A jump the planner's own joint
+    speed limits would forbid, for the loop's rate limit to bridge.
+
+    Its problem has the horizon ``horizon`` of steps ``dt`` [s] and the given velocity fraction.
+    """
+
+    def __init__(self, goal, *, velocity_fraction: float, delay: float = 0.0, horizon: int = 10, dt: float = 0.01):
+        self.goal, self.delay = np.asarray(goal, dtype=float), delay
+        config = ProblemConfig(horizon=horizon, dt=dt, velocity_fraction=velocity_fraction)
+        self.problem = SimpleNamespace(horizon=horizon, config=config)
+
+    def solve(self, request, weights, warm=None, skip_checks=False, evaluate=True):
+        q_traj = np.tile(self.goal, (self.problem.horizon, 1))
+        return SimpleNamespace(q_traj=q_traj, success=True, best_effort=False, status="converged", wall_time=self.delay)
+
+
+def jump_goal(robot, q0, velocity_fraction: float, dt: float = 0.01):
+    """q0 with joint 0 at 2.55 and joint 10 at -1.75 times the planner's largest step away [rad]."""
+    max_step = robot.velocity_limit * velocity_fraction * dt
+    goal = q0.copy()
+    goal[0] += 2.55 * max_step[0]
+    goal[10] -= 1.75 * max_step[10]
+    return goal
 
 
 @pytest.fixture(scope="module")
@@ -22,8 +55,9 @@ def reach(robot):
 def test_none_mode_tracks_and_reports_every_metric(robot, reach):
     q0, traj = reach
     res = simulate(robot, traj, q0, RunSettings(duration=0.8, mode="none"))
-    assert set(res.metrics) == METRIC_KEYS and res.stopped_early is None
+    assert set(res.metrics) == METRIC_KEYS | RATE_KEYS and res.stopped_early is None
     m = res.metrics
+    assert m["qd_velocity_ratio_max"] == 0.0 and m["qd_rate_limited_steps"] == 0  # no plan, q_d held
     assert m["position_max_m"] < 0.01 and m["limit_violations"] == 0 and m["failed_solves"] == 0
     assert m["min_distance_m"] > 0.1 and 0 < m["min_mu"] <= 1
     assert res.log["q"].shape == (800, robot.nq) and np.allclose(res.log["q_d"], q0)
@@ -48,6 +82,51 @@ def test_plan_interpolates_between_knots():
     plan = Plan([0.0, 0.01, 0.02], np.array([[0.0], [1.0], [3.0]]))
     assert plan(0.005)[0] == pytest.approx(0.5) and plan(0.015)[0] == pytest.approx(2.0)
     assert plan(-1)[0] == 0.0 and plan(1)[0] == 3.0
+
+
+def test_rate_limit_bridges_a_jump_of_the_plan():
+    """q_d moves at most max_step per step from the q_d applied before, then follows the plan exactly."""
+    a, b = np.array([0.1, -0.2, 0.3]), np.array([0.405, -0.405, -0.7])
+    plan = Plan([0.0, 0.05, 0.0505, 0.2], np.array([a, a, b, b]))  # jumps between the steps at 50 and 51 ms
+    max_step = np.array([0.01, 0.02, np.inf])  # [rad per step]; joint 2 has no limit
+    prev, limited = a.copy(), []
+    for i in range(120):
+        planned = plan(i * 1e-3)
+        q_d, lim = rate_limit_q_d(planned, prev, max_step)
+        assert np.all(np.abs(q_d - prev) <= max_step * (1 + 1e-12)), i
+        assert q_d[2] == planned[2]  # no limit: the plan's value itself
+        if i < 51 or i > 80:
+            assert np.array_equal(q_d, planned) and not lim, i
+        limited.append(lim)
+        prev = q_d
+    # joint 0 jumps by 30.5 of its steps (limited at steps 51..80), joint 1 by 10.25 (51..60)
+    assert np.flatnonzero(limited).tolist() == list(range(51, 81))
+
+
+def test_rate_limit_metrics_on_a_planned_jump(robot, reach):
+    """A planner that jumps 2.55 times its speed limit: the ratio says so, and the clamp's steps
+    are those where the applied q_d is off the plan, counted from the log."""
+    q0, traj = reach
+    fraction = 0.5
+    goal = jump_goal(robot, q0, fraction)
+    res = simulate(
+        robot, traj, q0, RunSettings(duration=0.06, mode="horizon", loop="python"),
+        problem_config=ProblemConfig(velocity_fraction=fraction), solver=JumpPlanner(goal, velocity_fraction=fraction),
+    )  # fmt: skip
+    m = res.metrics
+    assert RATE_KEYS <= set(m) and res.stopped_early is None and m["failed_solves"] == 0
+    # The first plan (from t = 0) moves joint 0 by 2.55 of its limit in its first 0.01 s; later ones hold goal.
+    assert m["qd_velocity_ratio_max"] == pytest.approx(2.55, rel=1e-9)
+    t, q_d = res.log["t"], res.log["q_d"]
+    assert res.log["t"][1] == pytest.approx(1e-3)
+    planned = q0 + np.clip(t / 0.01, 0.0, 1.0)[:, None] * (goal - q0)  # q_d(t) of the plans, independently
+    off_plan = np.abs(q_d - planned).max(axis=1) > 1e-9
+    # joint 0's plan runs 2.55 steps of the limit per control step and ends at 25.5: q_d reaches it at step 26
+    assert m["qd_rate_limited_steps"] == int(off_plan.sum()) == 25
+    assert np.flatnonzero(off_plan).tolist() == list(range(1, 26))
+    max_step = robot.velocity_limit * fraction * 1e-3
+    assert np.all(np.abs(np.diff(np.vstack([q0, q_d]), axis=0)) <= max_step * (1 + 1e-9))
+    assert np.allclose(q_d[26:], goal, rtol=0, atol=1e-12)
 
 
 def test_bad_settings():

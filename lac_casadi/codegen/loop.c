@@ -4,18 +4,26 @@
  * kinematic projector, before clipping). The macros LAC_NQ, LAC_NA, LAC_NG (gain vector
  * length), LAC_IW_SIZE and LAC_W_SIZE are defined before this file.
  *
+ * Per-instance state, as acados' capsule: lac_loop_create allocates a context holding the
+ * run's bound arrays, the CasADi work memory and the run's state (the plan, the last applied
+ * q_d); lac_loop_set_plan and lac_loop_run use only that context, lac_loop_free releases it.
+ * There is no mutable static memory, so contexts of one library may run on several threads
+ * at once (ctypes releases the GIL during the calls).
+ *
  * lac_loop_run runs control steps i0 .. i1-1 of a run exactly as the Python loop of
  * lac_casadi.runtime.simulate does between two planner events: read q, dq; stop on a
- * non-finite or diverging state; q_d from the piecewise-linear plan; the torques; stop on
- * non-finite torques; clip them to the actuator limits; apply them; update the metrics;
- * write a log row every log_every steps and a distance sample every distance_every steps;
- * mj_step. The targets of every step are precomputed by the caller.
+ * non-finite or diverging state; q_d from the piecewise-linear plan, rate-limited to
+ * q_d_step per step from the last applied q_d; the torques; stop on non-finite torques; clip
+ * them to the actuator limits; apply them; update the metrics; write a log row every
+ * log_every steps and a distance sample every distance_every steps; mj_step. The targets of
+ * every step are precomputed by the caller.
  *
  * Returns 0 when all steps ran, 1 when the state became non-finite or MuJoCo flagged bad
  * accelerations at step acc[LAC_ACC_STOP], 2 when the torques were non-finite there, 3 when
- * lac_control failed, 4 when no plan was set. Static work memory, no allocation, not thread-safe.
+ * lac_control failed, 4 when no plan was set. No allocation outside lac_loop_create.
  */
 #include <mujoco/mujoco.h>
+#include <stdlib.h>
 
 /* accumulator slots */
 #define LAC_ACC_CLIP 0       /* steps with a clipped torque */
@@ -26,63 +34,121 @@
 #define LAC_ACC_NLOG 5       /* log rows written */
 #define LAC_ACC_NSAMPLE 6    /* distance samples written */
 #define LAC_ACC_STOP 7       /* the step a run stopped at */
-#define LAC_ACC_PEMAX 8      /* LAC_NA: largest position error per arm [m] */
-#define LAC_ACC_PESQ (8 + LAC_NA) /* LAC_NA: sum of squared position errors per arm [m^2] */
-#define LAC_ACC_SIZE (8 + 2 * LAC_NA)
+#define LAC_ACC_QDLIM 8      /* steps in which the rate limit changed q_d */
+#define LAC_ACC_PEMAX 9      /* LAC_NA: largest position error per arm [m] */
+#define LAC_ACC_PESQ (9 + LAC_NA) /* LAC_NA: sum of squared position errors per arm [m^2] */
+#define LAC_ACC_SIZE (9 + 2 * LAC_NA)
 
-static const casadi_real* lac_loop_arg[16];
-static casadi_real* lac_loop_res[16];
-static casadi_int lac_loop_iw[LAC_IW_SIZE];
-static casadi_real lac_loop_w[LAC_W_SIZE];
-
-int lac_loop_acc_size(void) { return LAC_ACC_SIZE; }
-
-/* The run's fixed arguments, bound once by lac_loop_bind (the caller keeps the arrays alive). */
-static struct {
+/* One run's context: the caller keeps the bound arrays alive while it exists. */
+typedef struct lac_loop_ctx {
   const mjModel* m; mjData* d; double dt;
   const int *qadr, *vadr, *act, *geoms; int n_pairs;
   const double *gains, *tau_max, *lo, *hi, *targets, *target_v;
   int log_every, distance_every; double* acc;
   double *log_t, *log_q, *log_qd, *log_tau, *log_taun, *log_pe, *log_re, *sample_t, *sample_d, *sample_J;
   const double *plan_t, *plan_v; int plan_n;
-} lac_ctx;
+  double q_d_step[LAC_NQ];  /* the largest change of q_d in one control step [rad] (inf: none) */
+  double q_d_prev[LAC_NQ];  /* q_d applied at the last control step run [rad] */
+  const casadi_real* arg[16];
+  casadi_real* res[16];
+  casadi_int iw[LAC_IW_SIZE];
+  casadi_real w[LAC_W_SIZE];
+} lac_loop_ctx;
 
-void lac_loop_bind(const mjModel* m, mjData* d, double dt,
-                   const int* qadr, const int* vadr, const int* act, const int* geoms, int n_pairs,
-                   const double* gains, const double* tau_max, const double* lo, const double* hi,
-                   const double* targets, const double* target_v, int log_every, int distance_every, double* acc,
-                   double* log_t, double* log_q, double* log_qd, double* log_tau, double* log_taun,
-                   double* log_pe, double* log_re, double* sample_t, double* sample_d, double* sample_J) {
-  lac_ctx.m = m; lac_ctx.d = d; lac_ctx.dt = dt;
-  lac_ctx.qadr = qadr; lac_ctx.vadr = vadr; lac_ctx.act = act; lac_ctx.geoms = geoms; lac_ctx.n_pairs = n_pairs;
-  lac_ctx.gains = gains; lac_ctx.tau_max = tau_max; lac_ctx.lo = lo; lac_ctx.hi = hi;
-  lac_ctx.targets = targets; lac_ctx.target_v = target_v;
-  lac_ctx.log_every = log_every; lac_ctx.distance_every = distance_every; lac_ctx.acc = acc;
-  lac_ctx.log_t = log_t; lac_ctx.log_q = log_q; lac_ctx.log_qd = log_qd; lac_ctx.log_tau = log_tau;
-  lac_ctx.log_taun = log_taun; lac_ctx.log_pe = log_pe; lac_ctx.log_re = log_re;
-  lac_ctx.sample_t = sample_t; lac_ctx.sample_d = sample_d; lac_ctx.sample_J = sample_J;
-  lac_ctx.plan_n = 0;
+int lac_loop_acc_size(void) { return LAC_ACC_SIZE; }
+
+/* A new context bound to the run's arrays, with no plan yet; NULL when it cannot be allocated.
+ * q_d_step [LAC_NQ] and q_init [LAC_NQ] are copied; q_init is the "last applied q_d" of the first step. */
+lac_loop_ctx* lac_loop_create(const mjModel* m, mjData* d, double dt,
+                              const int* qadr, const int* vadr, const int* act, const int* geoms, int n_pairs,
+                              const double* gains, const double* tau_max, const double* lo, const double* hi,
+                              const double* targets, const double* target_v, int log_every, int distance_every,
+                              double* acc, double* log_t, double* log_q, double* log_qd, double* log_tau,
+                              double* log_taun, double* log_pe, double* log_re, double* sample_t, double* sample_d,
+                              double* sample_J, const double* q_d_step, const double* q_init) {
+  lac_loop_ctx* c = (lac_loop_ctx*) calloc(1, sizeof(lac_loop_ctx));
+  if (!c) return NULL;
+  c->m = m; c->d = d; c->dt = dt;
+  c->qadr = qadr; c->vadr = vadr; c->act = act; c->geoms = geoms; c->n_pairs = n_pairs;
+  c->gains = gains; c->tau_max = tau_max; c->lo = lo; c->hi = hi;
+  c->targets = targets; c->target_v = target_v;
+  c->log_every = log_every; c->distance_every = distance_every; c->acc = acc;
+  c->log_t = log_t; c->log_q = log_q; c->log_qd = log_qd; c->log_tau = log_tau;
+  c->log_taun = log_taun; c->log_pe = log_pe; c->log_re = log_re;
+  c->sample_t = sample_t; c->sample_d = sample_d; c->sample_J = sample_J;
+  for (int j = 0; j < LAC_NQ; ++j) {
+    c->q_d_step[j] = q_d_step[j];
+    c->q_d_prev[j] = q_init[j];
+  }
+  c->plan_n = 0;
+  return c;
 }
 
-/* The plan q_d(t) the next steps follow: knot times [n] and values [n * LAC_NQ]. */
-void lac_loop_set_plan(const double* plan_t, const double* plan_v, int plan_n) {
-  lac_ctx.plan_t = plan_t; lac_ctx.plan_v = plan_v; lac_ctx.plan_n = plan_n;
+void lac_loop_free(lac_loop_ctx* c) { free(c); }
+
+/* The plan q_d(t) the next steps follow: knot times [n] and values [n * LAC_NQ] (kept alive by
+ * the caller). The last applied q_d carries over: the rate limit bridges a jump at the switch.
+ * Returns 0, or 4 (and keeps the plan it had) without a context or a knot. */
+int lac_loop_set_plan(lac_loop_ctx* c, const double* plan_t, const double* plan_v, int plan_n) {
+  if (!c || plan_n < 1) return 4;
+  c->plan_t = plan_t; c->plan_v = plan_v; c->plan_n = plan_n;
+  return 0;
 }
 
-int lac_loop_run(int i0, int i1) {
-  const mjModel* m = lac_ctx.m; mjData* d = lac_ctx.d;
-  const double dt = lac_ctx.dt;
-  const int *qadr = lac_ctx.qadr, *vadr = lac_ctx.vadr, *act = lac_ctx.act, *geoms = lac_ctx.geoms;
-  const int n_pairs = lac_ctx.n_pairs, log_every = lac_ctx.log_every, distance_every = lac_ctx.distance_every;
-  const double *gains = lac_ctx.gains, *tau_max = lac_ctx.tau_max, *lo = lac_ctx.lo, *hi = lac_ctx.hi;
-  const double *targets = lac_ctx.targets, *target_v = lac_ctx.target_v;
-  const double *plan_t = lac_ctx.plan_t, *plan_v = lac_ctx.plan_v;
-  const int plan_n = lac_ctx.plan_n;
-  double* acc = lac_ctx.acc;
-  double *log_t = lac_ctx.log_t, *log_q = lac_ctx.log_q, *log_qd = lac_ctx.log_qd, *log_tau = lac_ctx.log_tau;
-  double *log_taun = lac_ctx.log_taun, *log_pe = lac_ctx.log_pe, *log_re = lac_ctx.log_re;
-  double *sample_t = lac_ctx.sample_t, *sample_d = lac_ctx.sample_d, *sample_J = lac_ctx.sample_J;
-  if (plan_n < 1) return 4;
+/* q_d(t) of the plan, linear between its knots and held outside them: the operations of
+ * runtime.Plan.__call__. Products and sums stay separate roundings (no fused multiply-add),
+ * as numpy rounds them, so that both loops follow the same q_d bit for bit. */
+#if defined(__GNUC__) && !defined(__clang__)
+__attribute__((optimize("fp-contract=off")))
+#endif
+static void lac_plan_at(const double* plan_t, const double* plan_v, int plan_n, double t, double* qd) {
+#if defined(__clang__)
+#pragma clang fp contract(off)
+#endif
+  if (t <= plan_t[0]) {
+    for (int j = 0; j < LAC_NQ; ++j) qd[j] = plan_v[j];
+  } else if (t >= plan_t[plan_n - 1]) {
+    for (int j = 0; j < LAC_NQ; ++j) qd[j] = plan_v[(plan_n - 1) * LAC_NQ + j];
+  } else {
+    int k = 0;
+    while (k + 1 < plan_n - 1 && plan_t[k + 1] <= t) ++k;
+    double s = (t - plan_t[k]) / (plan_t[k + 1] - plan_t[k]);
+    for (int j = 0; j < LAC_NQ; ++j) {
+      double a = (1 - s) * plan_v[k * LAC_NQ + j], b = s * plan_v[(k + 1) * LAC_NQ + j];
+      qd[j] = a + b;
+    }
+  }
+}
+
+/* The safety rate limit of runtime.rate_limit_q_d: q_d moves at most q_d_step[j] from the last
+ * applied q_d; a joint the limit leaves alone keeps the plan's value exactly. Returns whether it
+ * changed q_d. */
+static int lac_rate_limit(const double* step, double* prev, double* qd) {
+  int limited = 0;
+  for (int j = 0; j < LAC_NQ; ++j) {
+    double delta = qd[j] - prev[j];
+    double c = delta > step[j] ? step[j] : (delta < -step[j] ? -step[j] : delta);
+    if (c != delta) {
+      qd[j] = prev[j] + c;
+      limited = 1;
+    }
+    prev[j] = qd[j];
+  }
+  return limited;
+}
+
+int lac_loop_run(lac_loop_ctx* c, int i0, int i1) {
+  if (!c || c->plan_n < 1) return 4;
+  const mjModel* m = c->m; mjData* d = c->d;
+  const double dt = c->dt;
+  const int *qadr = c->qadr, *vadr = c->vadr, *act = c->act, *geoms = c->geoms;
+  const int n_pairs = c->n_pairs, log_every = c->log_every, distance_every = c->distance_every;
+  const double *gains = c->gains, *tau_max = c->tau_max, *lo = c->lo, *hi = c->hi;
+  const double *targets = c->targets, *target_v = c->target_v;
+  double* acc = c->acc;
+  double *log_t = c->log_t, *log_q = c->log_q, *log_qd = c->log_qd, *log_tau = c->log_tau;
+  double *log_taun = c->log_taun, *log_pe = c->log_pe, *log_re = c->log_re;
+  double *sample_t = c->sample_t, *sample_d = c->sample_d, *sample_J = c->sample_J;
   double q[LAC_NQ], dq[LAC_NQ], qd[LAC_NQ], tau[LAC_NQ], taun[LAC_NQ], pe[LAC_NA], re[LAC_NA];
   double J[6 * LAC_NQ], fromto[6];
   for (int i = i0; i < i1; ++i) {
@@ -97,30 +163,20 @@ int lac_loop_run(int i0, int i1) {
       acc[LAC_ACC_STOP] = i;
       return 1;
     }
-    /* q_d(t): the plan, linear between its knots, held outside them */
-    if (t <= plan_t[0]) {
-      for (int j = 0; j < LAC_NQ; ++j) qd[j] = plan_v[j];
-    } else if (t >= plan_t[plan_n - 1]) {
-      for (int j = 0; j < LAC_NQ; ++j) qd[j] = plan_v[(plan_n - 1) * LAC_NQ + j];
-    } else {
-      int k = 0;
-      while (k + 1 < plan_n - 1 && plan_t[k + 1] <= t) ++k;
-      double s = (t - plan_t[k]) / (plan_t[k + 1] - plan_t[k]);
-      for (int j = 0; j < LAC_NQ; ++j)
-        qd[j] = (1 - s) * plan_v[k * LAC_NQ + j] + s * plan_v[(k + 1) * LAC_NQ + j];
-    }
-    lac_loop_arg[0] = q;
-    lac_loop_arg[1] = dq;
-    lac_loop_arg[2] = qd;
-    lac_loop_arg[3] = targets + (long) i * 12 * LAC_NA;
-    lac_loop_arg[4] = target_v + (long) i * 6 * LAC_NA;
-    lac_loop_arg[5] = gains;
-    lac_loop_res[0] = tau;
-    lac_loop_res[1] = taun;
-    lac_loop_res[2] = pe;
-    lac_loop_res[3] = re;
-    lac_loop_res[4] = J;
-    if (lac_control(lac_loop_arg, lac_loop_res, lac_loop_iw, lac_loop_w, 0)) {
+    lac_plan_at(c->plan_t, c->plan_v, c->plan_n, t, qd);
+    acc[LAC_ACC_QDLIM] += lac_rate_limit(c->q_d_step, c->q_d_prev, qd);
+    c->arg[0] = q;
+    c->arg[1] = dq;
+    c->arg[2] = qd;
+    c->arg[3] = targets + (long) i * 12 * LAC_NA;
+    c->arg[4] = target_v + (long) i * 6 * LAC_NA;
+    c->arg[5] = gains;
+    c->res[0] = tau;
+    c->res[1] = taun;
+    c->res[2] = pe;
+    c->res[3] = re;
+    c->res[4] = J;
+    if (lac_control(c->arg, c->res, c->iw, c->w, 0)) {
       acc[LAC_ACC_STOP] = i;
       return 3;
     }
@@ -133,10 +189,10 @@ int lac_loop_run(int i0, int i1) {
       }
     }
     for (int j = 0; j < LAC_NQ; ++j) {
-      double c = tau[j] > tau_max[j] ? tau_max[j] : (tau[j] < -tau_max[j] ? -tau_max[j] : tau[j]);
-      clipped |= c != tau[j];
-      tau[j] = c;
-      d->ctrl[act[j]] = c;
+      double cl = tau[j] > tau_max[j] ? tau_max[j] : (tau[j] < -tau_max[j] ? -tau_max[j] : tau[j]);
+      clipped |= cl != tau[j];
+      tau[j] = cl;
+      d->ctrl[act[j]] = cl;
       outside |= q[j] < lo[j] - 1e-9 || q[j] > hi[j] + 1e-9;
       double mj = q[j] - lo[j] < hi[j] - q[j] ? q[j] - lo[j] : hi[j] - q[j];
       if (mj < margin) margin = mj;

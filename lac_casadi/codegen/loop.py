@@ -1,9 +1,11 @@
 """The closed loop's control steps as generated C, linked against MuJoCo: build, cache and load.
 
 The library is the CasADi-generated control law (:func:`~lac_casadi.controller.controller_function`)
-plus ``loop.c``, which runs a stretch of 1 kHz control steps (controller, clipping, metrics,
-log rows, distance samples, ``mj_step``) in one call. :func:`~lac_casadi.runtime.simulate`
-uses it between planner events; the Python loop stays the reference it is tested against.
+plus ``loop.c``, which runs a stretch of 1 kHz control steps (q_d from the plan and its rate
+limit, controller, clipping, metrics, log rows, distance samples, ``mj_step``) in one call.
+:func:`~lac_casadi.runtime.simulate` uses it between planner events; the Python loop stays the
+reference it is tested against. Every :class:`GeneratedLoop` owns its C context, so several of
+one library may run at once, on several threads.
 
 It is cached like the solvers (``<out>/lac_loop-<hash>/``, SHA-256 checked on load); the hash
 covers the robot, the casadi and MuJoCo versions, the sources, the compiler, its flags and
@@ -39,7 +41,21 @@ from .build import (
     validate_entry,
 )
 
-__all__ = ["GeneratedLoop", "build_loop", "loop_entry"]
+__all__ = [
+    "ACC_CLIP",
+    "ACC_MARGIN",
+    "ACC_NLOG",
+    "ACC_NSAMPLE",
+    "ACC_PEMAX",
+    "ACC_QDLIM",
+    "ACC_ROT",
+    "ACC_STEPS",
+    "ACC_STOP",
+    "ACC_VIOL",
+    "GeneratedLoop",
+    "build_loop",
+    "loop_entry",
+]
 
 _PACKAGE = Path(__file__).resolve().parent.parent
 _SOURCES = ("controller.py", "symbolic_model.py", "model.py", "codegen/loop.c", "codegen/loop.py")
@@ -163,14 +179,26 @@ def build_loop(
     return final
 
 
-# Library path -> the GeneratedLoop its process-wide state points at.
-_BOUND: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
 _INT = ctypes.POINTER(ctypes.c_int)
 _DBL = ctypes.POINTER(ctypes.c_double)
+# Accumulator slots of loop.c (LAC_ACC_*): the fixed ones, then the per-arm ones from ACC_PEMAX.
+ACC_CLIP, ACC_VIOL, ACC_STEPS, ACC_MARGIN, ACC_ROT, ACC_NLOG, ACC_NSAMPLE, ACC_STOP, ACC_QDLIM, ACC_PEMAX = range(10)
+_CREATE_ARGTYPES = [
+    ctypes.c_void_p, ctypes.c_void_p, ctypes.c_double,
+    _INT, _INT, _INT, _INT, ctypes.c_int,
+    _DBL, _DBL, _DBL, _DBL, _DBL, _DBL,
+    ctypes.c_int, ctypes.c_int,
+    _DBL, _DBL, _DBL, _DBL, _DBL, _DBL, _DBL, _DBL, _DBL, _DBL, _DBL,
+    _DBL, _DBL,
+]  # fmt: skip
 
 
 class GeneratedLoop:
     """The compiled control steps of one run: bound to a MuJoCo model, data and controller.
+
+    Each instance owns its C context (``lac_loop_create`` / ``lac_loop_free``): the bound
+    arrays, the CasADi work memory, the plan and the last applied q_d. Instances of one
+    library are independent, also when two threads run them at once.
 
     Args:
         folder: A loop library folder (:func:`build_loop`).
@@ -184,15 +212,22 @@ class GeneratedLoop:
         targets, target_v: Per control step, the flange targets (steps, 12 n_arms) and twists (steps, 6 n_arms).
         log_rows, samples: Capacity of the log and of the distance samples.
         log_every, distance_every: As :class:`~lac_casadi.runtime.RunSettings`.
+        q_init: (nq,) the q_d applied before the first step [rad]: where the rate limit starts.
+        q_d_step: (nq,) the largest change of q_d in one control step [rad] (``inf``: no limit);
+            see :func:`~lac_casadi.runtime.rate_limit_q_d`.
+
+    Raises:
+        LacError: the folder fails its check, an array has the wrong shape, or the context
+            cannot be allocated.
     """
 
     def __init__(self, folder, robot, m, d, qadr, vadr, act, pair_geoms, gains, tau_max, dt, targets, target_v,
-                 log_rows, samples, log_every, distance_every):  # fmt: skip
+                 log_rows, samples, log_every, distance_every, *, q_init, q_d_step):  # fmt: skip
         meta, why = validate_entry(Path(folder))
         if meta is None:
             raise LacError(f"refusing to load {folder}: {why}; delete it to rebuild")
         self._path = str(Path(folder).resolve() / "lac_loop.so")
-        self._lib = ctypes.CDLL(self._path)
+        lib = ctypes.CDLL(self._path)
         self._plan = None
         nq, na = robot.nq, len(robot.arms)
         self._nq = nq
@@ -208,9 +243,14 @@ class GeneratedLoop:
             "hi": np.ascontiguousarray(robot.upper, dtype=float),
             "targets": np.ascontiguousarray(targets, dtype=float),
             "target_v": np.ascontiguousarray(target_v, dtype=float),
+            "q_d_step": np.ascontiguousarray(q_d_step, dtype=float),
+            "q_init": np.ascontiguousarray(q_init, dtype=float),
         }
-        self.acc = np.zeros(self._lib.lac_loop_acc_size())
-        self.acc[3] = np.inf  # smallest margin
+        for name in ("qadr", "vadr", "act", "tau_max", "lo", "hi", "q_d_step", "q_init"):
+            if self._keep[name].shape != (nq,):
+                raise LacError(f"GeneratedLoop {name} has shape {self._keep[name].shape}, expected ({nq},)")
+        self.acc = np.zeros(lib.lac_loop_acc_size())
+        self.acc[ACC_MARGIN] = np.inf  # smallest margin
         self.log = {
             "t": np.zeros(log_rows),
             "q": np.zeros((log_rows, nq)),
@@ -223,53 +263,67 @@ class GeneratedLoop:
         self.samples = {"t": np.zeros(samples), "d": np.zeros(samples), "J": np.zeros((samples, nq, 6))}
         self.n_targets = len(self._keep["targets"])
         k = self._keep
-        self._bind_args = (
-            ctypes.c_void_p(m._address),
-            ctypes.c_void_p(d._address),
-            ctypes.c_double(dt),
+        create = lib.lac_loop_create
+        create.argtypes = _CREATE_ARGTYPES
+        create.restype = ctypes.c_void_p
+        ctx = create(
+            m._address,
+            d._address,
+            float(dt),
             *(k[n].ctypes.data_as(_INT) for n in ("qadr", "vadr", "act", "geoms")),
-            ctypes.c_int(len(k["geoms"]) // 2),
+            len(k["geoms"]) // 2,
             *(k[n].ctypes.data_as(_DBL) for n in ("gains", "tau_max", "lo", "hi", "targets", "target_v")),
-            ctypes.c_int(log_every),
-            ctypes.c_int(distance_every),
+            int(log_every),
+            int(distance_every),
             self.acc.ctypes.data_as(_DBL),
             *(self.log[n].ctypes.data_as(_DBL) for n in ("t", "q", "q_d", "tau", "tau_null", "pos_err", "rot_err")),
             *(self.samples[n].ctypes.data_as(_DBL) for n in ("t", "d", "J")),
+            k["q_d_step"].ctypes.data_as(_DBL),
+            k["q_init"].ctypes.data_as(_DBL),
         )
-        self._bind()
-        fn = self._lib.lac_loop_run
-        fn.argtypes = [ctypes.c_int, ctypes.c_int]
-        fn.restype = ctypes.c_int
-        self._run = fn
-        self._set_plan = self._lib.lac_loop_set_plan
+        if not ctx:
+            raise LacError(f"lac_loop_create of {self._path} returned NULL: out of memory for the loop's context")
+        self._ctx = ctypes.c_void_p(ctx)
+        free = lib.lac_loop_free
+        free.argtypes, free.restype = [ctypes.c_void_p], None
+        # Frees the context exactly once: at close(), or when the instance is collected. It
+        # holds the library (not self), so the code stays loaded until then.
+        self._free = weakref.finalize(self, free, self._ctx)
+        self._run = lib.lac_loop_run
+        self._run.argtypes, self._run.restype = [ctypes.c_void_p, ctypes.c_int, ctypes.c_int], ctypes.c_int
+        self._set_plan = lib.lac_loop_set_plan
+        self._set_plan.argtypes = [ctypes.c_void_p, _DBL, _DBL, ctypes.c_int]
+        self._set_plan.restype = ctypes.c_int
 
-    def _bind(self) -> None:
-        """Point the library's (process-wide) state at this run's arrays."""
-        self._lib.lac_loop_bind(*self._bind_args)
-        _BOUND[self._path] = self
-        if self._plan is not None:
-            t, v = self._plan
-            self._set_plan(t.ctypes.data_as(_DBL), v.ctypes.data_as(_DBL), ctypes.c_int(len(t)))
+    def _context(self) -> ctypes.c_void_p:
+        if not self._free.alive:
+            raise LacError("this GeneratedLoop is closed; make a new one for another run")
+        return self._ctx
+
+    def close(self) -> None:
+        """Free the C context now (idempotent); the instance cannot run afterwards."""
+        self._free()
 
     def set_plan(self, times: np.ndarray, values: np.ndarray) -> None:
-        """The plan q_d(t) the next steps follow: knot times (K,) and values (K, nq)."""
-        if _BOUND.get(self._path) is not self:
-            self._bind()
+        """The plan q_d(t) the next steps follow: knot times (K,) [s] and values (K, nq) [rad].
+
+        The last applied q_d carries over, so the rate limit also holds across the switch.
+        """
         t = np.ascontiguousarray(times, dtype=float)
         v = np.ascontiguousarray(values, dtype=float)
-        if v.shape != (len(t), self._nq):
-            raise LacError(f"plan values have shape {v.shape}, expected ({len(t)}, {self._nq})")
+        if t.ndim != 1 or len(t) < 1 or v.shape != (len(t), self._nq):
+            raise LacError(f"plan values have shape {v.shape}, expected ({len(t)}, {self._nq}) with at least 1 knot")
+        ctx = self._context()
         self._plan = (t, v)  # kept alive: C holds the pointers
-        self._set_plan(t.ctypes.data_as(_DBL), v.ctypes.data_as(_DBL), ctypes.c_int(len(t)))
+        self._set_plan(ctx, t.ctypes.data_as(_DBL), v.ctypes.data_as(_DBL), len(t))
 
     def run(self, i0: int, i1: int) -> int:
         """Run control steps i0 .. i1-1; 0, or the code of why it stopped (:attr:`stop_step` is the step)."""
         if i1 > self.n_targets or i0 < 0:
             raise LacError(f"steps {i0}..{i1} asked for, targets given for 0..{self.n_targets}")
-        if _BOUND.get(self._path) is not self:  # another run of the same library bound it since
-            self._bind()
-        return self._run(i0, i1)
+        return self._run(self._context(), i0, i1)
 
     @property
     def stop_step(self) -> int:
-        return int(self.acc[7])
+        """The control step a run stopped at (after a non-zero :meth:`run`)."""
+        return int(self.acc[ACC_STOP])
