@@ -111,6 +111,17 @@ def cmd_generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _update_count(text: str) -> int:
+    """``--worst-case-updates``: an integer >= 0 (0 skips the section)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 0 or value == 1:
+        raise argparse.ArgumentTypeError(f"{value} must be 0 (skip) or >= 2 (one update per rollout at least)")
+    return value
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from .bench import DEFAULT_ENTRIES, format_table, run_bench, write_json
 
@@ -123,6 +134,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         entries=tuple(args.solvers.split(",")) if args.solvers else DEFAULT_ENTRIES,
         horizons=horizons,
         closed_loop=not args.no_closed_loop,
+        worst_case_updates=args.worst_case_updates,
         progress=lambda m: print(m, flush=True),
     )
     print()
@@ -348,6 +360,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bench.add_argument(
         "--horizons", default="", metavar="N,N,...", help="also time gn and gn-rti at these horizons (e.g. 5,10,20,40)"
+    )
+    bench.add_argument(
+        "--worst-case-updates",
+        type=_update_count,
+        default=10_000,
+        metavar="K",
+        help="warm-started N = 10 gn updates of the worst-case section, half on the bench motion, half where "
+        "joint bounds and velocity limits bind (default 10000; 0 skips it)",
     )
     bench.set_defaults(func=cmd_bench)
 

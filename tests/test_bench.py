@@ -1,12 +1,29 @@
-"""The bench's target checks and report, on a synthetic report (the timed bench is `lac-casadi bench`)."""
+"""The bench's target checks and report, on a synthetic report (the timed bench is `lac-casadi bench`); the
+worst-case section's statistics, binding rollout and run on a small generated gn solver (no timing thresholds)."""
 
 from __future__ import annotations
 
 import json
 
 import numpy as np
+import pytest
 
-from lac_casadi.bench import TARGETS, BenchEntry, BenchReport, _checks, format_table, write_json
+from lac_casadi import LacError
+from lac_casadi.bench import (
+    TARGETS,
+    BenchEntry,
+    BenchReport,
+    UpdateRecords,
+    _checks,
+    binding_start_and_targets,
+    format_table,
+    plan_binding,
+    stats_reader,
+    worst_case,
+    worst_case_summary,
+    write_json,
+)
+from lac_casadi.codegen.loader import GnStats, LacStats
 
 
 def _entry(name, median, p99=None, cost=1.0, speedup=1.0):
@@ -88,3 +105,196 @@ def test_report_prints_and_writes_strict_json(tmp_path):
     data = json.loads((tmp_path / "b.json").read_text(), parse_constant=lambda c: (_ for _ in ()).throw(ValueError(c)))
     assert data["closed_loop"]["horizon"]["real_time_factor"] == 12.0
     assert data["results"][-1]["median_ms"] is None and np.isfinite(data["checks"][0]["value"])
+
+
+# --- worst case --------------------------------------------------------------------------------
+
+
+def _records(n=1000, seed=7):
+    """Synthetic records: wall times 1..n us in a seeded random order, C times 0.8 of them."""
+    order = np.random.default_rng(seed).permutation(n)
+    wall = (order + 1) * 1e-6
+    converged = np.ones(n, dtype=bool)
+    statuses = ["Solve_Succeeded"] * n
+    for i, status in (
+        (3, "Line_Search_Failed"),
+        (10, "Solve_Succeeded; joint velocity limits violated by 0.0123 rad per step"),
+        (20, "Solve_Succeeded; joint velocity limits violated by 2.5e-05 rad per step"),
+    ):
+        converged[i], statuses[i] = False, status
+    qp_active = np.zeros(n, dtype=int)
+    qp_active[:250] = 3
+    at_bound = np.zeros(n, dtype=bool)
+    at_bound[:100] = True
+    at_velocity = np.zeros(n, dtype=bool)
+    at_velocity[50:200] = True
+    return UpdateRecords(
+        wall_s=wall,
+        c_total_s=0.8 * wall,
+        converged=converged,
+        best_effort=np.zeros(n, dtype=bool),
+        statuses=tuple(statuses),
+        iterations=np.arange(n) % 4 + 1,
+        qp_iterations=np.arange(n) % 7,
+        qp_active=qp_active,
+        qp_status=np.zeros(n, dtype=int),
+        plan_at_bound=at_bound,
+        plan_at_velocity_limit=at_velocity,
+        plan_beyond_velocity_limit=np.zeros(n, dtype=bool),
+    )
+
+
+def test_worst_case_summary_statistics():
+    rec = _records()
+    s = worst_case_summary(rec)
+    # wall times 1..1000 us: order statistics by hand (linear interpolation between them)
+    assert s["updates"] == 1000
+    assert s["wall_ms"]["median"] == pytest.approx(0.5005)
+    assert s["wall_ms"]["p99"] == pytest.approx(0.99001)  # rank 0.99 * 999 = 989.01 -> 990.01 us
+    assert s["wall_ms"]["p99_9"] == pytest.approx(0.999001)
+    assert s["wall_ms"]["max"] == pytest.approx(1.0)
+    assert s["c_total_ms"]["max"] == pytest.approx(0.8) and s["c_total_ms"]["p99_9"] == pytest.approx(0.8 * 0.999001)
+    ok_ms = np.delete((np.random.default_rng(7).permutation(1000) + 1) * 1e-3, [3, 10, 20])
+    assert s["converged_wall_median_ms"] == pytest.approx(np.median(ok_ms))
+    assert s["failures"] == 3
+    # both velocity failures are one kind once their numbers are elided
+    assert s["failure_statuses"] == {
+        "Solve_Succeeded; joint velocity limits violated by # rad per step": 2,
+        "Line_Search_Failed": 1,
+    }
+    assert s["iterations"] == {"mean": pytest.approx(2.5), "max": 4}
+    assert s["qp_iterations"]["max"] == 6
+    assert s["qp_active_fraction"] == pytest.approx(0.25)
+    assert s["plan_at_bound_fraction"] == pytest.approx(0.1)
+    assert s["plan_at_velocity_limit_fraction"] == pytest.approx(0.15)
+    assert s["plan_binding_fraction"] == pytest.approx(0.2)  # updates 0..199: bound or velocity limit
+    both = UpdateRecords.concatenate([rec, _records(30, seed=1)])
+    assert len(both.statuses) == 1030 and worst_case_summary(both)["updates"] == 1030
+    empty = UpdateRecords(**{name: np.array([]) for name in UpdateRecords.__dataclass_fields__})
+    with pytest.raises(LacError, match="at least one update"):
+        worst_case_summary(empty)
+
+
+def test_plan_binding_from_the_plan_alone():
+    lower, upper, step = np.full(2, -1.0), np.full(2, 1.0), np.array([0.1, np.inf])
+    last = np.zeros(2)
+    inside = np.array([[0.05, 0.3], [0.1, 0.9]])
+    assert plan_binding(inside, last, lower, upper, step) == (False, False, False)
+    on_bound = np.array([[0.05, 0.5], [0.1, 1.0 - 5e-10]])
+    assert plan_binding(on_bound, last, lower, upper, step) == (True, False, False)
+    near_bound = np.array([[0.05, 0.5], [0.1, 1.0 - 1e-8]])  # 1e-8 inside: not on it
+    assert plan_binding(near_bound, last, lower, upper, step)[0] is False
+    on_limit = np.array([[0.05, 0.5], [0.15, 0.9]])  # second step of joint 0: exactly max_step
+    assert plan_binding(on_limit, last, lower, upper, step) == (False, True, False)
+    first_step = np.array([[-0.1 - 1e-10, 0.5], [-0.1, -0.5]])  # from the last command; joint 1 has no limit
+    assert plan_binding(first_step, last, lower, upper, step) == (False, True, False)
+    beyond = np.array([[0.2, 0.0], [0.2, 0.0]])
+    assert plan_binding(beyond, last, lower, upper, step) == (False, False, True)
+
+
+def test_stats_reader_reads_named_fields_and_names_a_missing_one():
+    stats = GnStats()
+    read = stats_reader(stats, ("t_total", "iterations"))
+    stats.t_total, stats.iterations = 2.5e-4, 3
+    assert read() == (2.5e-4, 3)  # read at each call, as the last solve left them
+    stats.iterations = 4
+    assert read() == (2.5e-4, 4) and stats_reader(stats, ("iterations",))() == (4,)
+    with pytest.raises(LacError, match=r"lacks 'qp_active'.*--worst-case-updates 0"):
+        stats_reader(LacStats(), ("iterations", "qp_active"))
+    with pytest.raises(LacError, match="generated gn solver"):
+        stats_reader(None, ("t_total",))
+
+
+def test_binding_targets_reach_the_elbow_bound_and_move_fast(problem):
+    q_start, target = binding_start_and_targets(problem)
+    lower, upper = problem.bounds()
+    assert np.all((q_start > lower) & (q_start < upper))
+    assert q_start[3] - lower[3] == pytest.approx(np.radians(10.0))  # the elbow starts 10 deg inside
+    fk = problem.sym.fk(problem.robot.arms[0].flange_frame)
+    assert np.allclose(target(0.0)[0][0], np.asarray(fk(q_start)[0]).ravel(), atol=1e-12)
+    dt = problem.config.dt
+    p = np.array([target(k * dt)[0] for k in range(401)])
+    assert np.allclose(p[:200], p[200:400], atol=1e-12)  # period 2 s
+    speed = np.linalg.norm(np.diff(p, axis=0), axis=2) / dt  # (steps, arm) [m/s]
+    assert speed[40:90, 1].max() > 1.0 and speed[140:190, 0].max() > 1.0  # the swings: above 1 m/s
+    assert speed[30:40].max() < 1e-9  # the elbow held at its bound, the other arm at rest
+
+
+@pytest.fixture(scope="module")
+def gn_small(sym, tmp_path_factory):
+    from lac_casadi.codegen import load_solver
+    from lac_casadi.nlp import LacProblem, ProblemConfig, SolverOptions
+
+    problem = LacProblem(sym, ProblemConfig(horizon=5))
+    out = tmp_path_factory.mktemp("gn_bench")
+    return problem, load_solver(problem, "gn", SolverOptions(), out=out, progress=False, log=False)
+
+
+def test_binding_rollout_puts_the_gn_plan_on_the_elbow_bound(gn_small):
+    from lac_casadi.nlp import rollout
+
+    problem, solver = gn_small
+    q_start, targets = binding_start_and_targets(problem)
+    run = rollout(problem, solver, q_start, targets, 60)
+    lower, upper = problem.bounds()
+    history = np.vstack([q_start, run.commanded])
+    flags = np.array(
+        [plan_binding(r.q_traj, history[u], lower, upper, problem.max_step()) for u, r in enumerate(run.results)]
+    )
+    assert flags[:, 0].any(), "no plan of the binding rollout reached a joint bound"
+    on_bound = [u for u, r in enumerate(run.results) if abs(r.q_traj[:, 3] - lower[3]).min() <= 1e-9]
+    assert on_bound and np.array_equal(np.flatnonzero(flags[:, 0]), on_bound)  # the left elbow's bound
+
+
+def test_worst_case_section_on_the_gn_solver(gn_small):
+    if "qp_active" not in dict(GnStats._fields_):
+        pytest.skip("GnStats has no field 'qp_active' (nor 'qp_status') yet: the gn solver's velocity limits add it")
+    problem, solver = gn_small
+    wc = worst_case(problem, solver, 81)
+    assert list(wc.records) == ["bench", "binding"] and wc.summary["horizon"] == 5
+    bench, binding = wc.records["bench"], wc.records["binding"]
+    assert len(bench.wall_s) == 40 and len(binding.wall_s) == 41
+    wall = np.concatenate([bench.wall_s, binding.wall_s])
+    every = wc.summary["all"]
+    assert every["updates"] == 81
+    assert every["wall_ms"]["median"] == pytest.approx(1e3 * np.median(wall), rel=1e-12)
+    assert wc.summary["binding"]["wall_ms"]["median"] == pytest.approx(1e3 * np.median(binding.wall_s), rel=1e-12)
+    assert every["wall_ms"]["p99_9"] <= every["wall_ms"]["max"] == pytest.approx(1e3 * wall.max(), rel=1e-12)
+    assert every["c_total_ms"]["p99_9"] <= every["c_total_ms"]["max"]
+    # the C time is measured inside the timed call
+    assert np.all(np.concatenate([bench.c_total_s, binding.c_total_s]) <= wall)
+    assert every["failures"] == 81 - int(bench.converged.sum() + binding.converged.sum())
+    assert sum(every["failure_statuses"].values()) == every["failures"]
+    assert np.all(binding.iterations >= 1) and every["iterations"]["max"] == max(
+        bench.iterations.max(), binding.iterations.max()
+    )
+    assert (binding.qp_active > 0).any(), "no update of the binding rollout ended with active QP constraints"
+    assert np.all(binding.qp_active[binding.plan_at_bound] > 0)  # a plan on a bound: an active bound
+    assert wc.summary["binding"]["qp_active_fraction"] == pytest.approx(np.mean(binding.qp_active > 0))
+
+
+def test_worst_case_checks_and_table():
+    report = _report(12.0, 2.0, 1e-8)
+    summary = worst_case_summary(_records())
+    report.worst_case = {"horizon": 10, "bench": summary, "binding": summary, "all": summary}
+    checks = {c["target"]: c for c in _checks(report)}
+    binding = checks["worst case: binding updates with active QP constraints"]
+    assert binding["op"] == ">" and binding["value"] == pytest.approx(0.25) and binding["met"]
+    assert checks["worst case: update p99.9 [ms]"]["value"] == pytest.approx(0.999001)
+    report.worst_case["binding"] = {**summary, "qp_active_fraction": 0.0}
+    report.checks = _checks(report)
+    assert not {c["target"]: c["met"] for c in report.checks}["worst case: binding updates with active QP constraints"]
+    text = format_table(report)
+    assert "Worst case, gn, N = 10" in text and "| binding | 1000 | 0.50" in text and "| > 0 | NO |" in text
+    assert "2 x `Solve_Succeeded; joint velocity limits violated by # rad per step`" in text
+
+
+def test_bench_cli_worst_case_updates_flag():
+    from lac_casadi.cli import build_parser
+
+    parser = build_parser()
+    assert parser.parse_args(["bench"]).worst_case_updates == 10_000
+    assert parser.parse_args(["bench", "--worst-case-updates", "0"]).worst_case_updates == 0
+    for bad in ("-1", "1", "many"):
+        with pytest.raises(SystemExit):
+            parser.parse_args(["bench", "--worst-case-updates", bad])
