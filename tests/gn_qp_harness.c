@@ -1,0 +1,54 @@
+/* Test harness of gn_qp.h: the box-and-rate-constrained QP solver on a dense, row-major H.
+ *
+ * tests/test_gn_qp.py compiles this file once per size with
+ *   cc -DLAC_N=<n> -DLAC_NQ=<nq> -O2 -fPIC -shared -I <folder of gn_qp.h> gn_qp_harness.c -lm
+ * and calls qp_dense through ctypes. The harness only changes the storage of H: it copies the
+ * lower blocks of the dense matrix into the header's banded layout and leaves every decision to
+ * lac_qp_solve, so that what the tests check is the header's own behaviour.
+ */
+#include <math.h>
+#include <string.h>
+#include <stdlib.h>
+
+#include "gn_qp.h"
+
+#define HARNESS_NV (LAC_N * LAC_NQ)
+
+/* Solve  min 1/2 d'Hd + g'd  s.t. lo <= d <= hi, vlo <= D d <= vhi  (rows k = 0 of D ignored).
+ *
+ * H is NV x NV, row-major and symmetric; only its lower blocks within the band are read:
+ * HB[k][l][c][r] = H[k*NQ + r][(k-l)*NQ + c] for l = 0..min(k, 3). Blocks HB[k][l] with l > k
+ * do not exist in H and are passed as zeros.
+ *
+ * info receives [status, iterations, factorizations, n_active]. Returns lac_qp_solve's value,
+ * or -1 when the work memory cannot be allocated (then info is untouched).
+ */
+int qp_dense(const double* H, const double* g, const double* lo, const double* hi, const double* vlo,
+             const double* vhi, int max_iter, double* d, double* lam_box, double* lam_vel, int* info) {
+  lac_blk(*HB)[4] = calloc(LAC_N, sizeof *HB);
+  lac_qp_work* w = malloc(sizeof *w);
+  lac_qp_info qi;
+  int k, l, c, r, ret;
+  if (!HB || !w) {
+    free(HB);
+    free(w);
+    return -1;
+  }
+  /* The caller owns the work memory and need not clear it: a solver that reads it before writing
+   * it would see these bytes (NaN as doubles, -1 as ints) and fail the tests loudly. */
+  memset(w, 0xff, sizeof *w);
+  for (k = 0; k < LAC_N; ++k)
+    for (l = 0; l < 4 && l <= k; ++l)
+      for (c = 0; c < LAC_NQ; ++c)
+        for (r = 0; r < LAC_NQ; ++r)
+          HB[k][l][c][r] = H[(size_t)(k * LAC_NQ + r) * HARNESS_NV + (size_t)((k - l) * LAC_NQ + c)];
+  memset(&qi, 0xff, sizeof qi);
+  ret = lac_qp_solve(w, HB, g, lo, hi, vlo, vhi, max_iter, d, lam_box, lam_vel, &qi);
+  info[0] = qi.status;
+  info[1] = qi.iterations;
+  info[2] = qi.factorizations;
+  info[3] = qi.n_active;
+  free(w);
+  free(HB);
+  return ret;
+}
