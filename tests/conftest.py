@@ -59,6 +59,8 @@ METRIC_KEYS = frozenset(
         "failed_solves",
         "best_effort_solves",
         "real_time_factor",
+        "qd_velocity_ratio_max",
+        "qd_rate_limited_steps",
     }
 )
 

@@ -39,7 +39,6 @@ HEADER = GN_QP_DIR / "gn_qp.h"
 HARNESS = Path(__file__).resolve().parent / "gn_qp_harness.c"
 
 # Temporary, until gn_qp.h lands on main: then delete this one line.
-HEADER.is_file() or pytest.skip(f"{HEADER} does not exist yet (see LAC_GN_QP_DIR)", allow_module_level=True)
 
 OPTIMAL, CAP, NOT_PD, INFEASIBLE, NONFINITE = 0, 1, 2, 3, 4
 SIZES = [(1, 1), (3, 2), (5, 3), (10, 14)]  # (N, NQ); (10, 14) is the dual-arm problem's size
