@@ -84,6 +84,28 @@ def test_dask_local_cluster_equals_sequential(tiny_jobs, tiny_rows):
     assert _comparable(rows) == _comparable(tiny_rows)
 
 
+def test_threaded_dask_workers_give_the_rows_of_one_process(tmp_path):
+    """Generated solvers and the compiled loop on the threads of one Dask worker: what an external
+    ``--scheduler`` with multi-threaded workers runs. Every instance owns its C memory, so the rows
+    equal those of a single process, bit for bit outside the timings."""
+    distributed = pytest.importorskip("distributed", reason="the Dask path needs the optional extra [cluster]")
+    from lac_casadi import load_robot
+    from lac_casadi.codegen.loop import build_loop
+
+    gen = str(tmp_path / "gen")
+    jobs = expand_jobs(["collision", "reach"], ["horizon", "rti"], [3], duration=0.15, generated_dir=gen)
+    prepare_solvers(jobs, say=lambda line: None)
+    build_loop(load_robot(), out=gen, progress=False, log=False)
+    single = run_sweep(jobs, workers=1, progress=lambda m: None)
+    assert all(r["status"] == "ok" for r in single), [r["status"] for r in single]
+    assert all(r["metrics"]["failed_solves"] == 0 for r in single)
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=len(jobs), processes=False, dashboard_address=None
+    ) as cluster:
+        threaded = run_sweep(jobs, scheduler=cluster.scheduler_address, progress=lambda m: None)
+    assert _comparable(threaded) == _comparable(single)
+
+
 def test_unreachable_scheduler_names_the_address(tiny_jobs):
     pytest.importorskip("distributed", reason="the Dask path needs the optional extra [cluster]")
     with pytest.raises(LacError, match="could not reach the Dask scheduler at 'tcp://127.0.0.1:9'"):

@@ -351,7 +351,7 @@ def generate(
         shutil.rmtree(final)
 
     out.mkdir(parents=True, exist_ok=True)
-    tmp = out / f".{name}-{digest}.tmp{os.getpid()}"
+    tmp = out / f".{name}-{digest}.tmp{os.getpid()}-{threading.get_ident()}"
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir()

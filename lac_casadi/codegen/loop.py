@@ -20,6 +20,7 @@ import json
 import os
 import shutil
 import sys
+import threading
 import time
 import weakref
 from pathlib import Path
@@ -153,7 +154,7 @@ def build_loop(
     if fn.sz_arg() > 16 or fn.sz_res() > 16:
         raise LacError("lac_control needs more than 16 argument slots; raise the limit in loop.c")
     out.mkdir(parents=True, exist_ok=True)
-    tmp = out / f".{final.name}.tmp{os.getpid()}"
+    tmp = out / f".{final.name}.tmp{os.getpid()}-{threading.get_ident()}"
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir()
