@@ -84,16 +84,16 @@ def test_structured_hessians(problem, rng):
     x = np.tile(req.q_current, problem.horizon) + rng.normal(scale=0.05, size=problem.n_variables)
     p = problem.pack_params(req, Weights())
     H_ref = np.asarray(Hfull(x, p))
-    H_exact = np.asarray(fns.exact_hessian(x, p, 1.0, np.zeros(0)))
+    H_exact = np.asarray(fns.exact_hessian(x, p, 1.0, np.zeros(problem.n_variables)))
     assert np.abs(H_exact - H_ref).max() <= 1e-9 * np.abs(H_ref).max()
     # At rest on the targets (zero pose and jerk residuals), with only those two terms weighted.
     x0 = np.tile(req.q_current, problem.horizon)
     held = hold_request(problem, req.q_current)
     p0 = problem.pack_params(held, Weights(manipulability=0, joint_limits=0, collision=0))
-    H_gn = np.asarray(fns.gn_hessian(x0, p0, 1.0, np.zeros(0)))
+    H_gn = np.asarray(fns.gn_hessian(x0, p0, 1.0, np.zeros(problem.n_variables)))
     H_ref0 = np.asarray(Hfull(x0, p0))
     assert np.abs(H_gn - H_ref0).max() <= 1e-9 * np.abs(H_ref0).max()
-    assert np.linalg.eigvalsh(np.asarray(fns.gn_hessian(x, p, 1.0, np.zeros(0)))).min() > -1e-6
+    assert np.linalg.eigvalsh(np.asarray(fns.gn_hessian(x, p, 1.0, np.zeros(problem.n_variables)))).min() > -1e-6
 
 
 # --- solver agreement -----------------------------------------------------------------

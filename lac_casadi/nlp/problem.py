@@ -76,9 +76,16 @@ class HorizonFunctions:
     Attributes:
         cost: ``(x, p) -> f``.
         gn_hessian: ``(x, p, lam_f, lam_g) -> H``, the Gauss-Newton Hessian
-            lam_f (blockdiag_k H_k + 2 w5 D^T D) (full symmetric, banded).
+            lam_f (blockdiag_k H_k + 2 w5 D^T D) (full symmetric, banded). It is
+            the Hessian of the Lagrangian lam_f f + lam_g^T g that nlpsol's
+            ``hess_lag`` option takes: lam_g has one entry per row of ``g``
+            (N nq) and does not appear, since ``g`` is linear.
         exact_hessian: The same with the exact stage Hessians.
         terms: ``(x, p) -> (5, N)`` unweighted stage terms.
+        g: ``(x, p) -> (N nq,)`` the joint steps vec(q_k - q_{k-1}), k = 1..N,
+            ordered step by step like x, q_0 being the last command (the
+            history's last row, p[2 nq : 3 nq]) [rad]; bounded by
+            :meth:`LacProblem.step_constraint_bounds`.
     """
 
     x: ca.MX
@@ -87,6 +94,7 @@ class HorizonFunctions:
     gn_hessian: ca.Function
     exact_hessian: ca.Function
     terms: ca.Function
+    g: ca.Function
 
 
 class LacProblem:
@@ -115,6 +123,9 @@ class LacProblem:
         self.n_target = TARGET_PER_ARM * self.n_arms
         self.n_params = 3 * self.nq + self.n_target * self.horizon + 10
         self.term_names = TERM_NAMES
+        v = np.asarray(self.robot.velocity_limit, dtype=float)
+        # computed once: feasible_plan and start_infeasibility run on every solve
+        self._max_step = np.where(np.isfinite(v) & (v > 0), v, np.inf) * self.config.velocity_fraction * self.config.dt
         self.stage = build_stage(self.sym, self.config)
         self._horizon_fns: HorizonFunctions | None = None
         self._fused: FusedStage | None = None
@@ -232,7 +243,7 @@ class LacProblem:
     # --- NLP construction ------------------------------------------------------
 
     def _nlp_functions(self, n_steps: int, prefix: str) -> HorizonFunctions:
-        """Cost and Gauss-Newton Hessian of ``n_steps`` stages after a 3-step history, in MX.
+        """Cost, Hessians and joint steps of ``n_steps`` stages after a 3-step history, in MX.
 
         x = vec(q_1..q_n); p = (vec(history 3 x nq), vec(targets), w, sqrt(w)).
         """
@@ -260,7 +271,10 @@ class LacProblem:
         def banded(Hk):
             return ca.diagcat(*[Hk[:, k * nq : (k + 1) * nq] for k in range(n)]) + jerk_h
 
-        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", 0)
+        # the step constraints g = vec(q_k - q_{k-1}) are linear: lam_g^T g adds nothing to the
+        # Hessian of the Lagrangian, but nlpsol passes lam_g with one entry per row of g
+        steps = ca.reshape(X - ca.horzcat(H[:, 2], X[:, : n - 1]), -1, 1)
+        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", nq * n)
         hess = lam_f * banded(hess_map(X, T, sw))
         exact = lam_f * banded(exact_map(X, T, w))
         return HorizonFunctions(
@@ -274,6 +288,7 @@ class LacProblem:
                 f"{prefix}_exact_hessian", [x, p, lam_f, lam_g], [exact], ["x", "p", "lam_f", "lam_g"], ["hess"]
             ),
             terms=ca.Function(f"{prefix}_terms", [x, p], [terms_map(*args)], ["x", "p"], ["f"]),
+            g=ca.Function(f"{prefix}_steps", [x, p], [steps], ["x", "p"], ["g"]),
         )
 
     def _jerk_hessian(self, n: int):
@@ -333,9 +348,73 @@ class LacProblem:
         A joint whose model gives no velocity limit (0, negative or not finite) has none
         here either (``inf``).
         """
-        v = np.asarray(self.robot.velocity_limit, dtype=float)
-        step = np.where(np.isfinite(v) & (v > 0), v, np.inf) * self.config.velocity_fraction * self.config.dt
-        return step
+        return self._max_step.copy()
+
+    def step_constraint_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lbg, ubg), each (N nq,): -/+ :meth:`max_step` for every step of ``horizon_functions().g`` [rad].
+
+        ``inf`` (no constraint) for a joint without a velocity limit.
+        """
+        ubg = np.tile(self.max_step(), self.horizon)
+        return -ubg, ubg
+
+    def feasible_plan(self, q_traj: np.ndarray, q_last: np.ndarray) -> np.ndarray:
+        """``q_traj`` made to keep the joint bounds and the joint velocity limits, step by step.
+
+        Each step is clipped into [max(q_min, q_{k-1} - s), min(q_max, q_{k-1} + s)], k = 1..N, with
+        q_0 = ``q_last`` and s = :meth:`max_step`: in 1-D, clipping into the step box and then
+        into the joint bounds is the projection onto their intersection. A step that already
+        lies in its box is kept as it is, so a feasible plan is returned unchanged.
+
+        If ``q_last`` lies so far outside the joint bounds that no first step reaches them
+        (:meth:`start_infeasibility`), the joint bounds win: the first step is clipped into
+        them and exceeds s.
+
+        Args:
+            q_traj: (N, nq) plan q_1..q_N [rad], e.g. the previous plan shifted by one step.
+            q_last: (nq,) the last command q_0 [rad].
+
+        Returns:
+            (N, nq) a new array; ``q_traj`` is not changed.
+        """
+        lo, hi, s = self.robot.lower, self.robot.upper, self._max_step
+        out = np.array(q_traj, dtype=float).reshape(self.horizon, self.nq)
+        q_last = np.asarray(q_last, dtype=float)
+        # one vectorised test finds the first step that needs clipping (a shifted warm plan is
+        # feasible up to its extrapolated last step); only the steps from there on are visited
+        prev = np.vstack([q_last, out[:-1]])
+        bad = (np.abs(out - prev) > s) | (out < lo) | (out > hi)
+        rows = np.flatnonzero(bad.any(axis=1))
+        if rows.size == 0:
+            return out
+        for k in range(rows[0], self.horizon):
+            before = q_last if k == 0 else out[k - 1]
+            row = out[k]
+            np.minimum(np.maximum(row, before - s, out=row), before + s, out=row)
+            np.minimum(np.maximum(row, lo, out=row), hi, out=row)
+        return out
+
+    def start_infeasibility(self, q_last: np.ndarray) -> str | None:
+        """Why no plan can start from ``q_last`` within the limits, or ``None`` if one can.
+
+        The first step must lie in [max(q_min, q_last - s), min(q_max, q_last + s)]; that
+        interval is empty when ``q_last`` lies outside the joint bounds by more than s =
+        :meth:`max_step`. Vectorised over the joints: this runs once per solve.
+
+        Returns:
+            ``"infeasible: the last command lies outside the joint bounds by X rad at joint NAME, ..."``
+            (NAME: the joint whose first step misses its bounds by most), or ``None``.
+        """
+        lo, hi, s = self.robot.lower, self.robot.upper, self._max_step
+        gap = np.maximum(lo, q_last - s) - np.minimum(hi, q_last + s)
+        j = int(np.argmax(gap))
+        if not gap[j] > 0:
+            return None
+        outside = max(lo[j] - q_last[j], q_last[j] - hi[j])
+        return (
+            f"infeasible: the last command lies outside the joint bounds by {outside:.4g} rad at joint "
+            f"{self.robot.joint_names[j]}, more than the {s[j]:.4g} rad per step its velocity limit allows back"
+        )
 
     def evaluate(self, q_traj: np.ndarray, request: PlanRequest, weights: Weights):
         """Terms (optimised, weighted), the method's exact terms, and exact metrics of a plan.

@@ -52,7 +52,13 @@ class LacResult:
             what executing this plan's first step costs (the closed-loop cost).
         formulation: ``"horizon"`` or ``"sequential"``.
         solver: Name of the solver that produced the plan.
-        lam_x: (N, nq) bound multipliers, used to warm-start Ipopt.
+        lam_x: (N, nq) bound multipliers, used to warm-start Ipopt. In the sequential
+            formulation they belong to each step's box, the joint bounds and the
+            velocity limits together.
+        lam_g: (N, nq) multipliers of the joint velocity limits of the horizon NLP
+            (the constraints q_k - q_{k-1} in [-s, s]; CasADi's sign: > 0 where the
+            upper limit is active, < 0 where the lower one is), used to warm-start
+            Ipopt; ``None`` for the kinds that do not return them.
     """
 
     q_traj: np.ndarray
@@ -69,6 +75,7 @@ class LacResult:
     formulation: str
     solver: str
     lam_x: np.ndarray | None = field(default=None, repr=False)
+    lam_g: np.ndarray | None = field(default=None, repr=False)
 
     def summary(self) -> str:
         """One line: status, iterations, time, and the worst exact metrics."""
