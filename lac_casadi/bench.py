@@ -214,24 +214,15 @@ def ipopt_agreement(problem: LacProblem, calls, limit: int | None = None) -> dic
     Returns the largest and median relative cost difference (gn - Ipopt) / |Ipopt|
     of the converged gn solutions ``calls`` carries as (x0, p, x_gn).
     """
-    from .nlp.solvers import _Backend
+    from .nlp.solvers import horizon_reference
 
     fns = problem.horizon_functions()
-    lo, hi = problem.bounds()
-    N = problem.horizon
-    ref = _Backend(
-        fns,
-        "ipopt",
-        SolverOptions(tol=1e-10, max_iter=500, warm_start=False),
-        np.tile(lo, N),
-        np.tile(hi, N),
-        "lac_bench_ref",
-    )
+    ref = horizon_reference(problem, SolverOptions(tol=1e-10, max_iter=500, warm_start=False), "lac_bench_ref")
     rel, failed, precision = [], 0, 0
     if limit is not None and len(calls) > limit:  # spread over the whole run
         calls = [calls[i] for i in np.linspace(0, len(calls) - 1, limit).round().astype(int)]
     for x0, p, x_gn in calls:
-        x_ref, _, _, status, ok = ref.solve(x0, p)
+        x_ref, _, _, status, ok, _ = ref.solve(x0, p)
         # From a start that is already optimal to ~1e-11, Ipopt at tol 1e-10 often ends with
         # "search direction too small": it stopped at its precision limit, not a failure.
         precision += status == "Search_Direction_Becomes_Too_Small"

@@ -16,7 +16,7 @@ from conftest import ELBOWS_2CM, HOME, NEAR_SINGULAR, hold_request, mirrored
 from lac_casadi.codegen import load_solver
 from lac_casadi.codegen.build import PORTABLE_FLAGS
 from lac_casadi.nlp import LacProblem, ProblemConfig, SolverOptions, Weights
-from lac_casadi.nlp.solvers import _Backend
+from lac_casadi.nlp.solvers import horizon_reference
 
 N = 5
 
@@ -99,15 +99,7 @@ def _rollout_requests(problem, n, seed):
 
 
 def _ipopt_reference(problem):
-    lo, hi = problem.bounds()
-    return _Backend(
-        problem.horizon_functions(),
-        "ipopt",
-        SolverOptions(tol=1e-11, max_iter=500, warm_start=False),
-        np.tile(lo, problem.horizon),
-        np.tile(hi, problem.horizon),
-        "test_ref",
-    )
+    return horizon_reference(problem, SolverOptions(tol=1e-11, max_iter=500, warm_start=False), "test_ref")
 
 
 def test_gn_reaches_the_ipopt_optimum(small, gn):
@@ -118,7 +110,7 @@ def test_gn_reaches_the_ipopt_optimum(small, gn):
         x0 = np.tile(req.q_current, N)
         res = gn.solve(req, Weights())
         assert res.success, res.status
-        x_ref, _, _, _, ok = ref.solve(x0, p)
+        x_ref, _, _, _, ok, _ = ref.solve(x0, p)
         assert ok
         f_gn, f_ref = float(fns.cost(res.q_traj.reshape(-1), p)), float(fns.cost(x_ref, p))
         worst = max(worst, abs(f_gn - f_ref) / abs(f_ref))
@@ -144,7 +136,8 @@ def test_gn_active_set_with_binding_joint_limits(small, gn, robot):
     assert res.lam_x is not None and np.all(res.lam_x[:, elbows] < 0), "lower-bound multipliers are negative"
     p = small.pack_params(req, weights)
     fns, ref = small.horizon_functions(), _ipopt_reference(small)
-    x_ref, _, _, _, _ = ref.solve(np.tile(q0, N), p)
+    x_ref, _, _, _, ok, _ = ref.solve(np.tile(q0, N), p)
+    assert ok
     f_gn, f_ref = float(fns.cost(res.q_traj.reshape(-1), p)), float(fns.cost(x_ref, p))
     assert abs(f_gn - f_ref) / abs(f_ref) < 1e-6, (f_gn, f_ref)
 

@@ -240,9 +240,22 @@ class _IpoptBackend:
         self.lbg, self.ubg = problem.step_constraint_bounds()
         self.options = options
 
-    def solve(self, x0, p, lam_x0=None):
+    uses_step_multipliers = True  # the rate-limit multipliers warm-start Ipopt like the bound ones
+
+    def solve(self, x0, p, lam_x0=None, *, lam_g0=None):
         return run_nlpsol(
-            self.cold, self.warm, "ipopt", self.options, x0, p, self.lbx, self.ubx, lam_x0, lbg=self.lbg, ubg=self.ubg
+            self.cold,
+            self.warm,
+            "ipopt",
+            self.options,
+            x0,
+            p,
+            self.lbx,
+            self.ubx,
+            lam_x0,
+            lbg=self.lbg,
+            ubg=self.ubg,
+            lam_g0=lam_g0,
         )
 
 

@@ -28,7 +28,7 @@ from .config import SolverOptions, Weights
 from .problem import LacProblem, PlanRequest
 from .result import LacResult
 
-__all__ = ["Solver", "make_solver", "shift_plan"]
+__all__ = ["Solver", "horizon_reference", "make_solver", "shift_plan"]
 
 METHODS = ("ipopt", "sqp", "rti", "slsqp", "slsqp-fd")
 FORMULATIONS = ("horizon", "sequential")
@@ -298,6 +298,20 @@ class _Backend:
                 options=options,
             )
         return np.asarray(res.x), None, int(res.nit), str(res.message), bool(res.success)
+
+
+def horizon_reference(problem: LacProblem, options: SolverOptions, name: str = "lac_reference") -> _Backend:
+    """In-process Ipopt on the whole-horizon NLP, joint bounds and rate limits included.
+
+    The slow reference the generated solvers are checked against (tests, ``lac-casadi bench``):
+    its ``solve(x0, p)`` returns ``(x, lam_x, iterations, status, success, lam_g)``.
+    """
+    lo, hi = problem.bounds()
+    lbg, ubg = problem.step_constraint_bounds()
+    N = problem.horizon
+    return _Backend(
+        problem.horizon_functions(), "ipopt", options, np.tile(lo, N), np.tile(hi, N), name, lbg=lbg, ubg=ubg
+    )
 
 
 class Solver:
