@@ -451,8 +451,7 @@ def stats_reader(stats, names: tuple[str, ...]):
     if missing:
         raise LacError(
             f"the solver's last_stats ({type(stats).__name__}) lacks {', '.join(map(repr, missing))}; "
-            f"its fields are {', '.join(present)}. qp_active and qp_status (the last QP's active constraints "
-            "and status) come with the gn solver's velocity limits: build against a version that reports them, "
+            f"its fields are {', '.join(present)}. Rebuild the solver with this version of lac_casadi, "
             "or skip the worst-case section (`lac-casadi bench --worst-case-updates 0`)"
         )
     get = operator.attrgetter(*names)

@@ -333,7 +333,7 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("gn", "gn-rti", "sqp", "rti", "ipopt"),
         default="gn",
         help="gn: banded Gauss-Newton SQP (what `run --mode horizon` uses), gn-rti: one step of it (`--mode rti`), "
-        "sqp/rti: CasADi's sqpmethod + qrqp, ipopt: generated functions for in-process Ipopt (default gn)",
+        "sqp/rti: CasADi's sqpmethod + DAQP, ipopt: generated functions for in-process Ipopt (default gn)",
     )
     gen.add_argument("--portable", action="store_true", help="compile gn kinds without -march=native")
     gen.add_argument("--out", default="generated", help="cache folder (default generated/)")

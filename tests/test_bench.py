@@ -3,6 +3,8 @@ worst-case section's statistics, binding rollout and run on a small generated gn
 
 from __future__ import annotations
 
+import ctypes
+
 import json
 
 import numpy as np
@@ -199,8 +201,11 @@ def test_stats_reader_reads_named_fields_and_names_a_missing_one():
     assert read() == (2.5e-4, 3)  # read at each call, as the last solve left them
     stats.iterations = 4
     assert read() == (2.5e-4, 4) and stats_reader(stats, ("iterations",))() == (4,)
+    class Older(ctypes.Structure):  # a struct from before the QP fields
+        _fields_ = LacStats._fields_[:14]
+
     with pytest.raises(LacError, match=r"lacks 'qp_active'.*--worst-case-updates 0"):
-        stats_reader(LacStats(), ("iterations", "qp_active"))
+        stats_reader(Older(), ("iterations", "qp_active"))
     with pytest.raises(LacError, match="generated gn solver"):
         stats_reader(None, ("t_total",))
 
@@ -247,8 +252,6 @@ def test_binding_rollout_puts_the_gn_plan_on_the_elbow_bound(gn_small):
 
 
 def test_worst_case_section_on_the_gn_solver(gn_small):
-    if "qp_active" not in dict(GnStats._fields_):
-        pytest.skip("GnStats has no field 'qp_active' (nor 'qp_status') yet: the gn solver's velocity limits add it")
     problem, solver = gn_small
     wc = worst_case(problem, solver, 81)
     assert list(wc.records) == ["bench", "binding"] and wc.summary["horizon"] == 5

@@ -3,7 +3,7 @@
 The fused stage function against the MX stage functions and CasADi's automatic
 derivatives; the converged solver against Ipopt (same local optimum); the
 active-set QP with bounds that bind; one gn-rti step against one step of
-CasADi's sqpmethod with qrqp; and the failure contract (never an exception).
+CasADi's sqpmethod with DAQP; and the failure contract (never an exception).
 """
 
 from __future__ import annotations
@@ -143,13 +143,13 @@ def test_gn_active_set_with_binding_joint_limits(small, gn, robot):
 
 
 def test_gn_rti_step_equals_one_sqpmethod_step(small, gn_rti):
-    """One gn-rti update is the Gauss-Newton QP step of CasADi's sqpmethod + qrqp (no line search)."""
+    """One gn-rti update is the Gauss-Newton QP step of CasADi's sqpmethod + DAQP (no line search)."""
     ref = small.solver("rti", "horizon", SolverOptions())
     for req in _rollout_requests(small, 4, 11):
         a, b = gn_rti.solve(req), ref.solve(req)
         assert a.iterations == b.iterations == 1
         step = np.abs(b.q_traj - req.q_current).max()
-        # the same QP step up to qrqp's tolerances and gn's 1e-10 relative diagonal shift
+        # the same QP step up to DAQP's tolerances and gn's 1e-10 relative diagonal shift
         assert np.abs(a.q_traj - b.q_traj).max() <= 1e-6 * step, (np.abs(a.q_traj - b.q_traj).max(), step)
 
 
@@ -163,14 +163,14 @@ def test_gn_stats_split_the_time(small, gn):
 
 
 def test_gn_never_raises_on_bad_numbers(small, gn, gn_rti):
-    """NaN inside the C solver (a corrupted parameter vector): a failed result, the guess kept."""
+    """NaN inside the C solver (a corrupted parameter vector): refused as invalid input, no NaN returned."""
     req = _rollout_requests(small, 1, 7)[0]
     for solver in (gn, gn_rti):
         x0 = np.tile(req.q_current, N)
         p = small.pack_params(req, Weights())
         p[3 * small.nq + 2] = np.nan
         x, _, _, status, ok = solver._backend.solve(x0, p)
-        assert not ok and "error" in status
+        assert not ok and status == "Invalid_Input" and np.all(np.isfinite(x)), status
         res = solver.solve(req)  # and the next good call works
         assert res.success, res.status
 

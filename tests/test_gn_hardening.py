@@ -109,7 +109,9 @@ def test_generated_sqp_instances_on_two_threads_match_one_alone(small, cache):
         t.start()
     for t in threads:
         t.join()
-    assert np.array_equal(out["a"], alone) and np.array_equal(out["b"], alone)
+    for name in "ab":
+        diff = np.argwhere(np.any(out[name] != alone, axis=(1, 2)))
+        assert diff.size == 0, (name, diff.ravel()[:5], np.abs(out[name] - alone).max())
 
 
 def test_the_stats_mirror_matches_the_library_layout(gn, cache, small):
@@ -211,8 +213,12 @@ def test_a_command_far_outside_the_bounds_is_infeasible(small, gn):
     bad = req.q_commanded.copy()
     bad[:, 0] = small.robot.upper[0] + 5 * small.max_step()[0]  # five steps' reach outside the upper bound
     req = small.request(q, bad, req.target_p, req.target_R)
-    res, status = _status_of(gn, req)
-    assert status == 6 and not res.success and res.status.startswith("Infeasible"), res.status
+    # Solver.solve finds it before any backend call, and names the joint
+    res = gn.solve(req)
+    assert not res.success and res.status.startswith("infeasible") and "left_joint_1" in res.status, res.status
+    # the C solver finds it too, on its own
+    x, _, _, status, ok = gn._backend.solve(np.tile(q, N), small.pack_params(req, Weights()))
+    assert gn.last_stats.status == 6 and not ok and status == "Infeasible" and np.all(np.isfinite(x)), status
 
 
 def test_invalid_packed_inputs_are_refused_before_any_evaluation(small, gn):

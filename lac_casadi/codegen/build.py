@@ -126,6 +126,22 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def link_args(kind: str) -> list[str]:
+    """Extra compiler arguments of a kind: the sqpmethod kinds include and link DAQP, their QP
+    solver, from the casadi wheel (its headers and static library)."""
+    if kind not in ("sqp", "rti"):
+        return []
+    root = Path(ca.__file__).resolve().parent
+    lib, include = root / "libdaqpstat.a", root / "include"
+    if not lib.is_file() or not (include / "daqp" / "api.h").is_file():
+        raise LacError(
+            f"the casadi package at {root} has no DAQP library or headers (libdaqpstat.a, include/daqp/api.h); "
+            "kinds 'sqp' and 'rti' link them. Reinstall casadi from PyPI (pip install --force-reinstall casadi), "
+            "or use kind 'gn' / 'gn-rti'"
+        )
+    return [f"-I{include}", str(lib)]
+
+
 def find_compiler(compiler: str | None = None) -> str:
     """Absolute path of the C compiler: ``compiler``, else ``$CC``, else ``cc``, else ``gcc``.
 
@@ -359,7 +375,7 @@ def generate(
     for fname, text in files.items():
         (tmp / fname).write_text(text, encoding="utf-8")
     c_file, so_file, log_file = tmp / f"{name}.c", tmp / f"{name}.so", tmp / "build.log"
-    argv = [cc, *flags, str(c_file.name), "-o", str(so_file.name), "-lm"]
+    argv = [cc, *flags, str(c_file.name), "-o", str(so_file.name), *link_args(kind), "-lm"]
     label = f"compiling {name}.c ({c_file.stat().st_size / 1e6:.1f} MB, {' '.join(flags)})"
     compile_s = compile_library(argv, c_file, so_file, log_file, label, progress)
     meta = {

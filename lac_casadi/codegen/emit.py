@@ -2,7 +2,7 @@
 
 Three kinds:
 
-* ``sqp``: CasADi's sqpmethod with qrqp and the Gauss-Newton Hessian, run to
+* ``sqp``: CasADi's sqpmethod with DAQP and the Gauss-Newton Hessian, run to
   convergence with capped iterations. Self-contained C.
 * ``rti``: the same with ``rti_steps`` full steps and no line search (a
   real-time iteration from the shifted previous plan).
@@ -104,7 +104,8 @@ def _api(problem: LacProblem, kind: str, options: SolverOptions, solver: ca.Func
 
     Each ``lac_solver`` holds its own work arrays and checks out its own CasADi memory slot (the
     generated sqpmethod keeps its per-call data in a static table indexed by that slot, and the
-    statistics patch records into a table beside it); checkouts are serialised by a mutex.
+    statistics patch records into a table beside it). Its QP solver's memory is checked out of
+    another process-wide table at every call, without a lock: solves take turns under a mutex.
     """
     lo, hi = problem.bounds()
     step = problem.max_step()
@@ -132,17 +133,24 @@ struct lac_solver {{
   double p[LAC_NP], x0[LAC_NV], lam_g[LAC_NV];
 }};
 
-/* CasADi's checkout and release update its slot table: one thread at a time. */
+/* CasADi's generated sqpmethod checks its QP solver's memory out of a process-wide table at every
+ * call, and its own memory at lac_create: both without a lock. Solves of this library therefore take
+ * turns (the gn kinds have no such table and run concurrently). */
 static pthread_mutex_t lac_checkout_lock = PTHREAD_MUTEX_INITIALIZER;
+static int lac_referenced = 0; /* guarded by lac_checkout_lock */
 
 lac_solver* lac_create(void) {{
   lac_solver* s = (lac_solver*) calloc(1, sizeof(lac_solver));
   int k;
   if (!s) return 0;
   pthread_mutex_lock(&lac_checkout_lock);
-  {fname}_incref();
+  /* One reference for the library's lifetime: CasADi's decref to zero resets its slot counter while
+   * released slots stay on its free stack, after which two checkouts can return the same slot. */
+  if (!lac_referenced) {{
+    {fname}_incref();
+    lac_referenced = 1;
+  }}
   s->mem = {fname}_checkout();
-  if (s->mem < 0) {fname}_decref();
   pthread_mutex_unlock(&lac_checkout_lock);
   if (s->mem < 0) {{
     free(s);
@@ -161,7 +169,6 @@ void lac_free(lac_solver* s) {{
   if (!s) return;
   pthread_mutex_lock(&lac_checkout_lock);
   {fname}_release(s->mem);
-  {fname}_decref();
   pthread_mutex_unlock(&lac_checkout_lock);
   free(s);
 }}
@@ -184,11 +191,13 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
   s->arg[0] = x0; s->arg[1] = p; s->arg[2] = s->lb; s->arg[3] = s->ub;
   s->arg[4] = s->lbg; s->arg[5] = s->ubg; s->arg[6] = lam_x0; s->arg[7] = 0;
   s->res[0] = x; s->res[1] = &cost; s->res[2] = 0; s->res[3] = lam_x; s->res[4] = s->lam_g; s->res[5] = 0;
+  pthread_mutex_lock(&lac_checkout_lock);
   lac_stat_slot[s->mem].iter = -1;
   ret = {fname}(s->arg, s->res, s->iw, s->w, s->mem);
   {{
     const casadi_int it = lac_stat_slot[s->mem].iter;
     const casadi_real pr = lac_stat_slot[s->mem].pr, du = lac_stat_slot[s->mem].du, dx = lac_stat_slot[s->mem].dx;
+    pthread_mutex_unlock(&lac_checkout_lock);
     if (ret != 0 || it < 0) status = 3;
     else if (pr < {options.tol!r} && du < {options.tol!r}) status = 0;
     else if (it >= {max_iter}) status = 2;

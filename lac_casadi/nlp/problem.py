@@ -13,6 +13,7 @@ never becomes one inlined SX graph.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import casadi as ca
@@ -142,6 +143,9 @@ class LacProblem:
         outs.append(self.sym.capsule_distances(q))
         self._exact = ca.Function("lac_exact_metrics", [q], [ca.vertcat(*outs)])
         self._exact_map = self._exact.map(self.horizon)
+        # CasADi's numeric evaluation of one Function object from two threads at once corrupts
+        # its work memory (the call releases the GIL): the problem's own evaluations take turns.
+        self._eval_lock = threading.Lock()
         flanges = ca.vertcat(*[self.sym.flange_pose(arm.name)(q)[0] for arm in self.robot.arms])
         self._flange_map = ca.Function("lac_flange_positions", [q], [flanges]).expand().map(self.horizon)
         self._terms_map = self.stage.terms.map(self.horizon)
@@ -324,7 +328,7 @@ class LacProblem:
         """A solver for this problem.
 
         Args:
-            method: ``"ipopt"``, ``"sqp"`` (sqpmethod + qrqp, Gauss-Newton),
+            method: ``"ipopt"``, ``"sqp"`` (sqpmethod + DAQP, Gauss-Newton),
                 ``"slsqp"`` (SciPy, CasADi gradients) or ``"slsqp-fd"`` (SciPy,
                 finite-difference gradients).
             formulation: ``"horizon"`` (one NLP over N steps) or
@@ -427,13 +431,15 @@ class LacProblem:
         q_traj = np.asarray(q_traj, dtype=float).reshape(N, nq)
         hist = np.vstack([request.q_commanded, q_traj])
         args = (hist[3:].T, hist[2:-1].T, hist[1:-2].T, hist[:-3].T, self.pack_targets(request))
-        f = np.asarray(self._terms_map(*args))  # (5, N) unweighted
+        with self._eval_lock:
+            f = np.asarray(self._terms_map(*args))  # (5, N) unweighted
         w = np.asarray(weights.as_tuple())
         terms = {name: float(w[i] * f[i].sum()) for i, name in enumerate(TERM_NAMES)}
         cost = float(sum(terms.values()))
         stage_costs = w @ f
 
-        raw = np.asarray(self._exact_map(q_traj.T)).T  # (N, n_out)
+        with self._eval_lock:
+            raw = np.asarray(self._exact_map(q_traj.T)).T  # (N, n_out)
         offs, per_arm = 0, []
         for arm in self.robot.arms:
             n = len(arm.joints)
@@ -471,7 +477,8 @@ class LacProblem:
     def position_errors(self, q_traj: np.ndarray, target_p: np.ndarray) -> np.ndarray:
         """(N, n_arms) flange position errors ||x_d - x|| [m] of a plan: the cheap part of :meth:`evaluate`."""
         N, na = self.horizon, self.n_arms
-        x = np.asarray(self._flange_map(np.asarray(q_traj, dtype=float).reshape(N, self.nq).T)).T
+        with self._eval_lock:
+            x = np.asarray(self._flange_map(np.asarray(q_traj, dtype=float).reshape(N, self.nq).T)).T
         return np.linalg.norm(np.asarray(target_p).reshape(N, na, 3) - x.reshape(N, na, 3), axis=2)
 
     def _paper_collision(self, d: np.ndarray) -> float:

@@ -1,4 +1,4 @@
-"""Solvers for the look-ahead NLP: Ipopt, sqpmethod + qrqp (Gauss-Newton) and SciPy SLSQP.
+"""Solvers for the look-ahead NLP: Ipopt, sqpmethod + DAQP (Gauss-Newton) and SciPy SLSQP.
 
 All share one interface, :meth:`Solver.solve`, and one contract: invalid input
 raises :class:`~lac_casadi.errors.LacError` before any solve; numerical trouble
@@ -9,9 +9,9 @@ Every kind keeps the joint velocity limits |q_k - q_{k-1}| <= s (s =
 horizon NLP as the linear constraints ``g`` of
 :meth:`LacProblem.horizon_functions` (nlpsol ``lbg``/``ubg``; SLSQP linear
 inequalities), the sequential formulation as per-step bounds on q_k. Whatever
-the kind, a plan that breaks them by more than 1e-8 rad is not a success: qrqp,
-the QP of sqp and rti, can report success on a QP whose solution breaks its
-linear constraints, and a single rti step has no later iteration to repair it.
+the kind, a plan that breaks them by more than 1e-8 rad is not a success (a QP
+solver's tolerance, or a single rti step with no later iteration to repair it,
+would otherwise pass it on).
 """
 
 from __future__ import annotations
@@ -82,11 +82,19 @@ def _ipopt_options(options: SolverOptions, hess_lag, warm: bool) -> dict:
     return opts
 
 
+# The QP solver of the sqpmethod kinds (in-process and generated): DAQP, a dual active-set method,
+# shipped in the casadi wheel with its headers and a static library (so the generated C links it).
+# qrqp, used before, returned steps that broke the rate-limit constraints by up to 1e-5 rad while
+# reporting success (and failed outright on some cold real-time iterations).
+QPSOL = "daqp"
+
+
 def sqp_options(options: SolverOptions, hess_lag, rti: bool = False) -> dict:
-    """sqpmethod + qrqp options; ``rti`` takes ``options.rti_steps`` full steps (no line search)."""
+    """sqpmethod + DAQP options; ``rti`` takes ``options.rti_steps`` full steps (no line search)."""
     opts = {
-        "qpsol": "qrqp",
-        "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": False},
+        "qpsol": QPSOL,
+        # DAQP's default primal tolerance (1e-6) let rate-limited steps overshoot by 1e-7 rad
+        "qpsol_options": {"error_on_fail": False, "daqp": {"primal_tol": 1e-11, "dual_tol": 1e-11}},
         "hess_lag": hess_lag,
         "max_iter": options.max_iter,
         # sqpmethod takes the full step after max_iter_ls failed backtracks; its default of 3
