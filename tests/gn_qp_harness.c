@@ -52,3 +52,40 @@ int qp_dense(const double* H, const double* g, const double* lo, const double* h
   free(HB);
   return ret;
 }
+
+/* qp_dense with a guess of the active set (lac_qp_solve_warm): rows and sides [n_guess], as the
+ * header numbers them (box rows 0..NV-1, rate rows NV..2NV-1; sides +1 upper, -1 lower). act and
+ * sides_out [NV] receive the active set found (its size is info[3]). */
+int qp_dense_warm(const double* H, const double* g, const double* lo, const double* hi, const double* vlo,
+                  const double* vhi, const int* rows, const signed char* sides, int n_guess, double* d,
+                  double* lam_box, double* lam_vel, int* info, int* act, signed char* sides_out) {
+  lac_blk(*HB)[4] = calloc(LAC_N, sizeof *HB);
+  lac_qp_work* w = malloc(sizeof *w);
+  lac_qp_info qi;
+  int k, l, c, r, ret;
+  if (!HB || !w) {
+    free(HB);
+    free(w);
+    return -1;
+  }
+  memset(w, 0xff, sizeof *w);
+  for (k = 0; k < LAC_N; ++k)
+    for (l = 0; l < 4 && l <= k; ++l)
+      for (c = 0; c < LAC_NQ; ++c)
+        for (r = 0; r < LAC_NQ; ++r)
+          HB[k][l][c][r] = H[(size_t)(k * LAC_NQ + r) * HARNESS_NV + (size_t)((k - l) * LAC_NQ + c)];
+  memset(&qi, 0xff, sizeof qi);
+  ret = lac_qp_solve_warm(w, (const lac_blk(*)[4]) HB, g, lo, hi, vlo, vhi, 0, rows, sides, n_guess, d, lam_box,
+                          lam_vel, &qi);
+  info[0] = qi.status;
+  info[1] = qi.iterations;
+  info[2] = qi.factorizations;
+  info[3] = qi.n_active;
+  for (k = 0; k < qi.n_active && k < HARNESS_NV; ++k) {
+    act[k] = w->act[k];
+    sides_out[k] = w->side[k];
+  }
+  free(w);
+  free(HB);
+  return ret;
+}

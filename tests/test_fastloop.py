@@ -265,13 +265,16 @@ def test_loop_setting_is_checked():
 
 
 def test_solve_without_evaluation_gives_the_same_plan(robot, problem, cache, rng):
+    # two instances with the same history: a solve's QPs start from the previous solve's active set,
+    # so a second solve of the same request on one instance may differ in the last bits
     solver = load_solver(problem, "gn", out=cache, log=False, progress=False)
+    twin = load_solver(problem, "gn", out=cache, log=False, progress=False)
     q0 = mirrored(HOME)
     P, R = ImpedanceController(robot).flange_poses(q0)
     far = P + np.array([[0.0, 0.0, 0.5], [0.0, 0.0, 0.0]])  # the left target out of reach: best effort
     for target in (P + rng.normal(scale=0.02, size=P.shape), far):
         req = problem.request(q0, q0, target, R)
-        full, fast = solver.solve(req), solver.solve(req, evaluate=False)
+        full, fast = solver.solve(req), twin.solve(req, evaluate=False)
         assert np.array_equal(full.q_traj, fast.q_traj)
         assert (full.success, full.best_effort, full.status) == (fast.success, fast.best_effort, fast.status)
         assert fast.metrics is None and np.isnan(fast.cost)

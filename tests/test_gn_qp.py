@@ -20,6 +20,8 @@ LAC_GN_QP_DIR names the folder holding gn_qp.h (default: lac_casadi/codegen of t
 
 from __future__ import annotations
 
+import dataclasses
+
 import ctypes
 import os
 import subprocess
@@ -272,6 +274,7 @@ class Result:
 
 _DOUBLES = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
 _INTS = np.ctypeslib.ndpointer(dtype=np.intc, flags="C_CONTIGUOUS")
+_BYTES = np.ctypeslib.ndpointer(dtype=np.int8, flags="C_CONTIGUOUS")
 
 
 def compile_harness(n: int, nq: int, folder: Path) -> ctypes.CDLL:
@@ -283,6 +286,8 @@ def compile_harness(n: int, nq: int, folder: Path) -> ctypes.CDLL:
     lib = ctypes.CDLL(str(so))
     lib.qp_dense.restype = ctypes.c_int
     lib.qp_dense.argtypes = [_DOUBLES] * 6 + [ctypes.c_int] + [_DOUBLES] * 3 + [_INTS]
+    lib.qp_dense_warm.restype = ctypes.c_int
+    lib.qp_dense_warm.argtypes = [_DOUBLES] * 6 + [_INTS, _BYTES, ctypes.c_int] + [_DOUBLES] * 3 + [_INTS, _INTS, _BYTES]
     return lib
 
 
@@ -819,3 +824,52 @@ def test_every_status_code_is_reached(qp_lib):
     }
     reached = {code: solve(qp_lib, qp, max_iter).status for code, (qp, max_iter) in cases.items()}
     assert reached == {code: code for code in range(5)}
+
+
+# --- warm starts: a guess of the active set -----------------------------------------------------
+
+
+def solve_warm(lib_for, qp: QP, rows, sides) -> tuple[Result, np.ndarray, np.ndarray]:
+    """lac_qp_solve_warm with the guess (rows, sides); also the active set it ends with."""
+    lib = lib_for(qp.n, qp.nq)
+    inputs = [np.ascontiguousarray(a, dtype=np.float64) for a in (qp.H, qp.g, qp.lo, qp.hi, qp.vlo, qp.vhi)]
+    rows = np.ascontiguousarray(rows, dtype=np.intc)
+    sides = np.ascontiguousarray(sides, dtype=np.int8)
+    d, lam_box, lam_vel = (np.full(qp.nv, np.nan) for _ in range(3))
+    info = np.full(4, -7, dtype=np.intc)
+    act, act_sides = np.full(qp.nv, -1, dtype=np.intc), np.zeros(qp.nv, dtype=np.int8)
+    ret = lib.qp_dense_warm(*inputs, rows, sides, len(rows), d, lam_box, lam_vel, info, act, act_sides)
+    assert ret != -1 and ret == info[0]
+    res = Result(int(ret), int(info[0]), int(info[1]), int(info[2]), int(info[3]), d, lam_box, lam_vel)
+    return res, act[: res.n_active].copy(), act_sides[: res.n_active].copy()
+
+
+@pytest.mark.parametrize("n, nq", [(3, 2), (5, 3), (10, 14)])
+@pytest.mark.parametrize("seed", range(8))
+def test_warm_start_from_any_guess_gives_the_cold_solution(qp_lib, n, nq, seed):
+    """The guess only changes the path: the exact active set, a neighbouring QP's, and junk
+    (out-of-range rows, unused stage-0 rate rows, repeats, wrong sides) all end at daqp's optimum."""
+    qp = random_qp(n, nq, 4000 + seed)
+    cold, act, sides = solve_warm(qp_lib, qp, [], [])
+    assert_optimal(qp, cold)
+    warm, act2, sides2 = solve_warm(qp_lib, qp, act, sides)
+    assert_optimal(qp, warm)
+    assert np.allclose(warm.d, cold.d, rtol=0, atol=1e-9 * (1 + np.abs(cold.d).max()))
+    assert sorted(zip(act2.tolist(), sides2.tolist())) == sorted(zip(act.tolist(), sides.tolist()))
+    rng = np.random.default_rng(seed)
+    nearby = dataclasses.replace(qp, g=qp.g + 0.05 * np.abs(qp.g).max() * rng.normal(size=qp.nv))
+    assert_optimal(nearby, solve_warm(qp_lib, nearby, act, sides)[0])
+    junk = rng.integers(-5, 2 * qp.nv + 5, size=qp.nv)
+    junk_sides = rng.choice([-1, 1], size=qp.nv)
+    junk = np.concatenate([junk, np.arange(qp.nv, qp.nv + qp.nq), act, act])  # unused rows and repeats
+    junk_sides = np.concatenate([junk_sides, np.ones(qp.nq, dtype=int), sides, -sides])
+    assert_optimal(qp, solve_warm(qp_lib, qp, junk, junk_sides)[0])
+
+
+def test_the_exact_guess_needs_no_backward_solve_per_constraint(qp_lib):
+    """From the optimum's own active set the method only re-adds it: as many changes as rows, no drop."""
+    qp = random_qp(10, 14, 4100)
+    cold, act, sides = solve_warm(qp_lib, qp, [], [])
+    assert cold.n_active >= 5, "the instance must bind several constraints"
+    warm, _, _ = solve_warm(qp_lib, qp, act, sides)
+    assert warm.iterations == cold.n_active <= cold.iterations, (warm.iterations, cold.n_active, cold.iterations)

@@ -73,7 +73,7 @@ typedef struct {
   signed char side[LAC_NV];  /* +1 upper side active, -1 lower */
   signed char state[LAC_NC]; /* per constraint row: 0 inactive, else its active side */
   double u[LAC_NV];          /* the active constraints' multipliers (>= 0) */
-  double x[LAC_NV], z[LAC_NV], v[LAC_NV], w[LAC_NV], r[LAC_NV], rv[LAC_NV];
+  double x[LAC_NV], z[LAC_NV], v[LAC_NV], w[LAC_NV], r[LAC_NV], rv[LAC_NV], y0[LAC_NV];
 } lac_qp_work;
 
 /* --- block kernels --------------------------------------------------------------------
@@ -301,12 +301,98 @@ static void lac_qp_drop(lac_qp_work* wk, int* m, int k) {
   *m = n - 1;
 }
 
+/* b of row c's side in Goldfarb-Idnani form n'x >= b (lower: b = lo; upper: n = -a, b = -hi). */
+static double lac_row_bound(int c, int side, const double* lo, const double* hi, const double* vlo, const double* vhi) {
+  if (side < 0) return c < LAC_NV ? lo[c] : vlo[c - LAC_NV];
+  return -(c < LAC_NV ? hi[c] : vhi[c - LAC_NV]);
+}
+
+/* Start from a guessed active set (the previous QP's): its rows as equalities, added to U R without
+ * moving x (a forward solve and an orthogonalisation each, no backward solve), then the rows whose
+ * multipliers come out negative dropped, most negative first, until the set is dual feasible; x is
+ * then the minimiser on that set, L^-T (U t - y0) with t = R^-T b + U'y0, u = R^-1 t. From there the
+ * method goes on as from the unconstrained start, usually with nothing or little left to add. Rows
+ * that are unbounded, unused, repeated or dependent on those before are skipped. Returns m. */
+static int lac_qp_warm_start(lac_qp_work* wk, const double* lo, const double* hi, const double* vlo,
+                             const double* vhi, const int* rows, const signed char* sides, int n, int max_iter,
+                             lac_qp_info* info) {
+  int m = 0, q, i, j;
+  for (q = 0; q < n && m < LAC_NV && info->iterations < max_iter; ++q) {
+    const int c = rows[q], side = sides[q] < 0 ? -1 : 1;
+    double vn, wn2;
+    int k0, from;
+    if (c < 0 || c >= LAC_NC || (c >= LAC_NV && c < LAC_NV + LAC_NQ) || wk->state[c]) continue;
+    if (!isfinite(lac_row_bound(c, side, lo, hi, vlo, vhi))) continue;
+    k0 = lac_row_solve(wk, c, side, wk->v);
+    from = k0 * LAC_NQ;
+    vn = sqrt(lac_dot(wk->v, wk->v, from));
+    memcpy(wk->w, wk->v, sizeof(wk->w));
+    for (j = 0; j < m; ++j) wk->r[j] = lac_dot(wk->U[j], wk->v, from);
+    for (j = 0; j < m; ++j)
+      for (i = 0; i < LAC_NV; ++i) wk->w[i] -= wk->r[j] * wk->U[j][i];
+    wn2 = lac_dot(wk->w, wk->w, 0);
+    if (m && wn2 < LAC_QP_REORTH * vn * vn) {
+      for (j = 0; j < m; ++j) {
+        const double sj = lac_dot(wk->U[j], wk->w, 0);
+        wk->r[j] += sj;
+        for (i = 0; i < LAC_NV; ++i) wk->w[i] -= sj * wk->U[j][i];
+      }
+      wn2 = lac_dot(wk->w, wk->w, 0);
+    }
+    if (!(sqrt(wn2) > LAC_QP_TOL_DEP * vn)) continue; /* dependent on the rows before */
+    ++info->iterations;
+    {
+      const double wn = sqrt(wn2), inv = 1.0 / wn;
+      for (i = 0; i < LAC_NV; ++i) wk->U[m][i] = wk->w[i] * inv;
+      memcpy(wk->R[m], wk->r, (size_t) m * sizeof(double));
+      wk->R[m][m] = wn;
+      wk->act[m] = c;
+      wk->side[m] = (signed char) side;
+      wk->state[c] = (signed char) side;
+      ++m;
+    }
+  }
+  for (;;) { /* the multipliers of the set as equalities; drop the most negative until none is */
+    int worst = -1;
+    double umin = 0.0;
+    for (j = 0; j < m; ++j) { /* t = R^-T b + U'y0 (in rv) */
+      double sr = lac_row_bound(wk->act[j], wk->side[j], lo, hi, vlo, vhi);
+      for (i = 0; i < j; ++i) sr -= wk->R[j][i] * wk->rv[i];
+      wk->rv[j] = sr / wk->R[j][j];
+    }
+    for (j = 0; j < m; ++j) wk->rv[j] += lac_dot(wk->U[j], wk->y0, 0);
+    for (j = m - 1; j >= 0; --j) { /* u = R^-1 t */
+      double sr = wk->rv[j];
+      for (i = j + 1; i < m; ++i) sr -= wk->R[i][j] * wk->u[i];
+      wk->u[j] = sr / wk->R[j][j];
+      if (wk->u[j] < umin) {
+        umin = wk->u[j];
+        worst = j;
+      }
+    }
+    if (worst < 0 || info->iterations >= max_iter) break;
+    ++info->iterations;
+    lac_qp_drop(wk, &m, worst);
+  }
+  /* x = L^-T (U t - y0) */
+  for (i = 0; i < LAC_NV; ++i) wk->z[i] = -wk->y0[i];
+  for (j = 0; j < m; ++j)
+    for (i = 0; i < LAC_NV; ++i) wk->z[i] += wk->rv[j] * wk->U[j][i];
+  lac_band_bwd((const lac_blk(*)[4]) wk->LT, wk->z);
+  memcpy(wk->x, wk->z, sizeof(wk->x));
+  return m;
+}
+
 /* Solve the QP (see the top of this file). Returns info->status. d, lam_box and lam_vel
  * [LAC_NV] receive the solution and its multipliers (on failure: the last iterate, multipliers 0).
- * max_iter <= 0: the default cap on working-set changes, 4 NV + 20. */
-static int lac_qp_solve(lac_qp_work* wk, const lac_blk HB[LAC_N][4], const double* g, const double* lo,
-                        const double* hi, const double* vlo, const double* vhi, int max_iter, double* d,
-                        double* lam_box, double* lam_vel, lac_qp_info* info) {
+ * max_iter <= 0: the default cap on working-set changes, 4 NV + 20. warm_rows and warm_sides
+ * [n_warm] guess the active set (constraint rows as in wk->act, sides +1 upper / -1 lower; the
+ * previous QP's, say): any guess gives the same solution, a good one fewer changes. After a solve,
+ * wk->act and wk->side [info->n_active] hold the active set found. */
+static int lac_qp_solve_warm(lac_qp_work* wk, const lac_blk HB[LAC_N][4], const double* g, const double* lo,
+                             const double* hi, const double* vlo, const double* vhi, int max_iter,
+                             const int* warm_rows, const signed char* warm_sides, int n_warm, double* d,
+                             double* lam_box, double* lam_vel, lac_qp_info* info) {
   double* x = wk->x;
   int i, k, l, c, m = 0, status = LAC_QP_OPTIMAL;
   if (max_iter <= 0) max_iter = 4 * LAC_NV + 20;
@@ -339,10 +425,12 @@ static int lac_qp_solve(lac_qp_work* wk, const lac_blk HB[LAC_N][4], const doubl
   info->factorizations = 1;
   lac_band_invert_diagonal((const lac_blk(*)[4]) wk->L, wk->Linv);
   lac_band_transpose((const lac_blk(*)[4]) wk->L, (const lac_blk*) wk->Linv, wk->LT);
-  /* the unconstrained minimiser */
-  for (i = 0; i < LAC_NV; ++i) x[i] = -g[i];
-  lac_band_fwd((const lac_blk(*)[4]) wk->L, (const lac_blk*) wk->Linv, x, 0);
+  /* the unconstrained minimiser -L^-T y0, y0 = L^-1 g */
+  memcpy(wk->y0, g, sizeof(wk->y0));
+  lac_band_fwd((const lac_blk(*)[4]) wk->L, (const lac_blk*) wk->Linv, wk->y0, 0);
+  for (i = 0; i < LAC_NV; ++i) x[i] = -wk->y0[i];
   lac_band_bwd((const lac_blk(*)[4]) wk->LT, x);
+  if (n_warm > 0) m = lac_qp_warm_start(wk, lo, hi, vlo, vhi, warm_rows, warm_sides, n_warm, max_iter, info);
 
   for (;;) {
     int p = -1, k0;
@@ -482,6 +570,13 @@ done:
       else lam_vel[c - LAC_NV] = lam;
     }
   return status;
+}
+
+/* The QP from the unconstrained start (no guess of the active set). */
+static int lac_qp_solve(lac_qp_work* wk, const lac_blk HB[LAC_N][4], const double* g, const double* lo,
+                        const double* hi, const double* vlo, const double* vhi, int max_iter, double* d,
+                        double* lam_box, double* lam_vel, lac_qp_info* info) {
+  return lac_qp_solve_warm(wk, HB, g, lo, hi, vlo, vhi, max_iter, 0, 0, 0, d, lam_box, lam_vel, info);
 }
 
 #endif

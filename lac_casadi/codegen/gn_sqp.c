@@ -95,6 +95,11 @@ struct lac_solver {
   double step_lo[LAC_NQ], step_hi[LAC_NQ]; /* the bounds of q_1: joint bounds and rate limits from q_0 */
   lac_blk HB[LAC_N][4];                    /* the QP's Hessian, lower blocks */
   lac_qp_work qp;
+  /* The last QP's active set, the next QP's guess (gn_qp.h's warm start): within a solve the previous
+   * iteration's, at the start of a solve the previous solve's shifted by one step (see lac_shift_guess). */
+  int guess_rows[LAC_NV];
+  signed char guess_sides[LAC_NV];
+  int guess_n;
   lac_record rec, rect, cache; /* the evaluations in (g, hs) and (gt, hst); the previous solve's */
   double cache_h[LAC_N][LAC_NQ * LAC_NQ];
   int cache_valid, cache_hits;
@@ -307,6 +312,26 @@ static int lac_feasible_start(lac_solver* s, const double* x0, const double* p) 
   return 0;
 }
 
+/* The previous solve's active set, moved one step earlier as its plan is: a row of step k becomes
+ * the same row of step k - 1; the rate row of step 1 becomes step 0's joint bound (which carries
+ * the rate limit from q_0); rows of step 0 leave. */
+static void lac_shift_guess(lac_solver* s) {
+  int q, n = 0;
+  for (q = 0; q < s->guess_n; ++q) {
+    int c = s->guess_rows[q];
+    if (c < LAC_NV) {
+      if (c < LAC_NQ) continue;
+      c -= LAC_NQ;
+    } else {
+      const int r = c - LAC_NV;
+      c = r < 2 * LAC_NQ ? r % LAC_NQ : c - LAC_NQ;
+    }
+    s->guess_rows[n] = c;
+    s->guess_sides[n++] = s->guess_sides[q];
+  }
+  s->guess_n = n;
+}
+
 /* 0 when x0 and p are finite and the weights (w, sqrt w) non-negative. */
 static int lac_check_inputs(const double* x0, const double* p) {
   const double* w = p + 3 * LAC_NQ + LAC_N * LAC_NT;
@@ -407,6 +432,7 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
     s->cache_valid = 0;
     return lac_finish(s, p, x_out, lam_x, stats, 6, 0, 0, du, 0.0, NAN, 0, 0, 0, 0, 0, t_start, 0);
   }
+  lac_shift_guess(s);
   ret = lac_eval_full(s, s->x, p, &f, s->g, s->hs, &s->rec);
   ++n_eval;
   if (ret) status = 3;
@@ -418,8 +444,11 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
     lac_qp_info qi;
     lac_qp_bounds(s, s->x);
     lac_assemble(s, s->hs, w5, lm);
-    lac_qp_solve(&s->qp, (const lac_blk(*)[4]) s->HB, s->g, s->lo, s->hi, s->vlo, s->vhi, LAC_QP_MAX_ITER, s->d, s->lam,
-                 s->lam_v, &qi);
+    lac_qp_solve_warm(&s->qp, (const lac_blk(*)[4]) s->HB, s->g, s->lo, s->hi, s->vlo, s->vhi, LAC_QP_MAX_ITER,
+                      s->guess_rows, s->guess_sides, s->guess_n, s->d, s->lam, s->lam_v, &qi);
+    s->guess_n = qi.status == LAC_QP_OPTIMAL ? qi.n_active : 0;
+    memcpy(s->guess_rows, s->qp.act, (size_t) s->guess_n * sizeof(int));
+    memcpy(s->guess_sides, s->qp.side, (size_t) s->guess_n);
     s->qp_time += lac_now() - tq;
     qp_iters += qi.iterations + 1;
     qp_status = qi.status;
