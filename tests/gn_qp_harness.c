@@ -14,6 +14,17 @@
 
 #define HARNESS_NV (LAC_N * LAC_NQ)
 
+/* The lower blocks of the dense H in the header's banded layout: HB[k][l][c][r] = H[k*NQ + r][(k-l)*NQ + c]
+ * for l = 0..min(k, 3); blocks with l > k stay as the caller cleared them. */
+static void copy_blocks(const double* H, lac_blk (*HB)[4]) {
+  int k, l, c, r;
+  for (k = 0; k < LAC_N; ++k)
+    for (l = 0; l < 4 && l <= k; ++l)
+      for (c = 0; c < LAC_NQ; ++c)
+        for (r = 0; r < LAC_NQ; ++r)
+          HB[k][l][c][r] = H[(size_t)(k * LAC_NQ + r) * HARNESS_NV + (size_t)((k - l) * LAC_NQ + c)];
+}
+
 /* Solve  min 1/2 d'Hd + g'd  s.t. lo <= d <= hi, vlo <= D d <= vhi  (rows k = 0 of D ignored).
  *
  * H is NV x NV, row-major and symmetric; only its lower blocks within the band are read:
@@ -28,7 +39,7 @@ int qp_dense(const double* H, const double* g, const double* lo, const double* h
   lac_blk(*HB)[4] = calloc(LAC_N, sizeof *HB);
   lac_qp_work* w = malloc(sizeof *w);
   lac_qp_info qi;
-  int k, l, c, r, ret;
+  int k, ret;
   if (!HB || !w) {
     free(HB);
     free(w);
@@ -37,11 +48,7 @@ int qp_dense(const double* H, const double* g, const double* lo, const double* h
   /* The caller owns the work memory and need not clear it: a solver that reads it before writing
    * it would see these bytes (NaN as doubles, -1 as ints) and fail the tests loudly. */
   memset(w, 0xff, sizeof *w);
-  for (k = 0; k < LAC_N; ++k)
-    for (l = 0; l < 4 && l <= k; ++l)
-      for (c = 0; c < LAC_NQ; ++c)
-        for (r = 0; r < LAC_NQ; ++r)
-          HB[k][l][c][r] = H[(size_t)(k * LAC_NQ + r) * HARNESS_NV + (size_t)((k - l) * LAC_NQ + c)];
+  copy_blocks(H, HB);
   memset(&qi, 0xff, sizeof qi);
   ret = lac_qp_solve(w, HB, g, lo, hi, vlo, vhi, max_iter, d, lam_box, lam_vel, &qi);
   info[0] = qi.status;
@@ -62,18 +69,14 @@ int qp_dense_warm(const double* H, const double* g, const double* lo, const doub
   lac_blk(*HB)[4] = calloc(LAC_N, sizeof *HB);
   lac_qp_work* w = malloc(sizeof *w);
   lac_qp_info qi;
-  int k, l, c, r, ret;
+  int k, ret;
   if (!HB || !w) {
     free(HB);
     free(w);
     return -1;
   }
   memset(w, 0xff, sizeof *w);
-  for (k = 0; k < LAC_N; ++k)
-    for (l = 0; l < 4 && l <= k; ++l)
-      for (c = 0; c < LAC_NQ; ++c)
-        for (r = 0; r < LAC_NQ; ++r)
-          HB[k][l][c][r] = H[(size_t)(k * LAC_NQ + r) * HARNESS_NV + (size_t)((k - l) * LAC_NQ + c)];
+  copy_blocks(H, HB);
   memset(&qi, 0xff, sizeof qi);
   ret = lac_qp_solve_warm(w, (const lac_blk(*)[4]) HB, g, lo, hi, vlo, vhi, 0, rows, sides, n_guess, d, lam_box,
                           lam_vel, &qi);

@@ -4,7 +4,6 @@ worst-case section's statistics, binding rollout and run on a small generated gn
 from __future__ import annotations
 
 import ctypes
-
 import json
 
 import numpy as np
@@ -201,6 +200,7 @@ def test_stats_reader_reads_named_fields_and_names_a_missing_one():
     assert read() == (2.5e-4, 3)  # read at each call, as the last solve left them
     stats.iterations = 4
     assert read() == (2.5e-4, 4) and stats_reader(stats, ("iterations",))() == (4,)
+
     class Older(ctypes.Structure):  # a struct from before the QP fields
         _fields_ = LacStats._fields_[:14]
 

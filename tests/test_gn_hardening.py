@@ -72,46 +72,40 @@ def _closed_loop(solver, requests):
     return np.array(plans)
 
 
+def _on_two_threads(a, b, requests):
+    """The closed-loop plans of solvers a and b, run at the same time on two threads."""
+    out = {}
+    start = threading.Barrier(2)
+
+    def run(name, solver):
+        start.wait()
+        out[name] = _closed_loop(solver, requests)
+
+    threads = [threading.Thread(target=run, args=(n, s)) for n, s in (("a", a), ("b", b))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return out["a"], out["b"]
+
+
 def test_two_instances_on_two_threads_match_one_instance_alone(small, cache):
     """The bug this guards: instances shared the library's static work memory, and ctypes releases the GIL."""
     requests = _moving_requests(small, 150, 1)
     alone = _closed_loop(_load(small, cache), requests)
     a, b = _load(small, cache), _load(small, cache)
     assert a._backend._handle.value != b._backend._handle.value, "each backend owns its own C instance"
-    out = {}
-    start = threading.Barrier(2)
-
-    def run(name, solver):
-        start.wait()
-        out[name] = _closed_loop(solver, requests)
-
-    threads = [threading.Thread(target=run, args=(n, s)) for n, s in (("a", a), ("b", b))]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    assert np.array_equal(out["a"], alone) and np.array_equal(out["b"], alone)
+    for plans in _on_two_threads(a, b, requests):
+        assert np.array_equal(plans, alone)
 
 
 def test_generated_sqp_instances_on_two_threads_match_one_alone(small, cache):
     requests = _moving_requests(small, 12, 2)
     alone = _closed_loop(_load(small, cache, "sqp"), requests)
     a, b = _load(small, cache, "sqp"), _load(small, cache, "sqp")
-    out = {}
-    start = threading.Barrier(2)
-
-    def run(name, solver):
-        start.wait()
-        out[name] = _closed_loop(solver, requests)
-
-    threads = [threading.Thread(target=run, args=(n, s)) for n, s in (("a", a), ("b", b))]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    for name in "ab":
-        diff = np.argwhere(np.any(out[name] != alone, axis=(1, 2)))
-        assert diff.size == 0, (name, diff.ravel()[:5], np.abs(out[name] - alone).max())
+    for name, plans in zip("ab", _on_two_threads(a, b, requests)):
+        diff = np.argwhere(np.any(plans != alone, axis=(1, 2)))
+        assert diff.size == 0, (name, diff.ravel()[:5], np.abs(plans - alone).max())
 
 
 def test_the_stats_mirror_matches_the_library_layout(gn, cache, small):
@@ -136,7 +130,9 @@ def test_generated_gn_code_has_no_mutable_static_data(small, cache, kind):
     offenders = [m.group(0).strip() for path in sources for m in _STATIC_DATA.finditer(path.read_text())]
     assert offenders == [], offenders[:5]
     # the check finds what it looks for
-    assert _STATIC_DATA.search("static double lac_x[10];\n") and not _STATIC_DATA.search("static const int a[2] = {1, 2};")
+    assert _STATIC_DATA.search("static double lac_x[10];\n") and not _STATIC_DATA.search(
+        "static const int a[2] = {1, 2};"
+    )
 
 
 def test_planned_joint_speeds_stay_within_the_limits(small, gn, cache):

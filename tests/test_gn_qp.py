@@ -20,9 +20,8 @@ LAC_GN_QP_DIR names the folder holding gn_qp.h (default: lac_casadi/codegen of t
 
 from __future__ import annotations
 
-import dataclasses
-
 import ctypes
+import dataclasses
 import os
 import subprocess
 import threading
@@ -287,7 +286,9 @@ def compile_harness(n: int, nq: int, folder: Path) -> ctypes.CDLL:
     lib.qp_dense.restype = ctypes.c_int
     lib.qp_dense.argtypes = [_DOUBLES] * 6 + [ctypes.c_int] + [_DOUBLES] * 3 + [_INTS]
     lib.qp_dense_warm.restype = ctypes.c_int
-    lib.qp_dense_warm.argtypes = [_DOUBLES] * 6 + [_INTS, _BYTES, ctypes.c_int] + [_DOUBLES] * 3 + [_INTS, _INTS, _BYTES]
+    lib.qp_dense_warm.argtypes = (
+        [_DOUBLES] * 6 + [_INTS, _BYTES, ctypes.c_int] + [_DOUBLES] * 3 + [_INTS, _INTS, _BYTES]
+    )
     return lib
 
 

@@ -301,6 +301,55 @@ static void lac_qp_drop(lac_qp_work* wk, int* m, int k) {
   *m = n - 1;
 }
 
+/* r = U'v, w = v - U r for v = wk->v (zero before index from, of norm vn): the part of L^-1 n outside
+ * the span of the m active normals, by classical Gram-Schmidt (its m products independent of each
+ * other), once more when it cancels ("twice is enough"). Returns w'w. */
+static double lac_qp_orthogonalise(lac_qp_work* wk, int m, int from, double vn) {
+  double wn2;
+  int i, j;
+  memcpy(wk->w, wk->v, sizeof(wk->w));
+  for (j = 0; j < m; ++j) wk->r[j] = lac_dot(wk->U[j], wk->v, from);
+  for (j = 0; j < m; ++j)
+    for (i = 0; i < LAC_NV; ++i) wk->w[i] -= wk->r[j] * wk->U[j][i];
+  wn2 = lac_dot(wk->w, wk->w, 0);
+  if (m && wn2 < LAC_QP_REORTH * vn * vn) {
+    for (j = 0; j < m; ++j) {
+      const double sj = lac_dot(wk->U[j], wk->w, 0);
+      wk->r[j] += sj;
+      for (i = 0; i < LAC_NV; ++i) wk->w[i] -= sj * wk->U[j][i];
+    }
+    wn2 = lac_dot(wk->w, wk->w, 0);
+  }
+  return wn2;
+}
+
+/* Append the orthogonalised w (of norm sqrt(wn2)) to U R as the active row c, side side. */
+static void lac_qp_append(lac_qp_work* wk, int* m, double wn2, int c, int side) {
+  const double wn = sqrt(wn2), inv = 1.0 / wn;
+  int i;
+  for (i = 0; i < LAC_NV; ++i) wk->U[*m][i] = wk->w[i] * inv;
+  memcpy(wk->R[*m], wk->r, (size_t) *m * sizeof(double));
+  wk->R[*m][*m] = wn;
+  wk->act[*m] = c;
+  wk->side[*m] = (signed char) side;
+  wk->state[c] = (signed char) side;
+  ++*m;
+}
+
+/* The violation of a row value val against [l, h], scaled by the tolerance (0 when within it);
+ * the side in *side. */
+static double lac_violation(double val, double l, double h, signed char* side) {
+  if (val < l) {
+    *side = -1;
+    return l - val > LAC_QP_TOL_FEAS * (1.0 + fabs(l)) ? l - val : 0.0;
+  }
+  if (val > h) {
+    *side = 1;
+    return val - h > LAC_QP_TOL_FEAS * (1.0 + fabs(h)) ? val - h : 0.0;
+  }
+  return 0.0;
+}
+
 /* b of row c's side in Goldfarb-Idnani form n'x >= b (lower: b = lo; upper: n = -a, b = -hi). */
 static double lac_row_bound(int c, int side, const double* lo, const double* hi, const double* vlo, const double* vhi) {
   if (side < 0) return c < LAC_NV ? lo[c] : vlo[c - LAC_NV];
@@ -326,31 +375,10 @@ static int lac_qp_warm_start(lac_qp_work* wk, const double* lo, const double* hi
     k0 = lac_row_solve(wk, c, side, wk->v);
     from = k0 * LAC_NQ;
     vn = sqrt(lac_dot(wk->v, wk->v, from));
-    memcpy(wk->w, wk->v, sizeof(wk->w));
-    for (j = 0; j < m; ++j) wk->r[j] = lac_dot(wk->U[j], wk->v, from);
-    for (j = 0; j < m; ++j)
-      for (i = 0; i < LAC_NV; ++i) wk->w[i] -= wk->r[j] * wk->U[j][i];
-    wn2 = lac_dot(wk->w, wk->w, 0);
-    if (m && wn2 < LAC_QP_REORTH * vn * vn) {
-      for (j = 0; j < m; ++j) {
-        const double sj = lac_dot(wk->U[j], wk->w, 0);
-        wk->r[j] += sj;
-        for (i = 0; i < LAC_NV; ++i) wk->w[i] -= sj * wk->U[j][i];
-      }
-      wn2 = lac_dot(wk->w, wk->w, 0);
-    }
+    wn2 = lac_qp_orthogonalise(wk, m, from, vn);
     if (!(sqrt(wn2) > LAC_QP_TOL_DEP * vn)) continue; /* dependent on the rows before */
     ++info->iterations;
-    {
-      const double wn = sqrt(wn2), inv = 1.0 / wn;
-      for (i = 0; i < LAC_NV; ++i) wk->U[m][i] = wk->w[i] * inv;
-      memcpy(wk->R[m], wk->r, (size_t) m * sizeof(double));
-      wk->R[m][m] = wn;
-      wk->act[m] = c;
-      wk->side[m] = (signed char) side;
-      wk->state[c] = (signed char) side;
-      ++m;
-    }
+    lac_qp_append(wk, &m, wn2, c, side);
   }
   for (;;) { /* the multipliers of the set as equalities; drop the most negative until none is */
     int worst = -1;
@@ -436,20 +464,10 @@ static int lac_qp_solve_warm(lac_qp_work* wk, const lac_blk HB[LAC_N][4], const 
     int p = -1, k0;
     signed char p_side = 0;
     double worst = 0.0, u_p = 0.0, vn, slack;
-    /* the most violated constraint (scaled by its normal's length); two tight loops, no calls */
+    /* the most violated constraint, scaled by its normal's length (1 for a box row, sqrt 2 for a rate row) */
     for (i = 0; i < LAC_NV; ++i) {
-      const double val = x[i], l = lo[i], h = hi[i];
-      double viol = 0.0;
       signed char sd = 0;
-      if (val < l) {
-        viol = l - val;
-        sd = -1;
-        if (!(viol > LAC_QP_TOL_FEAS * (1.0 + fabs(l)))) viol = 0.0;
-      } else if (val > h) {
-        viol = val - h;
-        sd = 1;
-        if (!(viol > LAC_QP_TOL_FEAS * (1.0 + fabs(h)))) viol = 0.0;
-      }
+      const double viol = lac_violation(x[i], lo[i], hi[i], &sd);
       if (viol > worst && !wk->state[i]) {
         worst = viol;
         p = i;
@@ -457,19 +475,8 @@ static int lac_qp_solve_warm(lac_qp_work* wk, const lac_blk HB[LAC_N][4], const 
       }
     }
     for (i = LAC_NQ; i < LAC_NV; ++i) {
-      const double val = x[i] - x[i - LAC_NQ], l = vlo[i], h = vhi[i];
-      double viol = 0.0;
       signed char sd = 0;
-      if (val < l) {
-        viol = l - val;
-        sd = -1;
-        if (!(viol > LAC_QP_TOL_FEAS * (1.0 + fabs(l)))) viol = 0.0;
-      } else if (val > h) {
-        viol = val - h;
-        sd = 1;
-        if (!(viol > LAC_QP_TOL_FEAS * (1.0 + fabs(h)))) viol = 0.0;
-      }
-      viol *= 0.70710678118654752; /* 1 / ||a_c|| */
+      const double viol = 0.70710678118654752 * lac_violation(x[i] - x[i - LAC_NQ], vlo[i], vhi[i], &sd);
       if (viol > worst && !wk->state[LAC_NV + i]) {
         worst = viol;
         p = LAC_NV + i;
@@ -493,21 +500,7 @@ static int lac_qp_solve_warm(lac_qp_work* wk, const lac_blk HB[LAC_N][4], const 
         goto done;
       }
       ++info->iterations;
-      /* r = U'v, w = v - U r (classical Gram-Schmidt, its m products independent of each other):
-       * the part of L^-1 n_p outside the active normals' span */
-      memcpy(wk->w, wk->v, sizeof(wk->w));
-      for (j = 0; j < m; ++j) wk->r[j] = lac_dot(wk->U[j], wk->v, from);
-      for (j = 0; j < m; ++j)
-        for (i = 0; i < LAC_NV; ++i) wk->w[i] -= wk->r[j] * wk->U[j][i];
-      wn2 = lac_dot(wk->w, wk->w, 0);
-      if (m && wn2 < LAC_QP_REORTH * vn * vn) { /* cancellation: orthogonalise once more ("twice is enough") */
-        for (j = 0; j < m; ++j) {
-          const double sj = lac_dot(wk->U[j], wk->w, 0);
-          wk->r[j] += sj;
-          for (i = 0; i < LAC_NV; ++i) wk->w[i] -= sj * wk->U[j][i];
-        }
-        wn2 = lac_dot(wk->w, wk->w, 0);
-      }
+      wn2 = lac_qp_orthogonalise(wk, m, from, vn);
       wn = sqrt(wn2);
       /* rv = R^-1 r: how the active multipliers change per unit of u_p */
       for (j = m - 1; j >= 0; --j) {
@@ -538,15 +531,8 @@ static int lac_qp_solve_warm(lac_qp_work* wk, const lac_blk HB[LAC_N][4], const 
       for (j = 0; j < m; ++j) wk->u[j] -= t * wk->rv[j];
       u_p += t;
       if (t2 <= t1) { /* full step: p joins the active set */
-        const double inv = 1.0 / wn;
-        for (i = 0; i < LAC_NV; ++i) wk->U[m][i] = wk->w[i] * inv;
-        memcpy(wk->R[m], wk->r, (size_t) m * sizeof(double));
-        wk->R[m][m] = wn;
-        wk->act[m] = p;
-        wk->side[m] = p_side;
         wk->u[m] = u_p;
-        wk->state[p] = p_side;
-        ++m;
+        lac_qp_append(wk, &m, wn2, p, p_side);
         break;
       }
       wk->u[drop] = 0.0; /* partial step: the blocking constraint leaves */

@@ -29,7 +29,13 @@ GN_STATUS = {
     6: "Infeasible",
     7: "Invalid_Input",
 }
-GN_QP_STATUS = {0: "optimal", 1: "iteration cap", 2: "Hessian not positive definite", 3: "infeasible", 4: "non-finite input"}
+GN_QP_STATUS = {
+    0: "optimal",
+    1: "iteration cap",
+    2: "Hessian not positive definite",
+    3: "infeasible",
+    4: "non-finite input",
+}
 
 
 class LacStats(ctypes.Structure):
