@@ -195,11 +195,17 @@ class Plan:
         return (1 - s) * self.values[k] + s * self.values[k + 1]
 
 
+# A step beyond the rate limit by more than this factor is clamped (loop.c's LAC_QD_RATE_SLACK).
+QD_RATE_SLACK = 1.0 + 1e-9
+
+
 def rate_limit_q_d(q_d: np.ndarray, previous: np.ndarray, max_step: np.ndarray) -> tuple[np.ndarray, bool]:
     """The applied q_d: ``q_d`` moved at most ``max_step`` from the q_d applied at the step before.
 
-    Per joint j, ``previous[j] + clip(q_d[j] - previous[j], -max_step[j], max_step[j])``; a
-    joint the clip leaves alone keeps ``q_d[j]`` itself (not ``previous + (q_d - previous)``,
+    Per joint j, ``previous[j] + clip(q_d[j] - previous[j], -max_step[j], max_step[j])`` where the
+    step exceeds ``max_step[j]`` by more than the factor :data:`QD_RATE_SLACK` (a plan that runs at
+    its limit reaches it up to rounding, which is not a jump); a joint the clip leaves alone keeps
+    ``q_d[j]`` itself (not ``previous + (q_d - previous)``,
     which can differ in the last bit), so q_d is the plan's exactly wherever the limit is
     idle. The compiled loop (``lac_rate_limit`` in ``codegen/loop.c``) does the same
     operations, bit for bit.
@@ -213,11 +219,11 @@ def rate_limit_q_d(q_d: np.ndarray, previous: np.ndarray, max_step: np.ndarray) 
         ``(q_d, limited)``: the applied q_d (nq,) [rad], and whether the limit changed it.
     """
     delta = q_d - previous
-    step = np.minimum(np.maximum(delta, -max_step), max_step)
-    clipped = step != delta
-    if not clipped.any():
+    lim = max_step * QD_RATE_SLACK
+    above, below = delta > lim, delta < -lim
+    if not (above.any() or below.any()):
         return q_d, False
-    return np.where(clipped, previous + step, q_d), True
+    return np.where(above, previous + max_step, np.where(below, previous - max_step, q_d)), True
 
 
 @dataclass

@@ -123,13 +123,16 @@ static void lac_plan_at(const double* plan_t, const double* plan_v, int plan_n, 
 /* The safety rate limit of runtime.rate_limit_q_d: q_d moves at most q_d_step[j] from the last
  * applied q_d; a joint the limit leaves alone keeps the plan's value exactly. Returns whether it
  * changed q_d. */
+/* A plan that runs exactly at the limit reaches it up to rounding; only a step beyond the limit by
+ * more than this factor is clamped (and counted), so the count means real jumps, not last bits. */
+#define LAC_QD_RATE_SLACK (1.0 + 1e-9)
+
 static int lac_rate_limit(const double* step, double* prev, double* qd) {
   int limited = 0;
   for (int j = 0; j < LAC_NQ; ++j) {
-    double delta = qd[j] - prev[j];
-    double c = delta > step[j] ? step[j] : (delta < -step[j] ? -step[j] : delta);
-    if (c != delta) {
-      qd[j] = prev[j] + c;
+    const double delta = qd[j] - prev[j], lim = step[j] * LAC_QD_RATE_SLACK;
+    if (delta > lim || delta < -lim) {
+      qd[j] = prev[j] + (delta > lim ? step[j] : -step[j]);
       limited = 1;
     }
     prev[j] = qd[j];
