@@ -25,17 +25,17 @@ static void copy_blocks(const double* H, lac_blk (*HB)[4]) {
           HB[k][l][c][r] = H[(size_t)(k * LAC_NQ + r) * HARNESS_NV + (size_t)((k - l) * LAC_NQ + c)];
 }
 
-/* Solve  min 1/2 d'Hd + g'd  s.t. lo <= d <= hi, vlo <= D d <= vhi  (rows k = 0 of D ignored).
+/* Solve  min 1/2 d'Hd + g'd  s.t. lo <= d <= hi, vlo <= D d <= vhi  (rows k = 0 of D ignored), from the
+ * guess (rows, sides) [n_guess] of the active set (none: n_guess = 0, lac_qp_solve's start).
  *
- * H is NV x NV, row-major and symmetric; only its lower blocks within the band are read:
- * HB[k][l][c][r] = H[k*NQ + r][(k-l)*NQ + c] for l = 0..min(k, 3). Blocks HB[k][l] with l > k
- * do not exist in H and are passed as zeros.
- *
- * info receives [status, iterations, factorizations, n_active]. Returns lac_qp_solve's value,
- * or -1 when the work memory cannot be allocated (then info is untouched).
+ * H is NV x NV, row-major and symmetric; only its lower blocks within the band are read (copy_blocks).
+ * info receives [status, iterations, factorizations, n_active]; act and sides_out [NV] (may be NULL)
+ * the active set found. Returns the solver's value, or -1 when the work memory cannot be allocated
+ * (then info is untouched).
  */
-int qp_dense(const double* H, const double* g, const double* lo, const double* hi, const double* vlo,
-             const double* vhi, int max_iter, double* d, double* lam_box, double* lam_vel, int* info) {
+static int solve(const double* H, const double* g, const double* lo, const double* hi, const double* vlo,
+                 const double* vhi, int max_iter, const int* rows, const signed char* sides, int n_guess, double* d,
+                 double* lam_box, double* lam_vel, int* info, int* act, signed char* sides_out) {
   lac_blk(*HB)[4] = calloc(LAC_N, sizeof *HB);
   lac_qp_work* w = malloc(sizeof *w);
   lac_qp_info qi;
@@ -50,45 +50,32 @@ int qp_dense(const double* H, const double* g, const double* lo, const double* h
   memset(w, 0xff, sizeof *w);
   copy_blocks(H, HB);
   memset(&qi, 0xff, sizeof qi);
-  ret = lac_qp_solve(w, HB, g, lo, hi, vlo, vhi, max_iter, d, lam_box, lam_vel, &qi);
+  ret = n_guess ? lac_qp_solve_warm(w, (const lac_blk(*)[4]) HB, g, lo, hi, vlo, vhi, max_iter, rows, sides, n_guess,
+                                    d, lam_box, lam_vel, &qi)
+                : lac_qp_solve(w, (const lac_blk(*)[4]) HB, g, lo, hi, vlo, vhi, max_iter, d, lam_box, lam_vel, &qi);
   info[0] = qi.status;
   info[1] = qi.iterations;
   info[2] = qi.factorizations;
   info[3] = qi.n_active;
-  free(w);
-  free(HB);
-  return ret;
-}
-
-/* qp_dense with a guess of the active set (lac_qp_solve_warm): rows and sides [n_guess], as the
- * header numbers them (box rows 0..NV-1, rate rows NV..2NV-1; sides +1 upper, -1 lower). act and
- * sides_out [NV] receive the active set found (its size is info[3]). */
-int qp_dense_warm(const double* H, const double* g, const double* lo, const double* hi, const double* vlo,
-                  const double* vhi, const int* rows, const signed char* sides, int n_guess, double* d,
-                  double* lam_box, double* lam_vel, int* info, int* act, signed char* sides_out) {
-  lac_blk(*HB)[4] = calloc(LAC_N, sizeof *HB);
-  lac_qp_work* w = malloc(sizeof *w);
-  lac_qp_info qi;
-  int k, ret;
-  if (!HB || !w) {
-    free(HB);
-    free(w);
-    return -1;
-  }
-  memset(w, 0xff, sizeof *w);
-  copy_blocks(H, HB);
-  memset(&qi, 0xff, sizeof qi);
-  ret = lac_qp_solve_warm(w, (const lac_blk(*)[4]) HB, g, lo, hi, vlo, vhi, 0, rows, sides, n_guess, d, lam_box,
-                          lam_vel, &qi);
-  info[0] = qi.status;
-  info[1] = qi.iterations;
-  info[2] = qi.factorizations;
-  info[3] = qi.n_active;
-  for (k = 0; k < qi.n_active && k < HARNESS_NV; ++k) {
+  for (k = 0; act && k < qi.n_active && k < HARNESS_NV; ++k) {
     act[k] = w->act[k];
     sides_out[k] = w->side[k];
   }
   free(w);
   free(HB);
   return ret;
+}
+
+/* The cold solve, max_iter working-set changes at most (<= 0: the default cap). */
+int qp_dense(const double* H, const double* g, const double* lo, const double* hi, const double* vlo,
+             const double* vhi, int max_iter, double* d, double* lam_box, double* lam_vel, int* info) {
+  return solve(H, g, lo, hi, vlo, vhi, max_iter, 0, 0, 0, d, lam_box, lam_vel, info, 0, 0);
+}
+
+/* The solve from a guess (lac_qp_solve_warm): rows and sides [n_guess] as the header numbers them
+ * (box rows 0..NV-1, rate rows NV..2NV-1; sides +1 upper, -1 lower). */
+int qp_dense_warm(const double* H, const double* g, const double* lo, const double* hi, const double* vlo,
+                  const double* vhi, const int* rows, const signed char* sides, int n_guess, double* d,
+                  double* lam_box, double* lam_vel, int* info, int* act, signed char* sides_out) {
+  return solve(H, g, lo, hi, vlo, vhi, 0, rows, sides, n_guess, d, lam_box, lam_vel, info, act, sides_out);
 }

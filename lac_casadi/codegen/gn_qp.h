@@ -233,15 +233,6 @@ static double lac_row_value(const double* x, int c) {
   return c < LAC_NV ? x[c] : x[c - LAC_NV] - x[c - LAC_NV - LAC_NQ];
 }
 
-/* The slack n'x - b of row c's side in Goldfarb-Idnani form n'x >= b (lower: n = a, b = lo;
- * upper: n = -a, b = -hi); < 0 when violated. */
-static double lac_row_slack(const double* x, int c, int side, const double* lo, const double* hi, const double* vlo,
-                            const double* vhi) {
-  const double val = lac_row_value(x, c);
-  if (side < 0) return val - (c < LAC_NV ? lo[c] : vlo[c - LAC_NV]);
-  return (c < LAC_NV ? hi[c] : vhi[c - LAC_NV]) - val;
-}
-
 /* v = L^-1 n for the signed normal n of row c's side; returns the first stage v is nonzero in. */
 static int lac_row_solve(const lac_qp_work* wk, int c, int side, double* v) {
   const double s = side < 0 ? 1.0 : -1.0;
@@ -354,6 +345,13 @@ static double lac_violation(double val, double l, double h, signed char* side) {
 static double lac_row_bound(int c, int side, const double* lo, const double* hi, const double* vlo, const double* vhi) {
   if (side < 0) return c < LAC_NV ? lo[c] : vlo[c - LAC_NV];
   return -(c < LAC_NV ? hi[c] : vhi[c - LAC_NV]);
+}
+
+/* The slack n'x - b of row c's side (< 0 when violated). */
+static double lac_row_slack(const double* x, int c, int side, const double* lo, const double* hi, const double* vlo,
+                            const double* vhi) {
+  const double val = lac_row_value(x, c);
+  return (side < 0 ? val : -val) - lac_row_bound(c, side, lo, hi, vlo, vhi);
 }
 
 /* Start from a guessed active set (the previous QP's): its rows as equalities, added to U R without
