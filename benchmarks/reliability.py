@@ -39,10 +39,10 @@ def main() -> int:
     args = ap.parse_args()
 
     from lac_casadi.codegen import generate
-    from lac_casadi.model import load_robot
-    from lac_casadi.reliability import fault_run, push_run
-    from lac_casadi.runtime import RunSettings, planner_problem, simulate
-    from lac_casadi.scenarios import load_scenario
+    from lac_casadi.experiments.reliability import fault_run, push_run
+    from lac_casadi.robots.model import load_robot
+    from lac_casadi.sim.simulate import RunSettings, planner_problem, simulate
+    from lac_casadi.tasks.scenarios import load_scenario
 
     sys.path.insert(0, str(ROOT / "benchmarks"))
     import soak as soak_script

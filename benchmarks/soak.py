@@ -16,9 +16,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 from conftest import HOME, mirrored  # noqa: E402
 
 from lac_casadi.codegen import generate  # noqa: E402
-from lac_casadi.model import load_robot  # noqa: E402
-from lac_casadi.reliability import soak  # noqa: E402
-from lac_casadi.runtime import RunSettings, planner_problem  # noqa: E402
+from lac_casadi.experiments.reliability import soak  # noqa: E402
+from lac_casadi.robots.model import load_robot  # noqa: E402
+from lac_casadi.sim.simulate import RunSettings, planner_problem  # noqa: E402
 
 
 def run(minutes: float, horizon: int, seed: int = 0) -> dict:

@@ -5,12 +5,15 @@ The data flows one way: robot files (``models/``) -> :class:`RobotModel`
 horizon NLP -> generated solver -> MuJoCo runtime loop.
 """
 
+from . import _legacy
 from .errors import LacError
-from .model import CollisionPair, RobotModel, load_robot
-from .robot_spec import ArmSpec, Capsule, load_description
-from .symbolic_model import SymbolicModel
+from .robots.model import CollisionPair, RobotModel, load_robot
+from .robots.spec import ArmSpec, Capsule, load_description
+from .symbolic.kinematics import SymbolicModel
 
 __version__ = "0.1.0"
+
+_legacy.install()
 
 __all__ = [
     "ArmSpec",

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from .errors import LacError
-from .runtime import MODES
+from .sim.simulate import MODES
 
 __all__ = ["main"]
 
@@ -28,7 +28,7 @@ def _rel(path: Path | None) -> str:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    from .model import load_robot
+    from .robots.model import load_robot
 
     robot = load_robot(args.robot, from_mjcf=args.from_mjcf)
     print(f"robot {robot.name}: {robot.nq} arm joints in {len(robot.arms)} arms")
@@ -78,7 +78,7 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_build_model(args: argparse.Namespace) -> int:
-    from .robot_files import write_model_files
+    from .robots.bundled import write_model_files
 
     changed = write_model_files(args.spec, check=args.check)
     if args.check:
@@ -93,8 +93,8 @@ def cmd_build_model(args: argparse.Namespace) -> int:
 
 def cmd_generate(args: argparse.Namespace) -> int:
     from .codegen import generate
-    from .model import load_robot
     from .nlp import LacProblem, ProblemConfig, SolverOptions
+    from .robots.model import load_robot
 
     problem = LacProblem(load_robot(args.robot), ProblemConfig(horizon=args.horizon, dt=args.dt))
     options = SolverOptions(max_iter=args.max_iter, tol=args.tol, rti_steps=args.rti_steps)
@@ -123,7 +123,7 @@ def _update_count(text: str) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from .bench import DEFAULT_ENTRIES, format_table, run_bench, write_json
+    from .experiments.bench import DEFAULT_ENTRIES, format_table, run_bench, write_json
 
     horizons = tuple(int(h) for h in args.horizons.split(",")) if args.horizons else ()
     print(f"bench: N = {args.horizon}, {args.updates} updates per solver", flush=True)
@@ -154,15 +154,15 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from .model import load_robot
-    from .runtime import RunSettings, simulate
-    from .scenarios import load_scenario
+    from .robots.model import load_robot
+    from .sim.simulate import RunSettings, simulate
+    from .tasks.scenarios import load_scenario
 
     robot = load_robot(args.robot)
     scenario = load_scenario(args.scenario, robot=robot)
     trajectory, q_init = scenario.trajectory, scenario.q_init
     if args.trajectory:
-        from .trajectory import load_csv
+        from .tasks.trajectory import load_csv
 
         trajectory = load_csv(args.trajectory)
     duration = args.duration or max(scenario.duration, trajectory.duration + 0.5)
@@ -189,11 +189,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.video:
         import mujoco
 
-        from .visual import VideoWriter
+        from .viz.viewer import VideoWriter
 
         hooks.append(VideoWriter(mujoco.MjModel.from_xml_path(str(robot.mjcf_path)), args.video))
     if args.viewer:
-        from .visual import Viewer
+        from .viz.viewer import Viewer
 
         hooks.append(Viewer())
 
@@ -229,7 +229,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         encoding="utf-8",
     )
     if len(res.log["t"]):
-        from .plots import plot_run
+        from .viz.plots import plot_run
 
         pngs = plot_run(res.log, out, robot.joint_names, title=f"{scenario.name} / {args.mode}")
         print(f"plots: {', '.join(p.name for p in pngs)}")
@@ -248,11 +248,18 @@ def cmd_compare(args: argparse.Namespace) -> int:
     import importlib.util
     import platform
 
-    from .compare import expand_jobs, format_table, parse_horizons, prepare_solvers, run_sweep, write_outputs
+    from .experiments.compare import (
+        expand_jobs,
+        format_table,
+        parse_horizons,
+        prepare_solvers,
+        run_sweep,
+        write_outputs,
+    )
 
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
     if "mink" in modes and importlib.util.find_spec("mink") is None:
-        from .peers import INSTALL_PEERS
+        from .sim.peers import INSTALL_PEERS
 
         modes.remove("mink")
         print(f"skipping mode mink: it needs the optional extra [peers]: {INSTALL_PEERS}")

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from lac_casadi import LacError
-from lac_casadi.bench import (
+from lac_casadi.codegen.solver_lib import GnStats, LacStats
+from lac_casadi.experiments.bench import (
     TARGETS,
     BenchEntry,
     BenchReport,
@@ -24,7 +25,6 @@ from lac_casadi.bench import (
     worst_case_summary,
     write_json,
 )
-from lac_casadi.codegen.loader import GnStats, LacStats
 
 
 def _entry(name, median, p99=None, cost=1.0, speedup=1.0):

@@ -6,7 +6,7 @@ import coal
 import numpy as np
 import pytest
 
-from lac_casadi.symbolic_model import capsule_distance_function
+from lac_casadi.symbolic.kinematics import capsule_distance_function
 
 DIST = capsule_distance_function()
 

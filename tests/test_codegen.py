@@ -230,7 +230,7 @@ def test_tampered_entries_are_rebuilt_not_loaded(small, sqp_build, cache, tmp_pa
     meta, why = validate_entry(entry)
     assert meta is None and "does not match its recorded SHA-256" in why
     from lac_casadi.codegen.build import BuildInfo
-    from lac_casadi.codegen.loader import _checked_library
+    from lac_casadi.codegen.solver_lib import _checked_library
 
     with pytest.raises(LacError, match="refusing to load"):
         _checked_library(BuildInfo(sqp_build.name, "sqp", entry, so, sqp_build.meta, True, 0.0))

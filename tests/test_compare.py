@@ -9,7 +9,7 @@ import pytest
 
 from lac_casadi import LacError
 from lac_casadi.cli import main
-from lac_casadi.compare import (
+from lac_casadi.experiments.compare import (
     TIMING_KEYS,
     expand_jobs,
     format_table,
@@ -90,7 +90,7 @@ def test_threaded_dask_workers_give_the_rows_of_one_process(tmp_path):
     equal those of a single process, bit for bit outside the timings."""
     distributed = pytest.importorskip("distributed", reason="the Dask path needs the optional extra [cluster]")
     from lac_casadi import load_robot
-    from lac_casadi.codegen.loop import build_loop
+    from lac_casadi.codegen.loop_lib import build_loop
 
     gen = str(tmp_path / "gen")
     jobs = expand_jobs(["collision", "reach"], ["horizon", "rti"], [3], duration=0.15, generated_dir=gen)

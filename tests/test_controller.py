@@ -8,7 +8,7 @@ import pytest
 from conftest import HOME, mirrored, mj_index
 
 from lac_casadi import LacError
-from lac_casadi.controller import ControllerGains, ImpedanceController
+from lac_casadi.control.impedance import ControllerGains, ImpedanceController
 
 
 @pytest.fixture

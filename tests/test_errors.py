@@ -105,7 +105,7 @@ def test_joint_used_twice(robot):
 
 
 def test_bad_description_values(tmp_path):
-    from lac_casadi.robot_spec import bundled_spec_path
+    from lac_casadi.robots.spec import bundled_spec_path
 
     text = bundled_spec_path().read_text()
     cases = {

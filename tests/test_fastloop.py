@@ -17,11 +17,11 @@ from conftest import HOME, NanAfter, mirrored
 from test_runtime import RATE_KEYS, JumpPlanner, jump_goal
 
 from lac_casadi.codegen import load_solver
-from lac_casadi.controller import ControllerGains, ImpedanceController, controller_function, log3_expr
+from lac_casadi.control.impedance import ControllerGains, ImpedanceController, controller_function, log3_expr
 from lac_casadi.nlp import LacProblem, ProblemConfig
-from lac_casadi.runtime import RunSettings, planner_problem, simulate
-from lac_casadi.symbolic_model import mass_matrix_function, nonlinear_effects_function
-from lac_casadi.trajectory import PoseTrajectory, min_jerk
+from lac_casadi.sim.simulate import RunSettings, planner_problem, simulate
+from lac_casadi.symbolic.kinematics import mass_matrix_function, nonlinear_effects_function
+from lac_casadi.tasks.trajectory import PoseTrajectory, min_jerk
 
 
 def test_sx_dynamics_match_pinocchio(robot, rng):
@@ -162,7 +162,7 @@ def test_compiled_loop_switches_realtime_plans_at_the_same_step(robot, reach, ca
 
             return dataclasses.replace(self.solver.solve(*args, **kwargs), wall_time=0.0035)
 
-    import lac_casadi.runtime as rt
+    import lac_casadi.sim.simulate as rt
 
     pick = rt._pick_solver
     try:

@@ -23,11 +23,11 @@ from lac_casadi import ArmSpec, Capsule, LacError, RobotModel, SymbolicModel, lo
 from lac_casadi.cli import main  # noqa: E402
 from lac_casadi.nlp import LacProblem, ProblemConfig, Weights  # noqa: E402
 from lac_casadi.nlp.result import LacResult  # noqa: E402
-from lac_casadi.robot_import import read_robot_spec  # noqa: E402
-from lac_casadi.scenarios import load_scenario, scenario_dir  # noqa: E402
-from lac_casadi.trajectory import CSV_COLUMNS, load_csv  # noqa: E402
+from lac_casadi.paths import data_dir  # noqa: E402
+from lac_casadi.robots.load import read_robot_spec  # noqa: E402
+from lac_casadi.tasks.scenarios import load_scenario, scenario_dir  # noqa: E402
+from lac_casadi.tasks.trajectory import CSV_COLUMNS, load_csv  # noqa: E402
 
-ROOT = __import__("pathlib").Path(__file__).resolve().parent.parent
 COUNTS: Counter = Counter()
 SLOWEST: dict = {}
 HANG_S = 60.0  # a case slower than this counts as a hang
@@ -104,7 +104,7 @@ def test_nlp_request_and_solve(robot, small_problem, solvers, data):
     kind = data.draw(st.sampled_from(["valid", "valid", "far", "q_nasty", "shape", "rotation"]))
     q = robot.random_q(rng, margin=0.05)
     hist = np.array([q, q, q])
-    from lac_casadi.controller import ImpedanceController
+    from lac_casadi.control.impedance import ImpedanceController
 
     p0, R0 = ImpedanceController(robot).flange_poses(q)
     target_p = np.array([p0] * N) + rng.normal(scale=0.02, size=(N, 2, 3))
@@ -227,7 +227,7 @@ def test_scenario_toml(blob, robot, tmp_path_factory):
 
 
 @fuzz(150)
-@given(blob=_mutations((ROOT / "specs" / "dual_panda.toml").read_text()), build=st.integers(0, 9))
+@given(blob=_mutations((data_dir("specs") / "dual_panda.toml").read_text()), build=st.integers(0, 9))
 def test_robot_toml(blob, build, tmp_path_factory):
     folder = tmp_path_factory.mktemp("spec")
     path = folder / "r.toml"

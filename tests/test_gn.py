@@ -219,7 +219,7 @@ def test_c_program_prints_the_gn_plan(small, gn, tmp_path):
 def test_gn_converges_on_a_long_horizon_with_warm_starts(sym, gn_cache):
     """N = 30: the self-motion of the late stages is nearly flat for the Gauss-Newton model; the damped
     solver still converges, warm-started update after update, to Ipopt's optimum."""
-    from lac_casadi.bench import bench_start_and_targets
+    from lac_casadi.experiments.bench import bench_start_and_targets
     from lac_casadi.nlp import rollout
 
     problem = LacProblem(sym, ProblemConfig(horizon=30))

@@ -18,7 +18,7 @@ from conftest import HOME, hold_request, mirrored
 
 from lac_casadi.codegen import load_solver
 from lac_casadi.codegen.build import NATIVE_FLAGS
-from lac_casadi.codegen.loader import LacStats, check_stats_layout
+from lac_casadi.codegen.solver_lib import LacStats, check_stats_layout
 from lac_casadi.nlp import LacProblem, ProblemConfig, SolverOptions, Weights
 
 N = 5

@@ -20,10 +20,10 @@ from conftest import HOME, mirrored
 
 from lac_casadi import LacError
 from lac_casadi.codegen import loop as loop_lib
-from lac_casadi.codegen.loop import GeneratedLoop, build_loop
-from lac_casadi.controller import ImpedanceController
-from lac_casadi.runtime import scene_model
-from lac_casadi.trajectory import min_jerk
+from lac_casadi.codegen.loop_lib import GeneratedLoop, build_loop
+from lac_casadi.control.impedance import ImpedanceController
+from lac_casadi.sim.simulate import scene_model
+from lac_casadi.tasks.trajectory import min_jerk
 
 STEPS = 300
 SWITCH = 150  # the control step at which the second plan takes over

@@ -10,7 +10,7 @@ import pinocchio as pin
 import pytest
 
 from lac_casadi import load_description
-from lac_casadi.robot_files import write_model_files
+from lac_casadi.robots.bundled import write_model_files
 
 DEG = math.pi / 180
 
@@ -20,7 +20,7 @@ def test_committed_files_are_generated_from_the_spec():
 
 
 def test_check_detects_a_stale_file(tmp_path):
-    from lac_casadi.robot_spec import bundled_spec_path
+    from lac_casadi.robots.spec import bundled_spec_path
 
     spec = tmp_path / "robot.toml"
     spec.write_text(bundled_spec_path().read_text().replace("../specs/dual_iiwa14.toml", "spec.toml"))

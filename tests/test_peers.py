@@ -9,13 +9,13 @@ import pytest
 from conftest import HOME, mirrored
 
 from lac_casadi import LacError
-from lac_casadi.controller import ImpedanceController
-from lac_casadi.runtime import RunSettings, simulate
-from lac_casadi.trajectory import min_jerk
+from lac_casadi.control.impedance import ImpedanceController
+from lac_casadi.sim.simulate import RunSettings, simulate
+from lac_casadi.tasks.trajectory import min_jerk
 
 
 def test_missing_mink_names_the_install_command(monkeypatch):
-    from lac_casadi.peers import require_mink
+    from lac_casadi.sim.peers import require_mink
 
     monkeypatch.setitem(sys.modules, "mink", None)
     with pytest.raises(LacError, match=r"mode 'mink' needs the optional extra \[peers\]: pip install"):
@@ -24,7 +24,7 @@ def test_missing_mink_names_the_install_command(monkeypatch):
 
 def test_mink_step_moves_flanges_to_target_within_limits(robot):
     pytest.importorskip("mink", reason="the peer baseline needs the optional extra [peers]")
-    from lac_casadi.peers import MinkPlanner
+    from lac_casadi.sim.peers import MinkPlanner
 
     q0 = mirrored(HOME)
     ctrl = ImpedanceController(robot)

@@ -10,9 +10,9 @@ from conftest import HOME, mirrored
 
 from lac_casadi import LacError
 from lac_casadi.cli import main
-from lac_casadi.reliability import fault_run, push_run, push_schedule, recovery_times, soak
-from lac_casadi.runtime import FaultInjection
-from lac_casadi.scenarios import load_scenario
+from lac_casadi.experiments.reliability import fault_run, push_run, push_schedule, recovery_times, soak
+from lac_casadi.sim.simulate import FaultInjection
+from lac_casadi.tasks.scenarios import load_scenario
 
 
 @pytest.fixture(scope="module")
@@ -73,7 +73,7 @@ def test_budget_watchdog_from_the_command_line(tmp_path):
 def test_soak_30_s(robot):
     """30 s in --realtime mode on the generated gn-rti solver (built here once, into generated/)."""
     from lac_casadi.codegen import generate
-    from lac_casadi.runtime import RunSettings, planner_problem
+    from lac_casadi.sim.simulate import RunSettings, planner_problem
 
     generate(planner_problem(robot, RunSettings(horizon=5)), "gn-rti", progress=False, log=False)
     out = soak(robot, mirrored(HOME), 30.0, seed=2, horizon=5)

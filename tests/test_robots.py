@@ -13,18 +13,18 @@ from conftest import mj_index
 from lac_casadi import LacError, SymbolicModel, load_robot
 from lac_casadi.cli import main
 from lac_casadi.nlp import LacProblem, ProblemConfig, Weights
-from lac_casadi.robot_import import example_robot_data_dir, fit_capsule, read_robot_spec
-from lac_casadi.runtime import RunSettings, simulate
-from lac_casadi.scenarios import load_scenario
+from lac_casadi.paths import data_dir
+from lac_casadi.robots.load import example_robot_data_dir, fit_capsule, read_robot_spec
+from lac_casadi.sim.simulate import RunSettings, simulate
+from lac_casadi.tasks.scenarios import load_scenario
 
-ROOT = __import__("pathlib").Path(__file__).resolve().parent.parent
 SPECS = ["baxter", "dual_panda"]
 ERD = example_robot_data_dir()
 
 
 @pytest.fixture(scope="module", params=SPECS)
 def third_party(request):
-    return load_robot(ROOT / "specs" / f"{request.param}.toml")
+    return load_robot(data_dir("specs") / f"{request.param}.toml")
 
 
 def _segment_distance(points, a, b):
@@ -79,7 +79,7 @@ def test_fitted_capsules_enclose_every_collision_point(third_party):
 @pytest.mark.skipif(ERD is None, reason="example-robot-data is not installed")
 def test_panda_capsules_enclose_the_stl_vertices_loaded_independently():
     """Vertices read again from the STL files through Pinocchio's geometry model, not the fitting code."""
-    robot = load_robot(ROOT / "specs" / "dual_panda.toml")
+    robot = load_robot(data_dir("specs") / "dual_panda.toml")
     urdf = ERD / "example-robot-data/robots/panda_description/urdf/panda.urdf"
     model = pin.buildModelFromUrdf(str(urdf))
     geom = pin.buildGeomFromUrdf(model, str(urdf), pin.COLLISION, package_dirs=[str(ERD)])
@@ -142,7 +142,7 @@ def test_simulation_agrees_with_the_controller_model(third_party):
 def test_horizon_nlp_solves(third_party):
     robot = third_party
     problem = LacProblem(robot, ProblemConfig(horizon=4))
-    from lac_casadi.controller import ImpedanceController
+    from lac_casadi.control.impedance import ImpedanceController
 
     q0 = robot.home
     p0, R0 = ImpedanceController(robot).flange_poses(q0)
@@ -171,7 +171,7 @@ def test_two_seconds_of_closed_loop(third_party):
 
 @pytest.mark.parametrize("name", SPECS + ["dual_iiwa14"])
 def test_info_for_each_spec(name, capsys):
-    assert main(["info", "--robot", str(ROOT / "specs" / f"{name}.toml")]) == 0
+    assert main(["info", "--robot", str(data_dir("specs") / f"{name}.toml")]) == 0
     out = capsys.readouterr().out
     assert "14 arm joints in 2 arms" in out and "nullspace dimensions (joints - 6): left 1, right 1" in out
     if name != "dual_iiwa14":
@@ -180,7 +180,7 @@ def test_info_for_each_spec(name, capsys):
 
 def test_bundled_spec_is_the_description():
     """specs/dual_iiwa14.toml (written by build-model) loads the same robot as the description."""
-    a, b = load_robot(), load_robot(ROOT / "models" / "dual_iiwa14.toml")
+    a, b = load_robot(), load_robot(data_dir("models") / "dual_iiwa14.toml")
     assert a.joint_names == b.joint_names and a.capsules == b.capsules
     assert [p.names for p in a.pairs] == [p.names for p in b.pairs] and a.excluded == b.excluded
     assert np.array_equal(a.pin_model.armature, b.pin_model.armature)
@@ -191,7 +191,7 @@ def test_bundled_spec_is_the_description():
 
 
 def _spec(tmp_path, name="dual_panda", edit=lambda s: s):
-    text = edit((ROOT / "specs" / f"{name}.toml").read_text())
+    text = edit((data_dir("specs") / f"{name}.toml").read_text())
     path = tmp_path / f"{name}.toml"
     path.write_text(text)
     return path
@@ -276,7 +276,7 @@ def test_six_joint_arms_say_their_nullspace_is_empty(tmp_path, capsys):
 
 
 def test_scenario_for_another_robot_is_refused():
-    robot = load_robot(ROOT / "specs" / "baxter.toml")
+    robot = load_robot(data_dir("specs") / "baxter.toml")
     with pytest.raises(LacError, match="written for robot 'dual_iiwa14', not 'baxter'.*'generic'"):
         load_scenario("collision", robot=robot)
 
@@ -289,7 +289,7 @@ def test_mjcf_model_file_with_auto_capsules(tmp_path):
         for s in ("left", "right")
     )
     p = tmp_path / "mjcf.toml"
-    p.write_text(f'[robot]\nname = "from_mjcf"\nmodel = "{ROOT / "models" / "dual_iiwa14.xml"}"\n' + arms)
+    p.write_text(f'[robot]\nname = "from_mjcf"\nmodel = "{data_dir("models") / "dual_iiwa14.xml"}"\n' + arms)
     robot, ref = load_robot(p, cache=tmp_path), load_robot()
     fitted = {c.link: c for c in robot.capsules}
     expected = {c.link: c for c in ref.capsules if not c.link.endswith("_link_0")}  # bases: moved by no arm
@@ -302,10 +302,10 @@ def test_mjcf_model_file_with_auto_capsules(tmp_path):
 
 
 def test_missing_generated_solver_notice_names_the_spec(tmp_path):
-    from lac_casadi.runtime import RunSettings, _pick_solver, planner_problem
+    from lac_casadi.sim.simulate import RunSettings, _pick_solver, planner_problem
 
-    robot = load_robot(ROOT / "specs" / "dual_panda.toml")
+    robot = load_robot(data_dir("specs") / "dual_panda.toml")
     settings = RunSettings(mode="rti", horizon=2, generated_dir=str(tmp_path))
     notices = []
     _pick_solver(planner_problem(robot, settings), settings, notices)
-    assert len(notices) == 1 and f"--solver gn-rti --robot {ROOT / 'specs' / 'dual_panda.toml'}`" in notices[0]
+    assert len(notices) == 1 and f"--solver gn-rti --robot {data_dir('specs') / 'dual_panda.toml'}`" in notices[0]

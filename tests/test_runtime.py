@@ -9,10 +9,10 @@ import pytest
 from conftest import HOME, METRIC_KEYS, NanAfter, mirrored
 
 from lac_casadi import LacError
-from lac_casadi.controller import ImpedanceController
+from lac_casadi.control.impedance import ImpedanceController
 from lac_casadi.nlp import ProblemConfig
-from lac_casadi.runtime import Plan, RunSettings, rate_limit_q_d, simulate
-from lac_casadi.trajectory import min_jerk
+from lac_casadi.sim.simulate import Plan, RunSettings, rate_limit_q_d, simulate
+from lac_casadi.tasks.trajectory import min_jerk
 
 # The metrics of the q_d rate limit, beside the runtime issue's list.
 RATE_KEYS = frozenset({"qd_velocity_ratio_max", "qd_rate_limited_steps"})
@@ -169,7 +169,7 @@ def test_scene_model_parks_the_unattached_bar(robot):
     """The parked bar keeps its place with its contacts off; the arms move exactly as beside the resting bar."""
     import mujoco
 
-    from lac_casadi.runtime import scene_model
+    from lac_casadi.sim.simulate import scene_model
 
     resting, parked = mujoco.MjModel.from_xml_path(str(robot.mjcf_path)), scene_model(robot)
     bar = mujoco.mj_name2id(parked, mujoco.mjtObj.mjOBJ_BODY, "bar")

@@ -8,8 +8,8 @@ from conftest import METRIC_KEYS
 from lac_casadi import LacError
 from lac_casadi.codegen import generate
 from lac_casadi.nlp import LacProblem, ProblemConfig, SolverOptions
-from lac_casadi.runtime import RunSettings, simulate
-from lac_casadi.scenarios import list_scenarios, load_scenario
+from lac_casadi.sim.simulate import RunSettings, simulate
+from lac_casadi.tasks.scenarios import list_scenarios, load_scenario
 
 
 @pytest.fixture(scope="module")
@@ -85,8 +85,8 @@ def test_compliance_with_the_planner_running(robot):
     import numpy as np
     from conftest import HOME, mirrored
 
-    from lac_casadi.controller import ControllerGains, ImpedanceController
-    from lac_casadi.trajectory import min_jerk
+    from lac_casadi.control.impedance import ControllerGains, ImpedanceController
+    from lac_casadi.tasks.trajectory import min_jerk
 
     q0 = mirrored(HOME)
     p0, R0 = ImpedanceController(robot).flange_poses(q0)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from lac_casadi import LacError
-from lac_casadi.trajectory import CSV_COLUMNS, circle, line, load_csv, min_jerk
+from lac_casadi.tasks.trajectory import CSV_COLUMNS, circle, line, load_csv, min_jerk
 
 HEADER = ",".join(CSV_COLUMNS)
 ROW0 = "0,0.5,0.2,1.0,1,0,0,0,0.5,-0.2,1.0,1,0,0,0"

@@ -7,7 +7,7 @@ result = solver.solve(request, weights, warm=previous)
 
 from .build import DEFAULT_FLAGS, BuildInfo, find_compiler, generate, lookup, validate_entry
 from .emit import KINDS
-from .loader import load_solver, make_solver
+from .solver_lib import load_solver, make_solver
 
 __all__ = [
     "DEFAULT_FLAGS",

@@ -33,6 +33,7 @@ import casadi as ca
 
 from ..errors import LacError
 from ..nlp import LacProblem, SolverOptions
+from ..paths import source_digest
 from .emit import GN_KINDS, KINDS, emit
 
 __all__ = [
@@ -68,21 +69,8 @@ def default_flags(kind: str) -> tuple[str, ...]:
     return NATIVE_FLAGS if kind in GN_KINDS else PORTABLE_FLAGS
 
 
-_PACKAGE = Path(__file__).resolve().parent.parent
-# The modules whose code shapes the generated C.
-_SOURCES = (
-    "symbolic_model.py",
-    "model.py",
-    "nlp/objectives.py",
-    "nlp/problem.py",
-    "nlp/solvers.py",
-    "nlp/config.py",
-    "codegen/emit.py",
-    "codegen/build.py",
-    "codegen/gn_sqp.c",
-    "codegen/gn_qp.h",
-    "codegen/templates/lac_plan.h",
-)
+# The sub-packages whose code shapes the generated C: every source under them is hashed.
+SOURCE_PACKAGES = ("robots", "symbolic", "nlp", "codegen")
 
 
 @dataclass(frozen=True)
@@ -201,9 +189,6 @@ def settings_hash(
     problem: LacProblem, kind: str, options: SolverOptions, compiler_id: str, flags: tuple[str, ...]
 ) -> tuple[str, dict]:
     """(hash, settings): a 16-hex-digit digest of everything that changes the generated code."""
-    sources = hashlib.sha256()
-    for rel in _SOURCES:
-        sources.update((_PACKAGE / rel).read_bytes())
     settings = {
         "format": FORMAT,
         "kind": kind,
@@ -211,7 +196,7 @@ def settings_hash(
         "options": dataclasses.asdict(options),
         "robot": _robot_fingerprint(problem),
         "casadi": ca.__version__,
-        "source_sha256": sources.hexdigest(),
+        "source_sha256": source_digest(SOURCE_PACKAGES),
         "compiler": compiler_id,
         "flags": list(flags),
     }

@@ -67,7 +67,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..symbolic_model import SymbolicModel
+from ..symbolic.kinematics import SymbolicModel
 from .config import ProblemConfig
 
 __all__ = [
@@ -371,7 +371,7 @@ def build_fused_stage(sym: SymbolicModel, config: ProblemConfig) -> FusedStage:
     tens of thousands of operations instead of the hundred thousand that
     differentiating through the clamped closest-point algorithm costs.
     """
-    from ..symbolic_model import _NORM_EPS, segment_closest_parameters
+    from ..symbolic.kinematics import _NORM_EPS, segment_closest_parameters
 
     robot = sym.robot
     n_arms = len(robot.arms)

@@ -20,8 +20,8 @@ import casadi as ca
 import numpy as np
 
 from ..errors import LacError
-from ..model import RobotModel
-from ..symbolic_model import SymbolicModel
+from ..robots.model import RobotModel
+from ..symbolic.kinematics import SymbolicModel
 from .config import ProblemConfig, SolverOptions, Weights
 from .objectives import TARGET_PER_ARM, TERM_NAMES, FusedStage, build_fused_stage, build_stage
 from .result import StepMetrics
@@ -46,7 +46,7 @@ def quat_to_matrix(quat) -> np.ndarray:
 
 def matrix_to_quat(R) -> np.ndarray:
     """Rotation matrix (3, 3) to a unit quaternion (w, x, y, z) with w >= 0."""
-    from ..robot_spec import matrix_to_quat as _m2q
+    from ..robots.spec import matrix_to_quat as _m2q
 
     return _m2q(np.asarray(R, dtype=float))
 

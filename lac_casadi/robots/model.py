@@ -2,7 +2,7 @@
 
 A :class:`RobotModel` knows the arms, their joints and limits, the frames, the
 collision capsules and which inter-arm capsule pairs count. It knows nothing
-about optimisation; :mod:`lac_casadi.symbolic_model` builds on it.
+about optimisation; :mod:`lac_casadi.symbolic.kinematics` builds on it.
 
 Joint order (the project's contract): the arms in the order given (left, then
 right), each arm's joints in chain order. A configuration ``q`` is always this
@@ -27,8 +27,8 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from .errors import LacError, closest_names
-from .robot_spec import ArmSpec, load_description
+from ..errors import LacError, closest_names
+from .spec import ArmSpec, load_description
 
 __all__ = ["CollisionPair", "JointKind", "RobotModel", "load_robot"]
 
@@ -202,7 +202,7 @@ class RobotModel:
         self.capsules = tuple(caps)
         self.capsule_arm = tuple(owner)
         self.pairs, self.excluded = self._collision_pairs(exclude)
-        # Set by robot specs (lac_casadi.robot_import): how each link's capsule came about, the
+        # Set by robot specs (lac_casadi.robots.load): how each link's capsule came about, the
         # home configuration, default controller gains (ControllerGains fields) and the parsed spec.
         self.capsule_report: list = []
         self.home: np.ndarray | None = None
@@ -372,8 +372,8 @@ def load_robot(
         from_mjcf: For a description: build the Pinocchio model from its MJCF instead of its URDF.
         cache: Where a spec's MuJoCo scene is built when the spec names none.
     """
-    from .robot_files import bundled_robot_spec
-    from .robot_import import is_robot_spec, load_robot_spec
+    from .bundled import bundled_robot_spec
+    from .load import is_robot_spec, load_robot_spec
 
     if spec is None and not from_mjcf and bundled_robot_spec().is_file():
         spec = bundled_robot_spec()

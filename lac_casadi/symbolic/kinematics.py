@@ -1,4 +1,4 @@
-"""Symbolic kinematics and capsule distances of a :class:`~lac_casadi.model.RobotModel` in CasADi SX.
+"""Symbolic kinematics and capsule distances of a :class:`~lac_casadi.robots.model.RobotModel` in CasADi SX.
 
 The PyPI ``pin`` wheel has no ``pinocchio.casadi``, so the expressions are built
 here by walking Pinocchio's model tree: for every joint ``j``,
@@ -30,8 +30,8 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
-from .errors import LacError
-from .model import RobotModel
+from ..errors import LacError
+from ..robots.model import RobotModel
 
 __all__ = [
     "SymbolicModel",

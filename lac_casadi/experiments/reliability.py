@@ -1,6 +1,6 @@
 """Reliability campaign: external pushes, injected solver faults and a soak, measured in the closed loop.
 
-Each function runs :func:`~lac_casadi.runtime.simulate` and returns plain
+Each function runs :func:`~lac_casadi.sim.simulate.simulate` and returns plain
 figures (dicts of numbers); ``benchmarks/reliability.py`` and
 ``benchmarks/soak.py`` run the full campaign, the tests short versions.
 """
@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .model import RobotModel
-from .runtime import FaultInjection, RunSettings, simulate
+from ..robots.model import RobotModel
+from ..sim.simulate import FaultInjection, RunSettings, simulate
 
 __all__ = ["Push", "fault_run", "push_run", "push_schedule", "random_targets", "recovery_times", "rss_bytes", "soak"]
 
@@ -165,9 +165,9 @@ def random_targets(robot: RobotModel, q_home: np.ndarray, duration: float, seed:
     of a configuration within 0.4 rad of home, inside the limits (15° margin),
     whose capsules keep 8 cm apart.
     """
-    from .controller import ImpedanceController
-    from .symbolic_model import SymbolicModel
-    from .trajectory import min_jerk
+    from ..control.impedance import ImpedanceController
+    from ..symbolic.kinematics import SymbolicModel
+    from ..tasks.trajectory import min_jerk
 
     rng = np.random.default_rng(seed)
     ctrl, sym = ImpedanceController(robot), SymbolicModel(robot)

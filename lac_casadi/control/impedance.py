@@ -27,8 +27,8 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 
-from .errors import LacError
-from .model import RobotModel
+from ..errors import LacError
+from ..robots.model import RobotModel
 
 __all__ = ["ControllerGains", "ControlOutput", "ImpedanceController", "controller_function"]
 
@@ -284,7 +284,7 @@ def controller_function(robot: RobotModel, projector: str = "kinematic") -> ca.F
     side. It is the generated controller of the fast closed loop, tested against
     :meth:`ImpedanceController.compute`.
     """
-    from .symbolic_model import SymbolicModel, mass_matrix_function, nonlinear_effects_function
+    from ..symbolic.kinematics import SymbolicModel, mass_matrix_function, nonlinear_effects_function
 
     if projector not in ("kinematic", "dynamic"):
         raise LacError(f"projector = {projector!r}; use 'kinematic' or 'dynamic'")

@@ -1,9 +1,9 @@
 """Generate the bundled robot's URDF (for Pinocchio) and MJCF (for MuJoCo).
 
-Both files come from one :class:`~lac_casadi.robot_spec.DualArmDescription`,
+Both files come from one :class:`~lac_casadi.robots.spec.DualArmDescription`,
 so the controller's model and the simulated robot cannot drift apart: same
 joint frames, limits, inertias and armature, and the same collision capsules
-(``capsule`` geoms in the MJCF, :class:`~lac_casadi.robot_spec.Capsule` in the
+(``capsule`` geoms in the MJCF, :class:`~lac_casadi.robots.spec.Capsule` in the
 symbolic model). URDF has no capsule primitive, so the URDF carries kinematics
 and inertia only.
 """
@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .robot_spec import DualArmDescription, load_description, matrix_to_quat, rpy_to_matrix
+from ..paths import data_dir
+from .spec import DualArmDescription, load_description, matrix_to_quat, rpy_to_matrix
 
 __all__ = ["write_model_files", "urdf_text", "mjcf_text"]
 
@@ -264,8 +265,8 @@ def spec_text(desc: DualArmDescription) -> str:
 
 
 def bundled_robot_spec() -> Path:
-    """``specs/dual_iiwa14.toml``, the bundled robot's spec (written by ``lac-casadi build-model``)."""
-    return Path(__file__).resolve().parent.parent / "specs" / "dual_iiwa14.toml"
+    """``data/specs/dual_iiwa14.toml``, the bundled robot's spec (written by ``lac-casadi build-model``)."""
+    return data_dir("specs") / "dual_iiwa14.toml"
 
 
 def write_model_files(spec: str | Path | None = None, *, check: bool = False) -> list[Path]:

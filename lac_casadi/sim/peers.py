@@ -20,8 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import LacError
-from .model import RobotModel
+from ..errors import LacError
+from ..robots.model import RobotModel
 
 __all__ = ["MinkPlanner", "MinkSettings", "PeerStep", "require_mink"]
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import LacError
+from ..errors import LacError
 
 __all__ = ["VideoWriter", "Viewer"]
 

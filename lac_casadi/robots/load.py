@@ -39,8 +39,8 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from .errors import LacError, closest_names
-from .robot_spec import ArmSpec, Capsule, matrix_to_quat
+from ..errors import LacError, closest_names
+from .spec import ArmSpec, Capsule, matrix_to_quat
 
 __all__ = [
     "CapsuleFit",
@@ -685,7 +685,7 @@ def load_robot_spec(path: str | Path, cache: str | Path = "generated"):
     and model file are unchanged) unless the spec names an ``mjcf`` of its own.
 
     Returns:
-        A :class:`~lac_casadi.model.RobotModel` with ``capsule_report`` (a :class:`CapsuleFit` per
+        A :class:`~lac_casadi.robots.model.RobotModel` with ``capsule_report`` (a :class:`CapsuleFit` per
         candidate link), ``home`` (nq,) or ``None``, ``default_gains`` (a dict) and ``spec``.
     """
     from .model import RobotModel

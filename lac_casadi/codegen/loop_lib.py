@@ -1,9 +1,9 @@
 """The closed loop's control steps as generated C, linked against MuJoCo: build, cache and load.
 
-The library is the CasADi-generated control law (:func:`~lac_casadi.controller.controller_function`)
+The library is the CasADi-generated control law (:func:`~lac_casadi.control.impedance.controller_function`)
 plus ``loop.c``, which runs a stretch of 1 kHz control steps (q_d from the plan and its rate
 limit, controller, clipping, metrics, log rows, distance samples, ``mj_step``) in one call.
-:func:`~lac_casadi.runtime.simulate` uses it between planner events; the Python loop stays the
+:func:`~lac_casadi.sim.simulate.simulate` uses it between planner events; the Python loop stays the
 reference it is tested against. Every :class:`GeneratedLoop` owns its C context, so several of
 one library may run at once, on several threads.
 
@@ -29,9 +29,10 @@ import casadi as ca
 import mujoco
 import numpy as np
 
-from ..controller import GAIN_SCALARS, controller_function
+from ..control.impedance import GAIN_SCALARS, controller_function
 from ..errors import LacError
-from ..model import RobotModel
+from ..paths import source_digest
+from ..robots.model import RobotModel
 from .build import (
     NATIVE_FLAGS,
     _compiler_identity,
@@ -58,8 +59,8 @@ __all__ = [
     "loop_entry",
 ]
 
-_PACKAGE = Path(__file__).resolve().parent.parent
-_SOURCES = ("controller.py", "symbolic_model.py", "model.py", "codegen/loop.c", "codegen/loop.py")
+# The sources that shape the compiled loop: every file under them is hashed.
+SOURCE_PACKAGES = ("robots", "symbolic", "control", "codegen/loop.c", "codegen/loop_lib.py")
 _LOOP_C = Path(__file__).with_name("loop.c")
 FORMAT = 1
 
@@ -78,9 +79,6 @@ def _mujoco_paths() -> tuple[Path, Path]:
 
 
 def _settings(robot: RobotModel, projector: str, cc: str, flags: tuple[str, ...]) -> tuple[str, dict]:
-    sources = hashlib.sha256()
-    for rel in _SOURCES:
-        sources.update((_PACKAGE / rel).read_bytes())
     model_bytes = Path(robot.source).read_bytes() if robot.source and Path(robot.source).is_file() else b""
     settings = {
         "format": FORMAT,
@@ -93,7 +91,7 @@ def _settings(robot: RobotModel, projector: str, cc: str, flags: tuple[str, ...]
         },
         "casadi": ca.__version__,
         "mujoco": mujoco.__version__,
-        "source_sha256": sources.hexdigest(),
+        "source_sha256": source_digest(SOURCE_PACKAGES),
         "compiler": _compiler_identity(cc),
         "flags": list(flags),
         "cpu": hashlib.sha256(cpu_identity().encode()).hexdigest()[:16],
@@ -212,10 +210,10 @@ class GeneratedLoop:
         dt: The control step [s].
         targets, target_v: Per control step, the flange targets (steps, 12 n_arms) and twists (steps, 6 n_arms).
         log_rows, samples: Capacity of the log and of the distance samples.
-        log_every, distance_every: As :class:`~lac_casadi.runtime.RunSettings`.
+        log_every, distance_every: As :class:`~lac_casadi.sim.simulate.RunSettings`.
         q_init: (nq,) the q_d applied before the first step [rad]: where the rate limit starts.
         q_d_step: (nq,) the largest change of q_d in one control step [rad] (``inf``: no limit);
-            see :func:`~lac_casadi.runtime.rate_limit_q_d`.
+            see :func:`~lac_casadi.sim.simulate.rate_limit_q_d`.
 
     Raises:
         LacError: the folder fails its check, an array has the wrong shape, or the context

@@ -4,10 +4,10 @@ Two kinds of data live here, both plain frozen dataclasses:
 
 * :class:`ArmSpec` and :class:`Capsule` say which joints, frames and collision
   capsules make up one arm of any loaded model. The model layer
-  (:mod:`lac_casadi.model`) checks them against the Pinocchio model.
+  (:mod:`lac_casadi.robots.model`) checks them against the Pinocchio model.
 * :class:`DualArmDescription` is the parsed ``models/dual_iiwa14.toml``: the
   single source of truth from which the bundled URDF and MJCF are generated
-  (:mod:`lac_casadi.robot_files`) and from which the arm specs are derived.
+  (:mod:`lac_casadi.robots.bundled`) and from which the arm specs are derived.
 """
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from .errors import LacError
+from ..errors import LacError
+from ..paths import data_dir
 
 __all__ = [
     "ArmSpec",
@@ -180,11 +181,11 @@ def bundled_spec_path() -> Path:
     Raises:
         LacError: if the package was installed without its ``models/`` folder.
     """
-    path = Path(__file__).resolve().parent.parent / "models" / "dual_iiwa14.toml"
+    path = data_dir("models") / "dual_iiwa14.toml"
     if not path.is_file():
         raise LacError(
-            f"bundled robot description not found at {path}; install lac_casadi from "
-            "its source tree with `pip install -e .` so that models/ is available"
+            f"bundled robot description not found at {path}; the package "
+            "data is missing: reinstall lac_casadi (pip install --force-reinstall lac_casadi)"
         )
     return path
 

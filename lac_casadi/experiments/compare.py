@@ -1,6 +1,6 @@
 """Side-by-side closed-loop comparison: scenarios x modes x horizons (x weight ablations).
 
-Every combination is one :func:`~lac_casadi.runtime.simulate` run with the
+Every combination is one :func:`~lac_casadi.sim.simulate.simulate` run with the
 same metrics as ``lac-casadi run``. The sweep runs in-process (``workers=1``),
 on a local process pool, or on a Dask distributed cluster; each run is
 independent and deterministic (without ``realtime``), so all three give the
@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import LacError, closest_names
-from .runtime import MODES
+from ..errors import LacError, closest_names
+from ..sim.simulate import MODES
 
 __all__ = [
     "ABLATIONS",
@@ -114,7 +114,7 @@ def expand_jobs(
     Raises:
         LacError: an unknown scenario or mode (listing the valid ones), a bad horizon, or a missing weights file.
     """
-    from .scenarios import list_scenarios, load_weights
+    from ..tasks.scenarios import list_scenarios, load_weights
 
     valid = list_scenarios()
     scenarios, modes = list(scenarios), list(modes)
@@ -147,7 +147,7 @@ def expand_jobs(
         weights_file = str(Path(weights_file).resolve())
     gen = str(Path(generated_dir).resolve())
     if robot is not None:
-        from .model import load_robot
+        from ..robots.model import load_robot
 
         load_robot(robot)  # fail before the sweep
         robot = str(Path(robot).resolve())
@@ -166,7 +166,7 @@ def expand_jobs(
 
 
 def _settings(job: CompareJob, scenario):
-    from .runtime import RunSettings
+    from ..sim.simulate import RunSettings
 
     duration = job.duration or max(scenario.duration, scenario.trajectory.duration + 0.5)
     return RunSettings(
@@ -182,10 +182,10 @@ def _settings(job: CompareJob, scenario):
 
 def prepare_solvers(jobs: list[CompareJob], say=print) -> list[str]:
     """Build (or find in the cache) the generated solver of every horizon/rti run, once, before the sweep."""
-    from .codegen import generate
-    from .model import load_robot
-    from .runtime import GENERATED_KIND, planner_problem
-    from .scenarios import load_scenario
+    from ..codegen import generate
+    from ..robots.model import load_robot
+    from ..sim.simulate import GENERATED_KIND, planner_problem
+    from ..tasks.scenarios import load_scenario
 
     done, lines, robots = set(), [], {}
     for job in jobs:
@@ -221,7 +221,7 @@ def closed_loop_cost(robot, log: dict, trajectory, weights, lac_rate: float, tim
     Returns:
         ``{"closed_loop_cost": total / steps, "cost_<term>": ... per term}``; NaN when the run was too short.
     """
-    from .runtime import RunSettings, planner_problem
+    from ..sim.simulate import RunSettings, planner_problem
 
     every = max(1, int(round(1.0 / (lac_rate * timestep))))
     key = (robot.name, str(robot.source), every)
@@ -250,9 +250,9 @@ def run_job(job: CompareJob) -> dict:
     t0 = time.perf_counter()
     row = {**asdict(job), "status": "ok", "metrics": {}, "extra": {}, "notices": [], "series": {}}
     try:
-        from .model import load_robot
-        from .runtime import simulate
-        from .scenarios import load_scenario, load_weights
+        from ..robots.model import load_robot
+        from ..sim.simulate import simulate
+        from ..tasks.scenarios import load_scenario, load_weights
 
         robot = load_robot(job.robot)
         scenario = load_scenario(job.scenario, robot=robot)

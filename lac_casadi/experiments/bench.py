@@ -39,9 +39,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import LacError
-from .model import load_robot
-from .nlp import LacProblem, ProblemConfig, SolverOptions, Weights, interpolated_targets, rollout
+from ..errors import LacError
+from ..nlp import LacProblem, ProblemConfig, SolverOptions, Weights, interpolated_targets, rollout
+from ..robots.model import load_robot
 
 __all__ = [
     "BenchEntry",
@@ -160,8 +160,8 @@ class _Recorder:
 
 
 def _makers(problem: LacProblem, out):
-    from .codegen import load_solver
-    from .codegen.build import PORTABLE_FLAGS
+    from ..codegen import load_solver
+    from ..codegen.build import PORTABLE_FLAGS
 
     def gen(kind, **kw):
         return lambda: load_solver(problem, kind, SolverOptions(), out=out, **kw)
@@ -214,7 +214,7 @@ def ipopt_agreement(problem: LacProblem, calls, limit: int | None = None) -> dic
     Returns the largest and median relative cost difference (gn - Ipopt) / |Ipopt|
     of the converged gn solutions ``calls`` carries as (x0, p, x_gn).
     """
-    from .nlp.solvers import horizon_reference
+    from ..nlp.solvers import horizon_reference
 
     fns = problem.horizon_functions()
     ref = horizon_reference(problem, SolverOptions(tol=1e-10, max_iter=500, warm_start=False), "lac_bench_ref")
@@ -367,9 +367,9 @@ def closed_loop_figures(out, agreement_instances: int = 100, scenario: str = "co
       minimum distance and largest position error against the instant run's;
     * ``agreement``: Ipopt re-solves updates the gn solver saw in a recorded horizon run.
     """
-    from .codegen import load_solver
-    from .runtime import RunSettings, planner_problem, simulate
-    from .scenarios import load_scenario
+    from ..codegen import load_solver
+    from ..sim.simulate import RunSettings, planner_problem, simulate
+    from ..tasks.scenarios import load_scenario
 
     robot = load_robot()
     sc = load_scenario(scenario, robot=robot)

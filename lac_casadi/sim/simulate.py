@@ -1,18 +1,18 @@
 """The closed loop: MuJoCo at 1 kHz, the impedance controller, and the look-ahead planner in its nullspace.
 
 Every control step (the MJCF's 1 ms) reads q, dq from MuJoCo, computes the
-torques of :class:`~lac_casadi.controller.ImpedanceController` and steps the
+torques of :class:`~lac_casadi.control.impedance.ImpedanceController` and steps the
 simulation. Every ``1 / lac_rate`` seconds the planner solves for the next N
 desired configurations (its horizon step equals its period); q_d(t) is the
 plan interpolated linearly between its knots at the control rate. The control
 steps between two planner events run either in Python (the reference) or, by
 default when it is built, in one call to the compiled loop of
-:mod:`lac_casadi.codegen.loop` (the same law, generated; tested against it).
+:mod:`lac_casadi.codegen.loop_lib` (the same law, generated; tested against it).
 
 Modes: ``none`` (q_d held at the initial configuration: a plain impedance
 controller), ``sequential`` (Algorithm 1), ``horizon`` (one NLP; the generated
 solver when one is built, else in-process, with a notice), ``rti``, and
-``mink`` (the peer baseline of :mod:`lac_casadi.peers`: one differential-IK
+``mink`` (the peer baseline of :mod:`lac_casadi.sim.peers`: one differential-IK
 step per update, with the same controller and metrics). With ``realtime`` a
 new plan takes effect only after its measured solve time has passed in
 simulation time; until then the previous plan is used, and a planner still
@@ -39,12 +39,12 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
-from .controller import ControllerGains, ImpedanceController
-from .errors import LacError
-from .model import RobotModel
-from .nlp import LacProblem, ProblemConfig, SolverOptions, Weights
-from .nlp.problem import PlanRequest
-from .trajectory import PoseTrajectory
+from ..control.impedance import ControllerGains, ImpedanceController
+from ..errors import LacError
+from ..nlp import LacProblem, ProblemConfig, SolverOptions, Weights
+from ..nlp.problem import PlanRequest
+from ..robots.model import RobotModel
+from ..tasks.trajectory import PoseTrajectory
 
 __all__ = [
     "MODES",
@@ -86,7 +86,7 @@ class RunSettings:
             metrics still see every step); raise it for long runs.
         faults: Injected solver faults, for testing the fallback (``None``: none).
         loop: How the 1 kHz control steps run: ``"compiled"`` (the generated
-            controller and loop of :mod:`lac_casadi.codegen.loop`, one C call per
+            controller and loop of :mod:`lac_casadi.codegen.loop_lib`, one C call per
             stretch between planner events; built on first use like the solver
             when ``build_generated``), ``"python"`` (the reference loop), or
             ``"auto"``: compiled when ``use_generated`` and it is built (or
@@ -260,7 +260,7 @@ def _pick_solver(problem: LacProblem, settings: RunSettings, notices: list):
         return problem.solver(settings.sequential_method, "sequential")
     kind = GENERATED_KIND[mode]
     if settings.use_generated:
-        from .codegen import load_solver, lookup
+        from ..codegen import load_solver, lookup
 
         if lookup(problem, kind, SolverOptions(), out=settings.generated_dir) is not None:
             return load_solver(problem, kind, SolverOptions(), out=settings.generated_dir, log=False, progress=False)
@@ -276,7 +276,7 @@ def _pick_solver(problem: LacProblem, settings: RunSettings, notices: list):
                 f"{time.perf_counter() - t0:.0f} s ({solver.build.directory}); later runs reuse it"
             )
             return solver
-        from .robot_files import bundled_robot_spec
+        from ..robots.bundled import bundled_robot_spec
 
         spec = getattr(problem.robot, "spec", None)
         robot_arg = "" if abs(problem.config.dt - 0.01) < 1e-12 else f" --dt {problem.config.dt:g}"
@@ -314,7 +314,7 @@ def _pick_loop(robot, settings: RunSettings, ctrl, external_force, attach_bar, o
         if settings.loop == "compiled":
             notices.append(f"the compiled control loop does not cover {why}; the Python loop runs instead")
         return None
-    from .codegen.loop import GeneratedLoop, build_loop, loop_entry
+    from ..codegen.loop_lib import GeneratedLoop, build_loop, loop_entry
 
     try:
         projector = ctrl.gains.projector
@@ -568,7 +568,7 @@ def simulate(
                     if j % 100 == 0:
                         progress(j / steps)
             i = nxt
-        from .codegen import loop as loop_lib
+        from ..codegen import loop as loop_lib
 
         acc = loop.acc
         counts["clip"], counts["violations"] = int(acc[loop_lib.ACC_CLIP]), int(acc[loop_lib.ACC_VIOL])

@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from .errors import LacError
-from .nlp.problem import matrix_to_quat, quat_to_matrix
+from ..errors import LacError
+from ..nlp.problem import matrix_to_quat, quat_to_matrix
 
 __all__ = ["CSV_COLUMNS", "PoseTrajectory", "circle", "line", "load_csv", "min_jerk"]
 

@@ -27,9 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .controller import ControllerGains
-from .errors import LacError, closest_names
-from .nlp import Weights
+from ..control.impedance import ControllerGains
+from ..errors import LacError, closest_names
+from ..nlp import Weights
+from ..paths import data_dir
 from .trajectory import MAX_POSITION, PoseTrajectory, load_csv, min_jerk
 
 __all__ = ["Scenario", "list_scenarios", "load_scenario", "load_weights", "scenario_dir"]
@@ -37,7 +38,7 @@ __all__ = ["Scenario", "list_scenarios", "load_scenario", "load_weights", "scena
 
 def scenario_dir() -> Path:
     """The folder of the bundled scenarios."""
-    return Path(__file__).resolve().parent.parent / "scenarios"
+    return data_dir("scenarios")
 
 
 def list_scenarios() -> list[str]:
@@ -156,7 +157,7 @@ def load_scenario(name_or_path: str | Path = "collision", nq: int | None = None,
     sc, init, traj = table("scenario"), table("initial"), table("trajectory")
     needs_robot = robot is None and (init.get("from") == "home" or traj.get("type") == "relative")
     if needs_robot:
-        from .model import load_robot
+        from ..robots.model import load_robot
 
         robot = load_robot()
     if robot is not None:
@@ -207,7 +208,7 @@ def load_scenario(name_or_path: str | Path = "collision", nq: int | None = None,
             raise LacError(f"{path}: 'trajectory.file' must name the CSV file")
         trajectory = load_csv((path.parent / f) if not Path(f).is_absolute() else Path(f))
     elif kind == "relative":
-        from .controller import ImpedanceController
+        from ..control.impedance import ImpedanceController
 
         times, offs = _waypoints(path, traj.get("waypoints"), arm_names, 3, "dx, dy, dz [m]")
         p0, R0 = ImpedanceController(robot).flange_poses(np.radians(q))
