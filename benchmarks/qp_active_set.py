@@ -25,24 +25,26 @@ import numpy as np
 
 from lac_casadi import load_robot
 from lac_casadi.codegen.build import NATIVE_FLAGS, find_compiler
+from lac_casadi.experiments.bench_motion import HOME, dual_arm
 from lac_casadi.nlp import LacProblem, ProblemConfig, Weights
+from lac_casadi.paths import package_root
 
-ROOT = Path(__file__).resolve().parent.parent
+HERE = Path(__file__).resolve().parent  # benchmarks/: qp_bench.c
+TEMPLATES = package_root() / "codegen" / "templates"  # gn_qp.h, as the generated solvers include it
 LM_MIN = 3e-2  # gn_sqp.c's damping floor: the QP the solver solves carries it
 
 
 def _library(n: int, nq: int, folder: Path) -> ctypes.CDLL:
     so = folder / f"qp_bench_{n}_{nq}.so"
-    argv = [find_compiler(), *NATIVE_FLAGS, f"-DLAC_N={n}", f"-DLAC_NQ={nq}", f"-I{ROOT / 'lac_casadi' / 'codegen'}"]
-    subprocess.run([*argv, str(ROOT / "benchmarks" / "qp_bench.c"), "-o", str(so), "-lm"], check=True)
+    argv = [find_compiler(), *NATIVE_FLAGS, f"-DLAC_N={n}", f"-DLAC_NQ={nq}", f"-I{TEMPLATES}"]
+    subprocess.run([*argv, str(HERE / "qp_bench.c"), "-o", str(so), "-lm"], check=True)
     lib = ctypes.CDLL(str(so))
     lib.qp_time.restype = ctypes.c_int
     return lib
 
 
 def _hessian(problem: LacProblem) -> np.ndarray:
-    home = np.radians([0.0, 30.0, 0.0, -60.0, 0.0, 90.0, 0.0])
-    q = np.concatenate([home, home * np.array([-1, 1, -1, 1, -1, 1, -1])])
+    q = dual_arm(HOME)
     p_list, R_list = [], []
     for arm in problem.robot.arms:
         p, R = problem.sym.fk(arm.flange_frame)(q)

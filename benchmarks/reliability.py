@@ -40,7 +40,7 @@ def main() -> int:
 
     from lac_casadi.codegen import generate
     from lac_casadi.experiments.reliability import fault_run, push_run
-    from lac_casadi.robots.model import load_robot
+    from lac_casadi.robots import load_robot
     from lac_casadi.sim.simulate import RunSettings, planner_problem, simulate
     from lac_casadi.tasks.scenarios import load_scenario
 

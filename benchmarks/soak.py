@@ -9,22 +9,19 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-
-from conftest import HOME, mirrored  # noqa: E402
-
-from lac_casadi.codegen import generate  # noqa: E402
-from lac_casadi.experiments.reliability import soak  # noqa: E402
-from lac_casadi.robots.model import load_robot  # noqa: E402
-from lac_casadi.sim.simulate import RunSettings, planner_problem  # noqa: E402
+from lac_casadi.codegen import generate
+from lac_casadi.experiments.bench_motion import HOME, dual_arm
+from lac_casadi.experiments.reliability import soak
+from lac_casadi.robots import load_robot
+from lac_casadi.sim.simulate import RunSettings, planner_problem
 
 
 def run(minutes: float, horizon: int, seed: int = 0) -> dict:
+    """The soak's figures (:func:`~lac_casadi.experiments.reliability.soak`) from the home pose."""
     robot = load_robot()
     generate(planner_problem(robot, RunSettings(horizon=horizon)), "rti", progress=False, log=False)
-    return soak(robot, mirrored(HOME), 60.0 * minutes, seed=seed, horizon=horizon)
+    return soak(robot, dual_arm(HOME), 60.0 * minutes, seed=seed, horizon=horizon)
 
 
 def main() -> int:

@@ -7,7 +7,7 @@ horizon NLP -> generated solver -> MuJoCo runtime loop.
 
 from . import _legacy
 from .errors import LacError
-from .robots.model import CollisionPair, RobotModel, load_robot
+from .robots import CollisionPair, RobotModel, load_robot
 from .robots.spec import ArmSpec, Capsule, load_description
 from .symbolic.kinematics import SymbolicModel
 

@@ -20,7 +20,7 @@ __all__ = ["MOVED", "install"]
 # old dotted name -> new dotted name
 MOVED: dict[str, str] = {
     "lac_casadi.robot_spec": "lac_casadi.robots.spec",
-    "lac_casadi.model": "lac_casadi.robots.model",
+    "lac_casadi.model": "lac_casadi.robots",
     "lac_casadi.robot_import": "lac_casadi.robots.load",
     "lac_casadi.robot_files": "lac_casadi.robots.bundled",
     "lac_casadi.symbolic_model": "lac_casadi.symbolic.kinematics",
@@ -34,7 +34,7 @@ MOVED: dict[str, str] = {
     "lac_casadi.reliability": "lac_casadi.experiments.reliability",
     "lac_casadi.plots": "lac_casadi.viz.plots",
     "lac_casadi.visual": "lac_casadi.viz.viewer",
-    "lac_casadi.codegen.loader": "lac_casadi.codegen.solver_lib",
+    "lac_casadi.codegen.loader": "lac_casadi.codegen.registry",
     "lac_casadi.codegen.loop": "lac_casadi.codegen.loop_lib",
 }
 

@@ -1,20 +1,24 @@
-"""The ``lac-casadi`` command line: argument parsing and printing only."""
+"""The ``lac-casadi`` command line: argument parsing and printing, with one library call per command."""
 
 from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
+from collections.abc import Iterable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .errors import LacError
 from .sim.simulate import MODES
 
-__all__ = ["main"]
+__all__ = ["build_parser", "main"]
+
+if TYPE_CHECKING:
+    SubParsers = argparse._SubParsersAction[argparse.ArgumentParser]
 
 
-def _fmt_vec(v) -> str:
+def _fmt_vec(v: Iterable[float]) -> str:
     return "(" + ", ".join(f"{x:+.4f}" for x in v) + ")"
 
 
@@ -28,7 +32,7 @@ def _rel(path: Path | None) -> str:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    from .robots.model import load_robot
+    from .robots import load_robot
 
     robot = load_robot(args.robot, from_mjcf=args.from_mjcf)
     print(f"robot {robot.name}: {robot.nq} arm joints in {len(robot.arms)} arms")
@@ -92,16 +96,20 @@ def cmd_build_model(args: argparse.Namespace) -> int:
 
 
 def cmd_generate(args: argparse.Namespace) -> int:
-    from .codegen import generate
-    from .nlp import LacProblem, ProblemConfig, SolverOptions
-    from .robots.model import load_robot
+    from .experiments.generate import generate_solver
 
-    problem = LacProblem(load_robot(args.robot), ProblemConfig(horizon=args.horizon, dt=args.dt))
-    options = SolverOptions(max_iter=args.max_iter, tol=args.tol, rti_steps=args.rti_steps)
-    from .codegen.build import PORTABLE_FLAGS
-
-    flags = PORTABLE_FLAGS if args.portable else None
-    build = generate(problem, args.solver, options, out=args.out, log=sys.stdout, flags=flags)
+    build = generate_solver(
+        args.solver,
+        robot=args.robot,
+        horizon=args.horizon,
+        dt=args.dt,
+        max_iter=args.max_iter,
+        tol=args.tol,
+        rti_steps=args.rti_steps,
+        portable=args.portable,
+        out=args.out,
+        log=sys.stdout,
+    )
     print(f"{'reused' if build.reused else 'built'} {build.kind} solver, N = {args.horizon}, in {build.seconds:.2f} s")
     print(f"  library: {_rel(build.so_path)}")
     if build.kind != "ipopt":
@@ -122,17 +130,29 @@ def _update_count(text: str) -> int:
     return value
 
 
+def _int_list(text: str) -> tuple[int, ...]:
+    """``--horizons`` of the bench: ``"5,10,20"`` -> ``(5, 10, 20)``; empty text gives ``()``."""
+    try:
+        return tuple(int(h) for h in text.split(",")) if text else ()
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of integers") from None
+
+
+def _name_list(text: str) -> tuple[str, ...]:
+    """``--solvers`` of the bench: comma-separated names."""
+    return tuple(text.split(","))
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from .experiments.bench import DEFAULT_ENTRIES, format_table, run_bench, write_json
 
-    horizons = tuple(int(h) for h in args.horizons.split(",")) if args.horizons else ()
     print(f"bench: N = {args.horizon}, {args.updates} updates per solver", flush=True)
     report = run_bench(
         args.horizon,
         args.updates,
         out=args.out,
-        entries=tuple(args.solvers.split(",")) if args.solvers else DEFAULT_ENTRIES,
-        horizons=horizons,
+        entries=args.solvers or DEFAULT_ENTRIES,
+        horizons=args.horizons,
         closed_loop=not args.no_closed_loop,
         worst_case_updates=args.worst_case_updates,
         progress=lambda m: print(m, flush=True),
@@ -145,128 +165,59 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _progress_bar(fraction: float) -> None:
+    n = int(30 * fraction)
+    print(f"\r  [{'#' * n}{'.' * (30 - n)}] {100 * fraction:5.1f} %", end="", file=sys.stderr, flush=True)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
-    import json
-    import os
+    from .experiments.run import run_scenario
 
-    if args.video:  # MuJoCo picks its GL backend when it is first imported
-        os.environ.setdefault("MUJOCO_GL", "egl")
-
-    import numpy as np
-
-    from .robots.model import load_robot
-    from .sim.simulate import RunSettings, simulate
-    from .tasks.scenarios import load_scenario
-
-    robot = load_robot(args.robot)
-    scenario = load_scenario(args.scenario, robot=robot)
-    trajectory, q_init = scenario.trajectory, scenario.q_init
-    if args.trajectory:
-        from .tasks.trajectory import load_csv
-
-        trajectory = load_csv(args.trajectory)
-    duration = args.duration or max(scenario.duration, trajectory.duration + 0.5)
-    settings = RunSettings(
-        duration=duration,
+    run = run_scenario(
+        args.scenario,
+        robot=args.robot,
+        trajectory=args.trajectory,
         mode=args.mode,
-        lac_rate=args.lac_rate or scenario.lac_rate,
-        horizon=args.horizon or scenario.horizon,
+        duration=args.duration,
+        lac_rate=args.lac_rate,
+        horizon=args.horizon,
         realtime=args.realtime,
         budget_ms=args.budget_ms,
         use_generated=not args.no_generated,
-        build_generated=not args.no_generated,
         generated_dir=args.generated,
+        out=args.out,
+        video=args.video,
+        viewer=args.viewer,
+        progress=_progress_bar,
+        say=lambda line: print(line, flush=True),
     )
-    out = Path(args.out or f"runs/{scenario.name}-{args.mode}{'-realtime' if args.realtime else ''}")
-    out.mkdir(parents=True, exist_ok=True)
-    print(f"run: scenario {scenario.name}, mode {args.mode}, {duration:.1f} s simulated", flush=True)
-
-    def bar(fraction: float) -> None:
-        n = int(30 * fraction)
-        print(f"\r  [{'#' * n}{'.' * (30 - n)}] {100 * fraction:5.1f} %", end="", file=sys.stderr, flush=True)
-
-    hooks = []
-    if args.video:
-        import mujoco
-
-        from .viz.viewer import VideoWriter
-
-        hooks.append(VideoWriter(mujoco.MjModel.from_xml_path(str(robot.mjcf_path)), args.video))
-    if args.viewer:
-        from .viz.viewer import Viewer
-
-        hooks.append(Viewer())
-
-    def on_sample(m, d, t, segments):
-        for hook in hooks:
-            hook(m, d, t, segments)
-
-    res = simulate(
-        robot,
-        trajectory,
-        q_init,
-        settings,
-        weights=scenario.weights,
-        gains=scenario.gains,
-        progress=bar,
-        attach_bar=scenario.bar,
-        on_sample=on_sample if hooks else None,
-    )
-    for hook in hooks:
-        written = hook.close()
-        if written:
-            print(f"video: {written}")
-    bar(1.0)
+    for written in run.videos:
+        print(f"video: {written}")
+    _progress_bar(1.0)
     print(file=sys.stderr)
-    for notice in res.notices:
+    for notice in run.result.notices:
         print(f"notice: {notice}")
-    np.savez_compressed(out / "log.npz", **res.log)
-    (out / "metrics.json").write_text(
-        json.dumps(
-            {"scenario": scenario.name, "mode": args.mode, "loop": res.loop, "metrics": res.metrics, **res.extra},
-            indent=2,
-        ),
-        encoding="utf-8",
-    )
-    if len(res.log["t"]):
-        from .viz.plots import plot_run
-
-        pngs = plot_run(res.log, out, robot.joint_names, title=f"{scenario.name} / {args.mode}")
-        print(f"plots: {', '.join(p.name for p in pngs)}")
-    table = {**res.metrics, **res.extra, "loop": res.loop}
+    if run.plots:
+        print(f"plots: {', '.join(p.name for p in run.plots)}")
+    table = run.table
     width = max(len(k) for k in table)
     for k, v in table.items():
         print(f"  {k:<{width}}  {v:.4g}" if isinstance(v, float) else f"  {k:<{width}}  {v}")
-    print(f"wrote {out / 'metrics.json'} and {out / 'log.npz'}")
-    if res.stopped_early:
-        print(f"lac-casadi: error: {res.stopped_early}", file=sys.stderr)
+    print(f"wrote {run.out / 'metrics.json'} and {run.out / 'log.npz'}")
+    if run.result.stopped_early:
+        print(f"lac-casadi: error: {run.result.stopped_early}", file=sys.stderr)
         return 1
     return 0
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    import importlib.util
-    import platform
+    from .experiments.compare import compare, format_table, machine_summary
 
-    from .experiments.compare import (
-        expand_jobs,
-        format_table,
-        parse_horizons,
-        prepare_solvers,
-        run_sweep,
-        write_outputs,
-    )
-
-    modes = [m.strip() for m in args.modes.split(",") if m.strip()]
-    if "mink" in modes and importlib.util.find_spec("mink") is None:
-        from .sim.peers import INSTALL_PEERS
-
-        modes.remove("mink")
-        print(f"skipping mode mink: it needs the optional extra [peers]: {INSTALL_PEERS}")
-    jobs = expand_jobs(
-        [s.strip() for s in args.scenarios.split(",") if s.strip()],
-        modes,
-        parse_horizons(args.horizons),
+    outcome = compare(
+        args.scenarios,
+        args.modes,
+        args.horizons,
+        out=args.out,
         ablate=args.ablate,
         weights_file=args.weights,
         realtime=args.realtime,
@@ -274,26 +225,17 @@ def cmd_compare(args: argparse.Namespace) -> int:
         generated_dir=args.generated,
         use_generated=not args.no_generated,
         robot=args.robot,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        say=lambda line: print(line, flush=True),
     )
-    where = f"Dask scheduler {args.scheduler}" if args.scheduler else f"{args.workers or os.cpu_count()} processes"
-    print(f"compare: {len(jobs)} runs on {where}", flush=True)
-    prepare_solvers(jobs, say=lambda line: print(line, flush=True))
-    rows = run_sweep(jobs, workers=args.workers, scheduler=args.scheduler, progress=lambda m: print(m, flush=True))
-    out = Path(args.out)
-    files = write_outputs(rows, out)
     print()
-    print(format_table(rows))
-    print(
-        f"\nmachine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
-        f"Python {platform.python_version()}"
-    )
-    print("wrote " + ", ".join(_rel(f) for f in files))
-    failed = [r for r in rows if r["status"] != "ok"]
-    if failed:
-        print(
-            f"lac-casadi: {len(failed)} of {len(rows)} runs did not finish cleanly (see the status column)",
-            file=sys.stderr,
-        )
+    print(format_table(outcome.rows))
+    print(f"\n{machine_summary()}")
+    print("wrote " + ", ".join(_rel(f) for f in outcome.files))
+    if outcome.failed:
+        failed, total = len(outcome.failed), len(outcome.rows)
+        print(f"lac-casadi: {failed} of {total} runs did not finish cleanly (see the status column)", file=sys.stderr)
         return 1
     return 0
 
@@ -318,55 +260,67 @@ def _positive_float(text: str) -> float:
     return value
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``lac-casadi``."""
-    parser = argparse.ArgumentParser(prog="lac-casadi", description="Look-ahead nullspace control of dual-arm robots.")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+ROBOT_HELP = "robot spec TOML or a bundled name: dual_iiwa14, baxter, dual_panda (default: dual_iiwa14)"
+CACHE_HELP = "default: $LAC_CASADI_CACHE or generated/"
 
+
+def _add_info(sub: SubParsers) -> None:
     info = sub.add_parser("info", help="print the robot model summary")
-    info.add_argument("--robot", metavar="SPEC", help="robot description TOML (default: the bundled dual iiwa 14)")
+    info.add_argument("--robot", metavar="SPEC", help=ROBOT_HELP)
     info.add_argument("--from-mjcf", action="store_true", help="load the Pinocchio model from the MJCF scene")
     info.set_defaults(func=cmd_info)
 
+
+def _add_build_model(sub: SubParsers) -> None:
     build = sub.add_parser("build-model", help="generate the URDF and MJCF from the robot description")
     build.add_argument("--spec", metavar="SPEC", help="robot description TOML (default: the bundled dual iiwa 14)")
     build.add_argument("--check", action="store_true", help="only report whether the files are stale")
     build.set_defaults(func=cmd_build_model)
 
+
+def _add_generate(sub: SubParsers) -> None:
     gen = sub.add_parser("generate", help="generate the horizon solver as C and compile it (cached)")
     gen.add_argument("--horizon", type=_positive_int, default=10, help="horizon steps N (default 10)")
     gen.add_argument(
         "--solver",
         choices=("gn", "gn-rti", "sqp", "rti", "ipopt"),
         default="gn",
-        help="gn: banded Gauss-Newton SQP (what `run --mode horizon` uses), gn-rti: one step of it (`--mode rti`), "
-        "sqp/rti: CasADi's sqpmethod + DAQP, ipopt: generated functions for in-process Ipopt (default gn)",
+        help="solver kind. gn: banded Gauss-Newton SQP (what `run --mode horizon` uses), gn-rti: one step of it "
+        "(`--mode rti`), sqp/rti: CasADi's sqpmethod + DAQP, ipopt: generated functions for in-process Ipopt "
+        "(default gn)",
     )
     gen.add_argument("--portable", action="store_true", help="compile gn kinds without -march=native")
-    gen.add_argument("--out", default="generated", help="cache folder (default generated/)")
+    gen.add_argument("--out", default=None, help=f"cache folder ({CACHE_HELP})")
     gen.add_argument("--dt", type=_positive_float, default=0.01, help="horizon step [s] (default 0.01)")
     gen.add_argument("--max-iter", type=_positive_int, default=100, help="SQP iteration cap (default 100)")
     gen.add_argument("--tol", type=_positive_float, default=1e-8, help="convergence tolerance (default 1e-8)")
     gen.add_argument("--rti-steps", type=_positive_int, default=1, help="SQP steps per RTI update (default 1)")
-    gen.add_argument("--robot", metavar="SPEC", help="robot description TOML (default: the bundled dual iiwa 14)")
+    gen.add_argument("--robot", metavar="SPEC", help=ROBOT_HELP)
     gen.set_defaults(func=cmd_generate)
 
+
+def _add_bench(sub: SubParsers) -> None:
     bench = sub.add_parser("bench", help="time the solvers against the SLSQP baseline in one run")
     bench.add_argument("--horizon", type=_positive_int, default=10)
     bench.add_argument("--updates", type=_positive_int, default=200)
     bench.add_argument("--json", metavar="FILE", help="also write the table as JSON")
-    bench.add_argument("--out", default="generated", help="cache folder of the generated solvers")
+    bench.add_argument("--out", default=None, help=f"cache folder of the generated solvers ({CACHE_HELP})")
     bench.add_argument(
         "--no-closed-loop", action="store_true", help="skip the MuJoCo runs (real-time factors, closed-loop agreement)"
     )
     bench.add_argument(
         "--solvers",
+        type=_name_list,
         default=None,
         help="comma-separated entries, the SLSQP baseline first (default: slsqp-sequential, ipopt-horizon, "
         "sqp-generated, rti-generated, gn-portable, gn-generated, gn-rti-generated)",
     )
     bench.add_argument(
-        "--horizons", default="", metavar="N,N,...", help="also time gn and gn-rti at these horizons (e.g. 5,10,20,40)"
+        "--horizons",
+        type=_int_list,
+        default=(),
+        metavar="N,N,...",
+        help="also time gn and gn-rti at these horizons (e.g. 5,10,20,40)",
     )
     bench.add_argument(
         "--worst-case-updates",
@@ -378,11 +332,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bench.set_defaults(func=cmd_bench)
 
+
+def _add_run(sub: SubParsers) -> None:
     run = sub.add_parser("run", help="simulate the closed loop on a scenario (default: collision)")
     run.add_argument("--scenario", default="collision", help="bundled scenario name or a scenario .toml path")
-    run.add_argument("--robot", metavar="SPEC", help="robot spec TOML (default: the bundled dual iiwa 14)")
+    run.add_argument("--robot", metavar="SPEC", help=ROBOT_HELP)
     run.add_argument("--trajectory", metavar="FILE", help="a trajectory CSV instead of the scenario's")
-    run.add_argument("--mode", choices=MODES, default="horizon")
+    run.add_argument("--mode", choices=MODES, default="horizon", help="run mode (default horizon)")
     run.add_argument("--realtime", action="store_true", help="apply each plan only after its measured solve time")
     run.add_argument("--budget-ms", type=_positive_float, default=None, help="discard slower solves [ms]")
     run.add_argument("--duration", type=_positive_float, default=None, help="simulated time [s]")
@@ -391,7 +347,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--horizon", type=_positive_int, default=None, help="horizon steps N (default: the scenario's)")
     run.add_argument("--out", help="output folder (default runs/<scenario>-<mode>)")
-    run.add_argument("--generated", default="generated", help="cache folder of generated solvers")
+    run.add_argument("--generated", default=None, help=f"cache folder of generated solvers ({CACHE_HELP})")
     run.add_argument(
         "--no-generated",
         action="store_true",
@@ -401,11 +357,13 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--video", metavar="FILE.gif", help="render offscreen into an animated GIF (MUJOCO_GL)")
     run.set_defaults(func=cmd_run)
 
+
+def _add_compare(sub: SubParsers) -> None:
     cmp = sub.add_parser("compare", help="closed-loop runs of scenarios x modes x horizons, tabulated and plotted")
     cmp.add_argument("--scenarios", default="reach,collision,bar", help="comma-separated scenario names or .toml paths")
-    cmp.add_argument("--modes", default=",".join(MODES), help=f"comma-separated, of: {', '.join(MODES)}")
+    cmp.add_argument("--modes", default=",".join(MODES), help=f"comma-separated run modes, of: {', '.join(MODES)}")
     cmp.add_argument("--horizons", default="1,5,10,20", help="comma-separated horizons N (default 1,5,10,20)")
-    cmp.add_argument("--robot", metavar="SPEC", help="robot spec TOML (default: the bundled dual iiwa 14)")
+    cmp.add_argument("--robot", metavar="SPEC", help=ROBOT_HELP)
     cmp.add_argument("--weights", metavar="FILE", help="TOML with a [weights] table overriding the scenarios' weights")
     cmp.add_argument(
         "--ablate", action="store_true", help="also run each planner with f2, f3, f4, f5 switched off in turn"
@@ -417,9 +375,17 @@ def build_parser() -> argparse.ArgumentParser:
         "--scheduler", metavar="ADDRESS", help="run on a Dask cluster at ADDRESS, or 'local' for a LocalCluster"
     )
     cmp.add_argument("--out", default="runs/compare", help="output folder (default runs/compare)")
-    cmp.add_argument("--generated", default="generated", help="cache folder of generated solvers")
+    cmp.add_argument("--generated", default=None, help=f"cache folder of generated solvers ({CACHE_HELP})")
     cmp.add_argument("--no-generated", action="store_true", help="always use the in-process solvers")
     cmp.set_defaults(func=cmd_compare)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``lac-casadi``."""
+    parser = argparse.ArgumentParser(prog="lac-casadi", description="Look-ahead nullspace control of dual-arm robots.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for add in (_add_info, _add_build_model, _add_generate, _add_bench, _add_run, _add_compare):
+        add(sub)
     return parser
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import coal
 import mujoco
 import numpy as np
 import pytest
@@ -101,3 +102,26 @@ class NanAfter:
     def sample(self, t):
         p, R, v = self.trajectory.sample(t)
         return (p * np.nan, R, v) if t >= self.t_nan else (p, R, v)
+
+
+# --- an independent reference for capsule distances (coal) ---------------------------
+
+
+def frame_with_z(u):
+    """A rotation whose z axis is the unit vector u."""
+    helper = np.array([1.0, 0, 0]) if abs(u[0]) < 0.9 else np.array([0, 1.0, 0])
+    x = np.cross(helper, u)
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(u, x), u])
+
+
+def coal_distance(a1, b1, r1, a2, b2, r2):
+    """Reference: coal's distance between two coal.Capsule shapes placed on the segments."""
+    shapes = []
+    for a, b, r in ((a1, b1, r1), (a2, b2, r2)):
+        a, b = np.asarray(a, float), np.asarray(b, float)
+        length = np.linalg.norm(b - a)
+        R = frame_with_z((b - a) / length) if length > 0 else np.eye(3)
+        shapes.append((coal.Capsule(r, length), coal.Transform3s(R, (a + b) / 2)))
+    res = coal.DistanceResult()
+    return coal.distance(shapes[0][0], shapes[0][1], shapes[1][0], shapes[1][1], coal.DistanceRequest(), res)

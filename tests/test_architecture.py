@@ -170,7 +170,7 @@ def _functions(tree: ast.AST):
 
 def test_no_function_over_100_lines():
     long = []
-    for name, path in MODULES.items():
+    for path in MODULES.values():
         for fn in _functions(ast.parse(path.read_text(encoding="utf-8"))):
             n = fn.end_lineno - fn.lineno + 1
             if n > MAX_FUNCTION_LINES:
@@ -179,11 +179,12 @@ def test_no_function_over_100_lines():
 
 
 def _public_functions():
-    for name, path in MODULES.items():
+    for path in MODULES.values():
         tree = ast.parse(path.read_text(encoding="utf-8"))
         exported: set[str] = set()
         for node in tree.body:
-            if isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id == "__all__" for t in node.targets):
+            targets = node.targets if isinstance(node, ast.Assign) else []
+            if any(isinstance(t, ast.Name) and t.id == "__all__" for t in targets):
                 exported = {e.value for e in node.value.elts if isinstance(e, ast.Constant)}
         for node in tree.body:
             if isinstance(node, ast.FunctionDef) and node.name in exported:

@@ -4,8 +4,9 @@
  * the generated library, fill the last three commands and the targets, call
  * lac_plan() once per look-ahead update on a solver instance from lac_create().
  *
- * Build against a generated solver folder DIR (from `lac-casadi generate`):
- *     cc -O2 -I DIR examples/c/plan_once.c DIR/lac_sqp_n10.so -Wl,-rpath,DIR -lm -o plan_once
+ * Build against a generated solver folder DIR (from `lac-casadi generate`, e.g. the gn kind, N = 10:
+ * DIR=$(ls -d generated/lac_gn_n10-*), or under $LAC_CASADI_CACHE when it is set):
+ *     cc -O2 -I DIR examples/c/plan_once.c DIR/lac_gn_n10.so -Wl,-rpath,DIR -lm -o plan_once
  *
  * Run:
  *     ./plan_once            # sample input from the header: both arms at rest at the home pose

@@ -1,15 +1,13 @@
-"""Compile generated solvers and keep them in a hash-addressed cache under ``generated/``.
+"""Compile generated solvers and keep them in the hash-addressed cache (:mod:`lac_casadi.codegen.cache`).
 
-A cache entry is the folder ``<out>/<name>-<hash>/`` holding ``<name>.c``,
+A solver's cache entry is the folder ``<out>/<name>-<hash>/`` holding ``<name>.c``,
 ``lac_plan.h`` (not for kind ``ipopt``), ``<name>.so``, ``build.log`` and
 ``meta.json``. The hash covers everything that changes the generated code:
 the solver kind and options, the problem settings, the robot (model file
 bytes, arm specs, capsules, collision pairs, reference configuration), the
 casadi version, the source of the modules that build the functions, the
-compiler and its flags. ``meta.json`` is written last, and the folder is
-renamed into place only when complete, so a half-written build never looks
-valid; on every load the SHA-256 of each file is checked against it, so a
-stale, corrupt or tampered entry is rebuilt, never loaded.
+compiler and its flags. ``out=None`` is :func:`lac_casadi.paths.cache_dir`
+(``$LAC_CASADI_CACHE``, else ``generated/``).
 
 The compiler runs with an argument list (never through a shell), so paths
 with spaces or shell metacharacters are passed through untouched.
@@ -19,21 +17,33 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import json
 import os
 import shutil
 import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import IO, Any
 
 import casadi as ca
 
-from ..errors import LacError
+from ..errors import BuildError, InputError
 from ..nlp import LacProblem, SolverOptions
-from ..paths import source_digest
+from ..paths import cache_dir, source_digest
+from .cache import (
+    FORMAT,
+    compiler_identity,
+    cpu_identity,
+    install_entry,
+    model_file_sha256,
+    reusable_entry,
+    settings_digest,
+    staging_folder,
+    validate_entry,
+)
 from .emit import GN_KINDS, KINDS, emit
 
 __all__ = [
@@ -42,14 +52,16 @@ __all__ = [
     "PORTABLE_FLAGS",
     "default_flags",
     "BuildInfo",
+    "compile_library",
+    "cpu_identity",
     "find_compiler",
     "generate",
+    "link_args",
     "lookup",
     "settings_hash",
     "validate_entry",
 ]
 
-FORMAT = 1
 # -fno-semantic-interposition lets gcc inline the generated code's small helpers (casadi_sq,
 # casadi_fmin, ...) and call the stage functions directly: without it every call from inside the
 # shared library goes through the PLT, as if another library could replace the function. It
@@ -106,14 +118,6 @@ class BuildInfo:
         return self.directory / "lac_plan.h"
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def link_args(kind: str) -> list[str]:
     """Extra compiler arguments of a kind: the sqpmethod kinds include and link DAQP, their QP
     solver, from the casadi wheel (its headers and static library)."""
@@ -122,7 +126,7 @@ def link_args(kind: str) -> list[str]:
     root = Path(ca.__file__).resolve().parent
     lib, include = root / "libdaqpstat.a", root / "include"
     if not lib.is_file() or not (include / "daqp" / "api.h").is_file():
-        raise LacError(
+        raise BuildError(
             f"the casadi package at {root} has no DAQP library or headers (libdaqpstat.a, include/daqp/api.h); "
             "kinds 'sqp' and 'rti' link them. Reinstall casadi from PyPI (pip install --force-reinstall casadi), "
             "or use kind 'gn' / 'gn-rti'"
@@ -134,49 +138,23 @@ def find_compiler(compiler: str | None = None) -> str:
     """Absolute path of the C compiler: ``compiler``, else ``$CC``, else ``cc``, else ``gcc``.
 
     Raises:
-        LacError: if none is on PATH, naming what was looked for and how to install one.
+        BuildError: if none is on PATH, naming what was looked for and how to install one.
     """
     names = [compiler] if compiler else [n for n in (os.environ.get("CC"), "cc", "gcc") if n]
     for n in names:
         found = shutil.which(n)
         if found:
             return found
-    raise LacError(
+    raise BuildError(
         f"no C compiler found: looked for {', '.join(repr(n) for n in names)} on PATH. Install one "
         "(Debian/Ubuntu: `apt-get install gcc`; macOS: `xcode-select --install`) or set CC to its path"
     )
 
 
-def _compiler_identity(cc: str) -> str:
-    try:
-        out = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30, check=False)
-    except OSError as exc:
-        raise LacError(f"cannot run the C compiler {cc}: {exc}") from exc
-    return (out.stdout or out.stderr).splitlines()[0].strip() if (out.stdout or out.stderr) else cc
-
-
-def cpu_identity() -> str:
-    """The CPU model and instruction-set flags (what ``-march=native`` compiles for)."""
-    import platform
-
-    try:
-        text = Path("/proc/cpuinfo").read_text(encoding="utf-8", errors="replace")
-    except OSError:
-        return f"{platform.machine()} {platform.processor()}"
-    fields = {}
-    for line in text.splitlines():
-        key, _, value = line.partition(":")
-        key = key.strip()
-        if key in ("model name", "flags", "Features", "CPU part") and key not in fields:
-            fields[key] = value.strip()
-    return f"{platform.machine()} " + " | ".join(f"{k}: {v}" for k, v in sorted(fields.items()))
-
-
 def _robot_fingerprint(problem: LacProblem) -> dict:
     robot = problem.robot
-    model_bytes = Path(robot.source).read_bytes() if robot.source and Path(robot.source).is_file() else b""
     return {
-        "model_sha256": hashlib.sha256(model_bytes).hexdigest(),
+        "model_sha256": model_file_sha256(robot.source),
         "arms": [repr(a) for a in robot.arms],
         "pairs": [list(p.names) for p in robot.pairs],
         "q_reference": [float(v) for v in robot.q_reference],
@@ -202,32 +180,7 @@ def settings_hash(
     }
     if any(f.startswith("-march=native") or f.startswith("-mcpu=native") for f in flags):
         settings["cpu"] = hashlib.sha256(cpu_identity().encode()).hexdigest()[:16]
-    blob = json.dumps(settings, sort_keys=True, default=str).encode()
-    return hashlib.sha256(blob).hexdigest()[:16], settings
-
-
-def validate_entry(directory: Path, expected_hash: str | None = None) -> tuple[dict | None, str]:
-    """Check a cache entry: (meta, "ok") if every file matches its recorded SHA-256, else (None, reason)."""
-    meta_path = directory / "meta.json"
-    if not meta_path.is_file():
-        return None, "no meta.json (build incomplete)"
-    try:
-        meta = json.loads(meta_path.read_text(encoding="utf-8"))
-    except (ValueError, OSError) as exc:
-        return None, f"meta.json unreadable ({exc})"
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT or "files" not in meta:
-        return None, "meta.json has an unknown format"
-    if expected_hash is not None and meta.get("hash") != expected_hash:
-        return None, f"meta.json hash {meta.get('hash')!r} does not match {expected_hash!r}"
-    if not directory.name.endswith("-" + str(meta.get("hash"))):
-        return None, "folder name does not match meta.json hash"
-    for fname, digest in meta["files"].items():
-        path = directory / fname
-        if not path.is_file():
-            return None, f"{fname} is missing"
-        if _sha256(path) != digest:
-            return None, f"{fname} does not match its recorded SHA-256 (modified or corrupt)"
-    return meta, "ok"
+    return settings_digest(settings), settings
 
 
 class _Progress:
@@ -238,7 +191,7 @@ class _Progress:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
-    def _run(self):
+    def _run(self) -> None:
         t0 = time.monotonic()
         tty = sys.stderr.isatty()
         while not self._stop.wait(1.0):
@@ -248,13 +201,13 @@ class _Progress:
             elif int(elapsed) % 5 == 0:
                 print(f"{self.label} {elapsed:.0f} s", file=sys.stderr, flush=True)
 
-    def __enter__(self):
+    def __enter__(self) -> _Progress:
         if self.enabled:
             print(f"{self.label} ...", file=sys.stderr, flush=True)
             self._thread.start()
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, *exc: object) -> None:
         self._stop.set()
         if self.enabled:
             self._thread.join()
@@ -262,11 +215,11 @@ class _Progress:
                 print(file=sys.stderr)
 
 
-def compile_library(argv: list, c_file: Path, so_file: Path, log_file: Path, label: str, progress: bool) -> float:
+def compile_library(argv: list[str], c_file: Path, so_file: Path, log_file: Path, label: str, progress: bool) -> float:
     """Run the compiler ``argv`` in ``c_file``'s folder, its output to ``log_file``; returns the seconds it took.
 
     Raises:
-        LacError: the compiler cannot run, or it failed (the message names the log).
+        BuildError: the compiler cannot run, or it failed (the message names the log).
     """
     tc = time.perf_counter()
     with _Progress(label, progress):
@@ -276,10 +229,18 @@ def compile_library(argv: list, c_file: Path, so_file: Path, log_file: Path, lab
             try:
                 proc = subprocess.run(argv, cwd=c_file.parent, stdout=fh, stderr=subprocess.STDOUT, check=False)
             except OSError as exc:
-                raise LacError(f"cannot run the C compiler {argv[0]}: {exc}") from exc
+                raise BuildError(f"cannot run the C compiler {argv[0]}: {exc}") from exc
     if proc.returncode != 0 or not so_file.is_file():
-        raise LacError(f"compiling {c_file} failed (exit code {proc.returncode}); the compiler's log is {log_file}")
+        raise BuildError(f"compiling {c_file} failed (exit code {proc.returncode}); the compiler's log is {log_file}")
     return time.perf_counter() - tc
+
+
+def reporter(log: IO[str] | bool | None) -> Callable[[str], None]:
+    """Where a build says what it did: ``log`` (a text stream), stderr for ``None``/``True``, nowhere for ``False``."""
+    if log is False:
+        return lambda *a: None
+    stream = None if log is True else log
+    return lambda *a: print(*a, file=stream or sys.stderr, flush=True)
 
 
 def lookup(
@@ -287,25 +248,35 @@ def lookup(
     kind: str = "sqp",
     options: SolverOptions | None = None,
     *,
-    out: str | Path = "generated",
+    out: str | os.PathLike[str] | None = None,
     flags: tuple[str, ...] | None = None,
     compiler: str | None = None,
 ) -> Path | None:
-    """The folder of a valid cache entry for these settings, or ``None`` (nothing is built)."""
+    """The folder of a valid cache entry for these settings, or ``None`` (nothing is built).
+
+    ``None`` also when the entry's name cannot be computed (no C compiler to identify).
+    """
     flags = default_flags(kind) if flags is None else flags
     try:
         _, digest, _, _, entry = _entry(problem, kind, options or SolverOptions(), out, flags, compiler)
-    except LacError:
+    except BuildError:
         return None
     return entry if entry.exists() and validate_entry(entry, digest)[0] is not None else None
 
 
-def _entry(problem, kind, options, out, flags, compiler):
+def _entry(
+    problem: LacProblem,
+    kind: str,
+    options: SolverOptions,
+    out: str | os.PathLike[str] | None,
+    flags: tuple[str, ...],
+    compiler: str | None,
+) -> tuple[str, str, dict[str, Any], str, Path]:
     """(compiler, hash, settings, name, folder) of the cache entry for these settings."""
     cc = find_compiler(compiler)
-    digest, settings = settings_hash(problem, kind, options, _compiler_identity(cc), tuple(flags))
+    digest, settings = settings_hash(problem, kind, options, compiler_identity(cc), tuple(flags))
     name = f"lac_{kind.replace('-', '_')}_n{problem.horizon}"
-    return cc, digest, settings, name, Path(out) / f"{name}-{digest}"
+    return cc, digest, settings, name, cache_dir(out) / f"{name}-{digest}"
 
 
 def generate(
@@ -313,19 +284,19 @@ def generate(
     kind: str = "sqp",
     options: SolverOptions | None = None,
     *,
-    out: str | Path = "generated",
+    out: str | os.PathLike[str] | None = None,
     flags: tuple[str, ...] | None = None,
     compiler: str | None = None,
     progress: bool = True,
-    log=None,
+    log: IO[str] | bool | None = None,
 ) -> BuildInfo:
     """Generate and compile a solver, or reuse the cache entry built with the same settings.
 
     Args:
         problem: The problem (its horizon formulation is generated).
-        kind: ``"sqp"``, ``"rti"`` or ``"ipopt"``.
+        kind: One of :data:`~lac_casadi.codegen.emit.KINDS`.
         options: Solver options baked into the code.
-        out: The cache folder.
+        out: The cache folder; ``None`` is :func:`lac_casadi.paths.cache_dir`.
         flags: Compiler flags (``-fPIC -shared`` are needed for the library); default
             :func:`default_flags` of the kind.
         compiler: The C compiler (default ``$CC``, ``cc`` or ``gcc``).
@@ -333,29 +304,22 @@ def generate(
         log: Where to print what happened (default: stderr; ``False`` for silence).
 
     Raises:
-        LacError: no C compiler, or the compile failed (the message gives the log's path).
+        InputError: an unknown kind.
+        BuildError: no C compiler, or the compile failed (the message gives the log's path).
     """
     t0 = time.perf_counter()
     if kind not in KINDS:
-        raise LacError(f"unknown solver kind {kind!r}; valid kinds are: {', '.join(KINDS)}")
+        raise InputError(f"unknown solver kind {kind!r}; valid kinds are: {', '.join(KINDS)}")
     options = options or SolverOptions()
-    say = (lambda *a: None) if log is False else (lambda *a: print(*a, file=log or sys.stderr, flush=True))
+    say = reporter(log)
     flags = tuple(default_flags(kind) if flags is None else flags)
     cc, digest, settings, name, final = _entry(problem, kind, options, out, flags, compiler)
-    out = Path(out)
-    if final.exists():
-        meta, why = validate_entry(final, digest)
-        if meta is not None:
-            say(f"reusing {final} (built {meta.get('created', '?')}; same settings, nothing to compile)")
-            return BuildInfo(name, kind, final, final / f"{name}.so", meta, True, time.perf_counter() - t0)
-        say(f"rebuilding {final}: {why}")
-        shutil.rmtree(final)
+    meta = reusable_entry(final, digest, say)
+    if meta is not None:
+        say(f"reusing {final} (built {meta.get('created', '?')}; same settings, nothing to compile)")
+        return BuildInfo(name, kind, final, final / f"{name}.so", meta, True, time.perf_counter() - t0)
 
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = out / f".{name}-{digest}.tmp{os.getpid()}-{threading.get_ident()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir()
+    tmp = staging_folder(out, final.name)
     files = emit(problem, kind, options, name)
     for fname, text in files.items():
         (tmp / fname).write_text(text, encoding="utf-8")
@@ -364,7 +328,6 @@ def generate(
     label = f"compiling {name}.c ({c_file.stat().st_size / 1e6:.1f} MB, {' '.join(flags)})"
     compile_s = compile_library(argv, c_file, so_file, log_file, label, progress)
     meta = {
-        "format": FORMAT,
         "name": name,
         "kind": kind,
         "hash": digest,
@@ -376,11 +339,7 @@ def generate(
         "compile_seconds": round(compile_s, 3),
         "c_bytes": c_file.stat().st_size,
         "settings": settings,
-        "files": {f: _sha256(tmp / f) for f in [*files, so_file.name]},
     }
-    (tmp / "meta.json").write_text(json.dumps(meta, indent=2, default=str), encoding="utf-8")
-    if final.exists():  # built concurrently by another process
-        shutil.rmtree(final)
-    os.replace(tmp, final)
+    meta = install_entry(tmp, final, meta, [*files, so_file.name])
     say(f"built {final} in {compile_s:.1f} s")
     return BuildInfo(name, kind, final, final / so_file.name, meta, False, time.perf_counter() - t0)

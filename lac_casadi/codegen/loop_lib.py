@@ -1,45 +1,46 @@
 """The closed loop's control steps as generated C, linked against MuJoCo: build, cache and load.
 
-The library is the CasADi-generated control law (:func:`~lac_casadi.control.impedance.controller_function`)
-plus ``loop.c``, which runs a stretch of 1 kHz control steps (q_d from the plan and its rate
+The library is the CasADi-generated control law (:func:`~lac_casadi.symbolic.control_law.controller_function`)
+plus ``templates/loop.c``, which runs a stretch of 1 kHz control steps (q_d from the plan and its rate
 limit, controller, clipping, metrics, log rows, distance samples, ``mj_step``) in one call.
 :func:`~lac_casadi.sim.simulate.simulate` uses it between planner events; the Python loop stays the
 reference it is tested against. Every :class:`GeneratedLoop` owns its C context, so several of
 one library may run at once, on several threads.
 
-It is cached like the solvers (``<out>/lac_loop-<hash>/``, SHA-256 checked on load); the hash
-covers the robot, the casadi and MuJoCo versions, the sources, the compiler, its flags and
-the CPU.
+It is cached like the solvers (:mod:`lac_casadi.codegen.cache`: ``<out>/lac_loop_<projector>-<hash>/``,
+SHA-256 checked on load; ``out=None`` is :func:`lac_casadi.paths.cache_dir`); the hash covers the
+robot, the casadi and MuJoCo versions, the sources, the compiler, its flags and the CPU.
 """
 
 from __future__ import annotations
 
 import ctypes
 import hashlib
-import json
 import os
-import shutil
-import sys
-import threading
 import time
 import weakref
 from pathlib import Path
+from typing import IO
 
 import casadi as ca
 import mujoco
 import numpy as np
+from numpy.typing import ArrayLike
 
-from ..control.impedance import GAIN_SCALARS, controller_function
-from ..errors import LacError
-from ..paths import source_digest
+from ..errors import BuildError, DependencyError, InputError
+from ..paths import cache_dir, source_digest
 from ..robots.model import RobotModel
-from .build import (
-    NATIVE_FLAGS,
-    _compiler_identity,
-    _sha256,
-    compile_library,
+from ..symbolic.control_law import GAIN_SCALARS, controller_function
+from .build import NATIVE_FLAGS, compile_library, find_compiler, reporter
+from .cache import (
+    FORMAT,
+    compiler_identity,
     cpu_identity,
-    find_compiler,
+    install_entry,
+    model_file_sha256,
+    reusable_entry,
+    settings_digest,
+    staging_folder,
     validate_entry,
 )
 
@@ -60,9 +61,8 @@ __all__ = [
 ]
 
 # The sources that shape the compiled loop: every file under them is hashed.
-SOURCE_PACKAGES = ("robots", "symbolic", "control", "codegen/loop.c", "codegen/loop_lib.py")
-_LOOP_C = Path(__file__).with_name("loop.c")
-FORMAT = 1
+SOURCE_PACKAGES = ("robots", "symbolic", "codegen/templates/loop.c", "codegen/loop_lib.py", "codegen/cache.py")
+LOOP_C = Path(__file__).parent / "templates" / "loop.c"
 
 
 def _mujoco_paths() -> tuple[Path, Path]:
@@ -71,7 +71,7 @@ def _mujoco_paths() -> tuple[Path, Path]:
     libs = sorted(root.glob("libmujoco.so*")) + sorted(root.glob("libmujoco*.dylib"))
     include = root / "include"
     if not libs or not (include / "mujoco" / "mujoco.h").is_file():
-        raise LacError(
+        raise DependencyError(
             f"the MuJoCo package at {root} has no libmujoco or no C headers; the fast loop needs both "
             "(pip install mujoco); the Python loop still runs"
         )
@@ -79,67 +79,49 @@ def _mujoco_paths() -> tuple[Path, Path]:
 
 
 def _settings(robot: RobotModel, projector: str, cc: str, flags: tuple[str, ...]) -> tuple[str, dict]:
-    model_bytes = Path(robot.source).read_bytes() if robot.source and Path(robot.source).is_file() else b""
+    """(hash, settings) of the loop library of ``robot``."""
     settings = {
         "format": FORMAT,
         "kind": "loop",
         "projector": projector,
         "robot": {
-            "model_sha256": hashlib.sha256(model_bytes).hexdigest(),
+            "model_sha256": model_file_sha256(robot.source),
             "arms": [repr(a) for a in robot.arms],
             "q_reference": [float(v) for v in robot.q_reference],
         },
         "casadi": ca.__version__,
         "mujoco": mujoco.__version__,
         "source_sha256": source_digest(SOURCE_PACKAGES),
-        "compiler": _compiler_identity(cc),
+        "compiler": compiler_identity(cc),
         "flags": list(flags),
         "cpu": hashlib.sha256(cpu_identity().encode()).hexdigest()[:16],
     }
-    blob = json.dumps(settings, sort_keys=True, default=str).encode()
-    return hashlib.sha256(blob).hexdigest()[:16], settings
+    return settings_digest(settings), settings
 
 
 def loop_entry(
-    robot: RobotModel, projector: str = "kinematic", out: str | Path = "generated", compiler: str | None = None
+    robot: RobotModel,
+    projector: str = "kinematic",
+    out: str | os.PathLike[str] | None = None,
+    compiler: str | None = None,
 ) -> tuple[Path, bool]:
-    """(folder, valid): the cache entry of this robot's loop library and whether it is built and intact."""
+    """(folder, valid): the cache entry of this robot's loop library and whether it is built and intact.
+
+    Raises:
+        BuildError: no C compiler (the entry's name includes the compiler's identity).
+    """
     cc = find_compiler(compiler)
     digest, _ = _settings(robot, projector, cc, NATIVE_FLAGS)
-    entry = Path(out) / f"lac_loop_{projector}-{digest}"
+    entry = cache_dir(out) / f"lac_loop_{projector}-{digest}"
     return entry, entry.exists() and validate_entry(entry, digest)[0] is not None
 
 
-def build_loop(
-    robot: RobotModel,
-    projector: str = "kinematic",
-    out: str | Path = "generated",
-    *,
-    compiler: str | None = None,
-    progress: bool = True,
-    log=None,
-) -> Path:
-    """Build the loop library of ``robot`` with the controller's ``projector`` (or reuse it); returns its folder.
-
-    Raises:
-        LacError: no compiler, no MuJoCo headers, or the compile failed (the message names the log).
-    """
-    say = (lambda *a: None) if log is False else (lambda *a: print(*a, file=log or sys.stderr, flush=True))
-    cc = find_compiler(compiler)
-    flags = NATIVE_FLAGS
-    digest, settings = _settings(robot, projector, cc, flags)
-    name = "lac_loop"
-    out = Path(out)
-    final = out / f"{name}_{projector}-{digest}"
-    if final.exists():
-        meta, why = validate_entry(final, digest)
-        if meta is not None:
-            return final
-        say(f"rebuilding {final}: {why}")
-        shutil.rmtree(final)
-    include, lib = _mujoco_paths()
+def _loop_source(robot: RobotModel, projector: str) -> str:
+    """The library's C: the generated control law, its sizes as macros, then ``templates/loop.c``."""
     fn = controller_function(robot, projector)
-    cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    if fn.sz_arg() > 16 or fn.sz_res() > 16:
+        raise BuildError("lac_control needs more than 16 argument slots; raise the limit in loop.c")
+    cg = ca.CodeGenerator("lac_loop.c", {"with_header": False})
     cg.add(fn)
     code = cg.dump()
     if "#include <math.h>" not in code:
@@ -149,31 +131,56 @@ def build_loop(
         f"#define LAC_NG {len(GAIN_SCALARS) + 3 * robot.nq}\n"
         f"#define LAC_IW_SIZE {max(1, fn.sz_iw())}\n#define LAC_W_SIZE {max(1, fn.sz_w())}\n"
     )
-    if fn.sz_arg() > 16 or fn.sz_res() > 16:
-        raise LacError("lac_control needs more than 16 argument slots; raise the limit in loop.c")
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = out / f".{final.name}.tmp{os.getpid()}-{threading.get_ident()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir()
+    return code + macros + LOOP_C.read_text(encoding="utf-8")
+
+
+def build_loop(
+    robot: RobotModel,
+    projector: str = "kinematic",
+    out: str | os.PathLike[str] | None = None,
+    *,
+    compiler: str | None = None,
+    progress: bool = True,
+    log: IO[str] | bool | None = None,
+) -> Path:
+    """Build the loop library of ``robot`` with the controller's ``projector`` (or reuse it); returns its folder.
+
+    Args:
+        robot: The robot.
+        projector: The controller's nullspace projector.
+        out: The cache folder; ``None`` is :func:`lac_casadi.paths.cache_dir`.
+        compiler: The C compiler (default ``$CC``, ``cc`` or ``gcc``).
+        progress: Show an elapsed-time ticker on stderr while compiling.
+        log: Where to print what happened (default: stderr; ``False`` for silence).
+
+    Raises:
+        BuildError: no compiler, or the compile failed (the message names the log).
+        DependencyError: the MuJoCo wheel has no C headers or library.
+    """
+    say = reporter(log)
+    cc = find_compiler(compiler)
+    flags = NATIVE_FLAGS
+    digest, settings = _settings(robot, projector, cc, flags)
+    name = "lac_loop"
+    final = cache_dir(out) / f"{name}_{projector}-{digest}"
+    if reusable_entry(final, digest, say) is not None:
+        return final
+    include, lib = _mujoco_paths()
+    code = _loop_source(robot, projector)
+    tmp = staging_folder(out, final.name)
     c_file, so_file, log_file = tmp / f"{name}.c", tmp / f"{name}.so", tmp / "build.log"
-    c_file.write_text(code + macros + _LOOP_C.read_text(encoding="utf-8"), encoding="utf-8")
+    c_file.write_text(code, encoding="utf-8")
     argv = [cc, *flags, c_file.name, "-o", so_file.name, f"-I{include}", str(lib), f"-Wl,-rpath,{lib.parent}", "-lm"]
     compile_s = compile_library(argv, c_file, so_file, log_file, f"compiling {name}.c (controller and loop)", progress)
     meta = {
-        "format": FORMAT,
         "name": name,
         "kind": "loop",
         "hash": digest,
         "created": time.strftime("%Y-%m-%d %H:%M:%S"),
         "compile_seconds": round(compile_s, 3),
         "settings": settings,
-        "files": {f: _sha256(tmp / f) for f in (c_file.name, so_file.name)},
     }
-    (tmp / "meta.json").write_text(json.dumps(meta, indent=2, default=str), encoding="utf-8")
-    if final.exists():
-        shutil.rmtree(final)
-    os.replace(tmp, final)
+    install_entry(tmp, final, meta, (c_file.name, so_file.name))
     say(f"built {final} in {meta['compile_seconds']:.1f} s")
     return final
 
@@ -216,15 +223,36 @@ class GeneratedLoop:
             see :func:`~lac_casadi.sim.simulate.rate_limit_q_d`.
 
     Raises:
-        LacError: the folder fails its check, an array has the wrong shape, or the context
-            cannot be allocated.
+        BuildError: the folder fails its check, or the context cannot be allocated.
+        InputError: an array has the wrong shape.
     """
 
-    def __init__(self, folder, robot, m, d, qadr, vadr, act, pair_geoms, gains, tau_max, dt, targets, target_v,
-                 log_rows, samples, log_every, distance_every, *, q_init, q_d_step):  # fmt: skip
+    def __init__(
+        self,
+        folder: str | os.PathLike[str],
+        robot: RobotModel,
+        m: mujoco.MjModel,
+        d: mujoco.MjData,
+        qadr: ArrayLike,
+        vadr: ArrayLike,
+        act: ArrayLike,
+        pair_geoms: ArrayLike,
+        gains: ArrayLike,
+        tau_max: ArrayLike,
+        dt: float,
+        targets: ArrayLike,
+        target_v: ArrayLike,
+        log_rows: int,
+        samples: int,
+        log_every: int,
+        distance_every: int,
+        *,
+        q_init: ArrayLike,
+        q_d_step: ArrayLike,
+    ) -> None:
         meta, why = validate_entry(Path(folder))
         if meta is None:
-            raise LacError(f"refusing to load {folder}: {why}; delete it to rebuild")
+            raise BuildError(f"refusing to load {folder}: {why}; delete it to rebuild")
         self._path = str(Path(folder).resolve() / "lac_loop.so")
         lib = ctypes.CDLL(self._path)
         self._plan = None
@@ -247,7 +275,7 @@ class GeneratedLoop:
         }
         for name in ("qadr", "vadr", "act", "tau_max", "lo", "hi", "q_d_step", "q_init"):
             if self._keep[name].shape != (nq,):
-                raise LacError(f"GeneratedLoop {name} has shape {self._keep[name].shape}, expected ({nq},)")
+                raise InputError(f"GeneratedLoop {name} has shape {self._keep[name].shape}, expected ({nq},)")
         self.acc = np.zeros(lib.lac_loop_acc_size())
         self.acc[ACC_MARGIN] = np.inf  # smallest margin
         self.log = {
@@ -281,7 +309,7 @@ class GeneratedLoop:
             k["q_init"].ctypes.data_as(_DBL),
         )
         if not ctx:
-            raise LacError(f"lac_loop_create of {self._path} returned NULL: out of memory for the loop's context")
+            raise BuildError(f"lac_loop_create of {self._path} returned NULL: out of memory for the loop's context")
         self._ctx = ctypes.c_void_p(ctx)
         free = lib.lac_loop_free
         free.argtypes, free.restype = [ctypes.c_void_p], None
@@ -296,7 +324,7 @@ class GeneratedLoop:
 
     def _context(self) -> ctypes.c_void_p:
         if not self._free.alive:
-            raise LacError("this GeneratedLoop is closed; make a new one for another run")
+            raise InputError("this GeneratedLoop is closed; make a new one for another run")
         return self._ctx
 
     def close(self) -> None:
@@ -311,7 +339,7 @@ class GeneratedLoop:
         t = np.ascontiguousarray(times, dtype=float)
         v = np.ascontiguousarray(values, dtype=float)
         if t.ndim != 1 or len(t) < 1 or v.shape != (len(t), self._nq):
-            raise LacError(f"plan values have shape {v.shape}, expected ({len(t)}, {self._nq}) with at least 1 knot")
+            raise InputError(f"plan values have shape {v.shape}, expected ({len(t)}, {self._nq}) with at least 1 knot")
         ctx = self._context()
         self._plan = (t, v)  # kept alive: C holds the pointers
         self._set_plan(ctx, t.ctypes.data_as(_DBL), v.ctypes.data_as(_DBL), len(t))
@@ -319,7 +347,7 @@ class GeneratedLoop:
     def run(self, i0: int, i1: int) -> int:
         """Run control steps i0 .. i1-1; 0, or the code of why it stopped (:attr:`stop_step` is the step)."""
         if i1 > self.n_targets or i0 < 0:
-            raise LacError(f"steps {i0}..{i1} asked for, targets given for 0..{self.n_targets}")
+            raise InputError(f"steps {i0}..{i1} asked for, targets given for 0..{self.n_targets}")
         return self._run(self._context(), i0, i1)
 
     @property

@@ -1,4 +1,10 @@
-"""Load a generated solver behind the same :class:`~lac_casadi.nlp.Solver` interface as the in-process ones."""
+"""Generated solvers behind the :class:`~lac_casadi.nlp.backend.Backend` interface of the in-process ones.
+
+:func:`open_backend` loads a cache entry (:class:`~lac_casadi.codegen.build.BuildInfo`) after
+re-checking it: the gn kinds and the generated sqpmethod kinds through ctypes, one C instance
+per backend; the generated ipopt kind through ``casadi.external``. Solvers of every kind come
+from :func:`lac_casadi.codegen.registry.make_solver`.
+"""
 
 from __future__ import annotations
 
@@ -9,15 +15,28 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from ..errors import LacError
-from ..nlp import LacProblem, Solver, SolverOptions
-from ..nlp.solvers import _ipopt_options, run_nlpsol
-from .build import BuildInfo, generate, validate_entry
+from ..errors import BuildError
+from ..nlp import LacProblem, SolverOptions
+from ..nlp.backend import Backend, BackendBase, BackendResult, WarmStart
+from ..nlp.nlp_backend import ipopt_options, run_nlpsol
+from .build import BuildInfo
+from .cache import validate_entry
 from .emit import GN_KINDS
 
-__all__ = ["GN_STATUS", "LacStats", "check_stats_layout", "load_solver", "make_solver"]
+__all__ = [
+    "GN_QP_STATUS",
+    "GN_STATUS",
+    "GnBackend",
+    "GnStats",
+    "IpoptBackend",
+    "LacStats",
+    "SqpBackend",
+    "check_stats_layout",
+    "open_backend",
+]
 
-_STATUS = {0: "Solve_Succeeded", 1: "Search_Direction_Becomes_Too_Small", 2: "Maximum_Iterations_Exceeded"}
+# The statuses the generated sqpmethod kinds report (0-2 of LAC_STATUS_*, named as CasADi's sqpmethod does).
+_SQP_STATUS = {0: "Solve_Succeeded", 1: "Search_Direction_Becomes_Too_Small", 2: "Maximum_Iterations_Exceeded"}
 # The statuses of templates/lac_plan.h (LAC_STATUS_*), and of its QP (lac_stats.qp_status).
 GN_STATUS = {
     0: "Solve_Succeeded",
@@ -69,7 +88,7 @@ GnStats = LacStats  # the name the gn kinds' statistics had; one struct serves e
 
 
 def check_stats_layout(lib: ctypes.CDLL, path: Path) -> None:
-    """Compare :class:`GnStats` with the library's ``lac_stats`` (``lac_stats_layout``): size and every offset.
+    """Compare :class:`LacStats` with the library's ``lac_stats`` (``lac_stats_layout``): size and every offset.
 
     Raises:
         BuildError: on any difference (the library was built from another ``lac_plan.h``).
@@ -81,7 +100,7 @@ def check_stats_layout(lib: ctypes.CDLL, path: Path) -> None:
     size = fn(offsets)
     want = [getattr(LacStats, name).offset for name, _ in LacStats._fields_]
     if size != ctypes.sizeof(LacStats) or list(offsets) != want:
-        raise LacError(
+        raise BuildError(
             f"{path}: its lac_stats (size {size}, offsets {list(offsets)}) does not match lac_casadi's mirror "
             f"(size {ctypes.sizeof(LacStats)}, offsets {want}); delete the cache entry to rebuild it"
         )
@@ -90,14 +109,16 @@ def check_stats_layout(lib: ctypes.CDLL, path: Path) -> None:
 class _Instance:
     """A library's ``lac_solver`` instance: created on construction, freed once with its owner."""
 
-    def __init__(self, owner, lib: ctypes.CDLL, path: Path):
+    def __init__(self, owner: object, lib: ctypes.CDLL, path: Path):
         check_stats_layout(lib, path)
         create, free = lib.lac_create, lib.lac_free
         create.restype, create.argtypes = ctypes.c_void_p, []
         free.restype, free.argtypes = None, [ctypes.c_void_p]
         handle = create()
         if not handle:
-            raise LacError(f"lac_create of {path} returned NULL (out of memory, or more than the library's instances)")
+            raise BuildError(
+                f"lac_create of {path} returned NULL (out of memory, or more than the library's instances)"
+            )
         self.handle = ctypes.c_void_p(handle)
         weakref.finalize(owner, free, self.handle)
 
@@ -106,19 +127,27 @@ def _checked_library(build: BuildInfo) -> Path:
     """The .so of a cache entry, after re-checking every file against meta.json."""
     meta, why = validate_entry(build.directory, build.meta.get("hash"))
     if meta is None:
-        raise LacError(f"refusing to load {build.so_path}: {why}; run `lac-casadi generate` to rebuild it")
+        raise BuildError(f"refusing to load {build.so_path}: {why}; run `lac-casadi generate` to rebuild it")
     return build.so_path
 
 
-class _SqpBackend:
+def _stats_copy(stats: LacStats) -> LacStats:
+    """A snapshot of the struct the C library writes into (the next solve overwrites the original)."""
+    return LacStats.from_buffer_copy(stats)
+
+
+class SqpBackend(BackendBase):
     """Calls ``lac_solve_packed`` of a generated sqp/rti library through ctypes (no CasADi in the call).
 
-    Each backend owns a solver instance of the library, as :class:`_GnBackend` does.
+    Each backend owns a solver instance of the library, as :class:`GnBackend` does.
+
+    Attributes:
+        last_stats: The :class:`LacStats` of the last solve (iterations and final residuals).
     """
 
     uses_multipliers = True
 
-    def __init__(self, build: BuildInfo, problem: LacProblem):
+    def __init__(self, build: BuildInfo, problem: LacProblem) -> None:
         self.build, self.kind = build, build.kind
         so = _checked_library(build)
         self._lib = ctypes.CDLL(str(so))
@@ -133,10 +162,12 @@ class _SqpBackend:
         self._lam = np.zeros(n)
         self.last_stats = LacStats()
 
-    def solve(self, x0, p, lam_x0=None):
+    def solve(self, x0: np.ndarray, p: np.ndarray, warm: WarmStart | None = None) -> BackendResult:
+        """One call of the generated sqpmethod; ``warm.lam_x`` seeds its bound multipliers."""
         x0 = np.ascontiguousarray(x0, dtype=float)
         p = np.ascontiguousarray(p, dtype=float)
         dbl = ctypes.POINTER(ctypes.c_double)
+        lam_x0 = None if warm is None else warm.lam_x
         lam_ptr = None if lam_x0 is None else np.ascontiguousarray(lam_x0, dtype=float).ctypes.data_as(dbl)
         self._fn(
             self._handle,
@@ -148,14 +179,14 @@ class _SqpBackend:
             ctypes.byref(self.last_stats),
         )
         st = self.last_stats
-        status = _STATUS.get(st.status, f"error (return code {st.return_code})")
+        status = _SQP_STATUS.get(st.status, f"error (return code {st.return_code})")
         if st.status == 7:
             status = GN_STATUS[7]
         ok = st.status not in (3, 7) if self.kind == "rti" else st.status in (0, 1)
-        return self._x.copy(), self._lam.copy(), int(st.iterations), status, ok
+        return BackendResult(self._x.copy(), self._lam.copy(), None, int(st.iterations), status, ok, _stats_copy(st))
 
 
-class _GnBackend:
+class GnBackend(BackendBase):
     """Calls ``lac_solve_packed`` of a generated ``gn`` / ``gn-rti`` library: one C call per update.
 
     Each backend owns a solver instance of the library (``lac_create``; freed with the backend),
@@ -165,14 +196,14 @@ class _GnBackend:
     returned copies.
 
     Attributes:
-        last_stats: The :class:`GnStats` of the last solve (iterations, QP iterations and active
+        last_stats: The :class:`LacStats` of the last solve (iterations, QP iterations and active
             constraints, evaluations, and the time split measured inside C).
         params: The parameter buffer a solve reads (:meth:`Solver.solve` packs into it).
     """
 
     uses_multipliers = False  # lam_x0 is not used: the dual QP starts from the unconstrained step
 
-    def __init__(self, build: BuildInfo, problem: LacProblem):
+    def __init__(self, build: BuildInfo, problem: LacProblem) -> None:
         self.build, self.kind = build, build.kind
         so = _checked_library(build)
         self._lib = ctypes.CDLL(str(so))
@@ -210,7 +241,8 @@ class _GnBackend:
             return np.full_like(self._pos_err, np.nan)
         return self._pos_err.copy()
 
-    def solve(self, x0, p, lam_x0=None):
+    def solve(self, x0: np.ndarray, p: np.ndarray, warm: WarmStart | None = None) -> BackendResult:
+        """One call of the banded Gauss-Newton SQP (``warm`` is not used: see :attr:`uses_multipliers`)."""
         self._x0[:] = x0
         if p is not self._p:
             self._p[:] = p
@@ -222,13 +254,15 @@ class _GnBackend:
         if st.status == 5:
             status += f" ({GN_QP_STATUS.get(st.qp_status, st.qp_status)})"
         ok = st.status == 0 if self.kind == "gn-rti" else st.status in (0, 1)
-        return self._x.copy(), self._lam.copy(), int(st.iterations), status, ok
+        return BackendResult(self._x.copy(), self._lam.copy(), None, int(st.iterations), status, ok, _stats_copy(st))
 
 
-class _IpoptBackend:
+class IpoptBackend(BackendBase):
     """In-process Ipopt calling the generated cost, gradient and Hessian through ``casadi.external``."""
 
-    def __init__(self, build: BuildInfo, problem: LacProblem, options: SolverOptions):
+    uses_step_multipliers = True  # the rate-limit multipliers warm-start Ipopt like the bound ones
+
+    def __init__(self, build: BuildInfo, problem: LacProblem, options: SolverOptions) -> None:
         so = str(_checked_library(build))
         name = build.name
         f = ca.external(f"{name}_f", so)
@@ -239,16 +273,15 @@ class _IpoptBackend:
         # the rate-limit constraints are linear: built in-process, no generated code needed
         nlp = {"x": x, "p": p, "f": f(x, p), "g": problem.horizon_functions().g(x, p)}
         extra = {"grad_f": grad, "calc_lam_p": False, "calc_lam_x": False}
-        self.cold = ca.nlpsol(f"{name}_cold", "ipopt", nlp, {**_ipopt_options(options, hess, warm=False), **extra})
-        self.warm = ca.nlpsol(f"{name}_warm", "ipopt", nlp, {**_ipopt_options(options, hess, warm=True), **extra})
+        self.cold = ca.nlpsol(f"{name}_cold", "ipopt", nlp, {**ipopt_options(options, hess, warm=False), **extra})
+        self.warm = ca.nlpsol(f"{name}_warm", "ipopt", nlp, {**ipopt_options(options, hess, warm=True), **extra})
         lo, hi = problem.bounds()
         self.lbx, self.ubx = np.tile(lo, problem.horizon), np.tile(hi, problem.horizon)
         self.lbg, self.ubg = problem.step_constraint_bounds()
         self.options = options
 
-    uses_step_multipliers = True  # the rate-limit multipliers warm-start Ipopt like the bound ones
-
-    def solve(self, x0, p, lam_x0=None, *, lam_g0=None):
+    def solve(self, x0: np.ndarray, p: np.ndarray, warm: WarmStart | None = None) -> BackendResult:
+        """One Ipopt solve; ``warm`` (bound and step multipliers) selects Ipopt's warm start."""
         return run_nlpsol(
             self.cold,
             self.warm,
@@ -258,60 +291,21 @@ class _IpoptBackend:
             p,
             self.lbx,
             self.ubx,
-            lam_x0,
+            None if warm is None else warm.lam_x,
             lbg=self.lbg,
             ubg=self.ubg,
-            lam_g0=lam_g0,
+            lam_g0=None if warm is None else warm.lam_g,
         )
 
 
-def load_solver(
-    problem: LacProblem,
-    kind: str = "sqp",
-    options: SolverOptions | None = None,
-    *,
-    out: str | Path = "generated",
-    **generate_kwargs,
-) -> Solver:
-    """A :class:`~lac_casadi.nlp.Solver` backed by generated C (built now, or reused from the cache).
+def open_backend(build: BuildInfo, problem: LacProblem, options: SolverOptions) -> Backend:
+    """The backend of a built cache entry, by its kind (the entry is re-checked before it is loaded).
 
-    Args:
-        problem: The problem.
-        kind: ``"sqp"``, ``"rti"`` or ``"ipopt"``.
-        options: Solver options (baked into the generated code).
-        out: The cache folder.
-        **generate_kwargs: Passed to :func:`~lac_casadi.codegen.build.generate`.
+    Raises:
+        BuildError: the entry fails its SHA-256 check, or its library does not match ``lac_plan.h``.
     """
-    options = options or SolverOptions()
-    build = generate(problem, kind, options, out=out, **generate_kwargs)
-    if kind == "ipopt":
-        backend = _IpoptBackend(build, problem, options)
-    elif kind in GN_KINDS:
-        backend = _GnBackend(build, problem)
-    else:
-        backend = _SqpBackend(build, problem)
-    solver = Solver(problem, kind, "horizon", options, backend=backend, label=f"{kind}-generated")
-    solver.build = build
-    return solver
-
-
-def make_solver(
-    problem: LacProblem,
-    method: str,
-    formulation: str = "horizon",
-    options: SolverOptions | None = None,
-    *,
-    generated: bool = False,
-    out: str | Path = "generated",
-    **generate_kwargs,
-) -> Solver:
-    """One switch between in-process and generated solvers.
-
-    ``generated=True`` needs the horizon formulation and a method of
-    ``sqp``, ``rti`` or ``ipopt``; otherwise this is :meth:`LacProblem.solver`.
-    """
-    if not generated:
-        return problem.solver(method, formulation, options)
-    if formulation != "horizon":
-        raise LacError("generated solvers cover the horizon formulation only; use formulation='horizon'")
-    return load_solver(problem, method, options, out=out, **generate_kwargs)
+    if build.kind == "ipopt":
+        return IpoptBackend(build, problem, options)
+    if build.kind in GN_KINDS:
+        return GnBackend(build, problem)
+    return SqpBackend(build, problem)

@@ -14,28 +14,55 @@ scores every mode, ``none`` and ``mink`` included, on the same scale.
 
 Modes ``none`` and ``mink`` do not depend on N; they give one row per
 scenario (N shown as ``-``).
+
+A run that fails is recorded, never raised: invalid input found in the worker (a
+:class:`~lac_casadi.errors.LacError`) gives the status ``error: <type>: <message>``; any
+other exception is a crash of the run (a programming error) and gives ``crash: <type>:
+<message>`` with its traceback in the row's ``traceback``. Neither is a solver failure,
+which is a metric of a run that finished (``failed_solves``).
+
+The jobs are in :mod:`.compare_jobs`, the outputs in :mod:`.compare_report`; this module
+runs them and re-exports both.
 """
 
 from __future__ import annotations
 
-import csv
-import json
-import math
+import importlib.util
 import os
+import platform
 import time
+import traceback
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..errors import LacError, closest_names
-from ..sim.simulate import MODES
+from ..errors import DependencyError, InputError, LacError
+from ..paths import cache_dir
+from .compare_jobs import ABLATIONS, HORIZONLESS, PLANNER_MODES, CompareJob, expand_jobs, parse_horizons
+from .compare_report import COLUMNS, format_table, write_outputs
+
+if TYPE_CHECKING:
+    from ..nlp import LacProblem, Weights
+    from ..robots.model import RobotModel
+    from ..sim.simulate import RunSettings
+    from ..tasks.scenarios import Scenario
+    from ..tasks.trajectory import PoseTrajectory
 
 __all__ = [
     "ABLATIONS",
+    "COLUMNS",
+    "HORIZONLESS",
+    "PLANNER_MODES",
     "CompareJob",
+    "CompareOutcome",
+    "closed_loop_cost",
+    "compare",
     "expand_jobs",
     "format_table",
+    "machine_summary",
     "parse_horizons",
     "prepare_solvers",
     "run_job",
@@ -43,129 +70,14 @@ __all__ = [
     "write_outputs",
 ]
 
-# (label, Weights field switched off); "all" keeps every objective.
-ABLATIONS = (
-    ("all", None),
-    ("no f2 manipulability", "manipulability"),
-    ("no f3 joint limits", "joint_limits"),
-    ("no f4 collision", "collision"),
-    ("no f5 jerk", "jerk"),
-)
-PLANNER_MODES = ("sequential", "horizon", "rti")  # the modes that solve the look-ahead NLP
-HORIZONLESS = ("none", "mink")
 TIMING_KEYS = ("solve_ms_median", "solve_ms_p99", "real_time_factor", "wall_s")
 COST_TERMS = ("pose", "manipulability", "joint_limits", "collision", "jerk")
+Row = dict[str, Any]
+Say = Callable[[str], None]
 
 
-@dataclass(frozen=True)
-class CompareJob:
-    """One closed-loop run of a sweep (picklable: it travels to the workers)."""
-
-    index: int
-    scenario: str
-    mode: str
-    horizon: int | None  # None for the modes that have no horizon
-    ablation: str = "all"
-    weights_file: str | None = None
-    realtime: bool = False
-    duration: float | None = None  # None: the scenario's
-    generated_dir: str = "generated"
-    use_generated: bool = True
-    robot: str | None = None  # a robot spec path; None: the bundled dual iiwa 14
-
-    @property
-    def label(self) -> str:
-        n = "-" if self.horizon is None else str(self.horizon)
-        return f"{self.scenario} / {self.mode} / N={n}" + ("" if self.ablation == "all" else f" / {self.ablation}")
-
-
-def parse_horizons(text: str) -> list[int]:
-    """``"1,5,10"`` -> ``[1, 5, 10]``; each must be an integer >= 1."""
-    out = []
-    for part in str(text).split(","):
-        part = part.strip()
-        try:
-            value = int(part)
-        except ValueError:
-            raise LacError(
-                f"horizon {part!r} is not an integer; give N as a comma-separated list, e.g. 1,5,10"
-            ) from None
-        if value < 1:
-            raise LacError(f"horizon {value} must be >= 1 (N is the number of look-ahead steps)")
-        out.append(value)
-    return out
-
-
-def expand_jobs(
-    scenarios,
-    modes,
-    horizons,
-    *,
-    ablate: bool = False,
-    weights_file: str | None = None,
-    realtime: bool = False,
-    duration: float | None = None,
-    generated_dir: str = "generated",
-    use_generated: bool = True,
-    robot: str | None = None,
-) -> list[CompareJob]:
-    """Every run of the sweep, validated.
-
-    Raises:
-        LacError: an unknown scenario or mode (listing the valid ones), a bad horizon, or a missing weights file.
-    """
-    from ..tasks.scenarios import list_scenarios, load_weights
-
-    valid = list_scenarios()
-    scenarios, modes = list(scenarios), list(modes)
-    if not scenarios or not modes:
-        raise LacError("give at least one scenario and one mode")
-    for s in scenarios:
-        if not s.endswith(".toml") and s not in valid:
-            raise LacError(f"unknown scenario {s!r}; " + closest_names(s, valid) + " Or give a scenario .toml path")
-        if s.endswith(".toml") and not Path(s).is_file():
-            raise LacError(f"scenario file not found: {s}")
-    for m in modes:
-        if m not in MODES:
-            raise LacError(f"unknown mode {m!r}; valid modes are: {', '.join(MODES)}")
-    hs = []
-    for h in horizons:
-        if isinstance(h, bool) or not isinstance(h, (int, np.integer)):
-            if isinstance(h, float) and h.is_integer():
-                h = int(h)
-            else:
-                raise LacError(f"horizon {h!r} is not an integer; N counts look-ahead steps")
-        if h < 1:
-            raise LacError(f"horizon {h} must be >= 1 (N is the number of look-ahead steps)")
-        hs.append(int(h))
-    if any(m in PLANNER_MODES for m in modes) and not hs:
-        raise LacError("give at least one horizon for the planner modes")
-    if duration is not None and not (math.isfinite(duration) and duration > 0):
-        raise LacError(f"duration = {duration!r}; it must be > 0 [s]")
-    if weights_file is not None:
-        load_weights(weights_file)  # fail before the sweep, not in every worker
-        weights_file = str(Path(weights_file).resolve())
-    gen = str(Path(generated_dir).resolve())
-    if robot is not None:
-        from ..robots.model import load_robot
-
-        load_robot(robot)  # fail before the sweep
-        robot = str(Path(robot).resolve())
-    ablations = ABLATIONS if ablate else ABLATIONS[:1]
-    jobs = []
-    for s in scenarios:
-        for m in modes:
-            for h in [None] if m in HORIZONLESS else hs:
-                for label, _ in ablations if m in PLANNER_MODES else ABLATIONS[:1]:
-                    jobs.append(
-                        CompareJob(
-                            len(jobs), s, m, h, label, weights_file, realtime, duration, gen, use_generated, robot
-                        )
-                    )
-    return jobs
-
-
-def _settings(job: CompareJob, scenario):
+def _settings(job: CompareJob, scenario: Scenario) -> RunSettings:
+    """The run settings of a job on its scenario."""
     from ..sim.simulate import RunSettings
 
     duration = job.duration or max(scenario.duration, scenario.trajectory.duration + 0.5)
@@ -176,14 +88,14 @@ def _settings(job: CompareJob, scenario):
         horizon=job.horizon or scenario.horizon,
         realtime=job.realtime,
         use_generated=job.use_generated,
-        generated_dir=job.generated_dir,
+        generated_dir=str(cache_dir(job.generated_dir)),
     )
 
 
-def prepare_solvers(jobs: list[CompareJob], say=print) -> list[str]:
+def prepare_solvers(jobs: list[CompareJob], say: Say | None = print) -> list[str]:
     """Build (or find in the cache) the generated solver of every horizon/rti run, once, before the sweep."""
     from ..codegen import generate
-    from ..robots.model import load_robot
+    from ..robots import load_robot
     from ..sim.simulate import GENERATED_KIND, planner_problem
     from ..tasks.scenarios import load_scenario
 
@@ -195,24 +107,32 @@ def prepare_solvers(jobs: list[CompareJob], say=print) -> list[str]:
             robots[job.robot] = load_robot(job.robot)
         robot = robots[job.robot]
         settings = _settings(job, load_scenario(job.scenario, robot=robot))
-        key = (job.robot, job.mode, settings.horizon, settings.lac_rate, job.generated_dir)
+        key = (job.robot, job.mode, settings.horizon, settings.lac_rate, settings.generated_dir)
         if key in done:
             continue
         done.add(key)
         kind = GENERATED_KIND[job.mode]
         t0 = time.perf_counter()
-        build = generate(planner_problem(robot, settings), kind, out=job.generated_dir, progress=False, log=False)
+        build = generate(planner_problem(robot, settings), kind, out=settings.generated_dir, progress=False, log=False)
         what = "cached" if build.reused else "built"
         line = f"solver {kind} N={settings.horizon}: {what} ({time.perf_counter() - t0:.1f} s)"
         lines.append(line)
-        say(line)
+        if say is not None:
+            say(line)
     return lines
 
 
-_COST_PROBLEMS: dict = {}
+_COST_PROBLEMS: dict[tuple[str, str, int], LacProblem] = {}  # one per robot and rate, per process
 
 
-def closed_loop_cost(robot, log: dict, trajectory, weights, lac_rate: float, timestep: float = 0.001) -> dict:
+def closed_loop_cost(
+    robot: RobotModel,
+    log: dict[str, np.ndarray],
+    trajectory: PoseTrajectory,
+    weights: Weights,
+    lac_rate: float,
+    timestep: float = 0.001,
+) -> dict[str, float]:
     """The planner's weighted objective on the executed q(t), per look-ahead step.
 
     q(t) is sampled at the look-ahead rate and scored in windows of 10 steps,
@@ -245,84 +165,105 @@ def closed_loop_cost(robot, log: dict, trajectory, weights, lac_rate: float, tim
     return {"closed_loop_cost": sum(totals.values()) / steps, **{f"cost_{k}": v / steps for k, v in totals.items()}}
 
 
-def run_job(job: CompareJob) -> dict:
-    """Run one combination; never raises: an error becomes the row's status."""
+def run_job(job: CompareJob) -> Row:
+    """Run one combination; never raises: a failure becomes the row's status (see the module notes)."""
     t0 = time.perf_counter()
-    row = {**asdict(job), "status": "ok", "metrics": {}, "extra": {}, "notices": [], "series": {}}
+    row: Row = {**asdict(job), "status": "ok", "metrics": {}, "extra": {}, "notices": [], "series": {}}
     try:
-        from ..robots.model import load_robot
-        from ..sim.simulate import simulate
-        from ..tasks.scenarios import load_scenario, load_weights
-
-        robot = load_robot(job.robot)
-        scenario = load_scenario(job.scenario, robot=robot)
-        full = load_weights(job.weights_file, scenario.weights) if job.weights_file else scenario.weights
-        weights = full
-        off = dict(ABLATIONS)[job.ablation]
-        if off is not None:
-            weights = replace(full, **{off: 0.0})
-        row["weights"] = asdict(weights)
-        settings = _settings(job, scenario)
-        res = simulate(
-            robot,
-            scenario.trajectory,
-            scenario.q_init,
-            settings,
-            weights=weights,
-            gains=scenario.gains,
-            attach_bar=scenario.bar,
-        )
-        row["metrics"] = dict(res.metrics)
-        row["extra"] = dict(res.extra)
-        row["notices"] = list(res.notices)
-        row["horizon"] = job.horizon
-        if len(res.log["t"]):
-            row["extra"].update(closed_loop_cost(robot, res.log, scenario.trajectory, full, scenario.lac_rate))
-        row["series"] = {
-            "t": res.log["sample_t"].tolist(),
-            "min_distance": res.log["sample_min_distance"].tolist(),
-        }
-        if res.stopped_early:
-            row["status"] = f"stopped: {res.stopped_early}"
-    except Exception as exc:  # noqa: BLE001 - one failing run must not end the sweep
+        _simulate_job(job, row)
+    except LacError as exc:  # invalid input met in the worker (a scenario file, a weights file, a spec)
         row["status"] = f"error: {type(exc).__name__}: {exc}"
+    except Exception as exc:  # noqa: BLE001 - the crash boundary of one run: recorded with its traceback, so one
+        # broken run does not end the sweep, and counted as a crash, never as a solver failure
+        row.update(_crash_fields(exc))
     row["metrics"]["wall_s"] = time.perf_counter() - t0
     return row
 
 
-def _error_row(job: CompareJob, exc: BaseException) -> dict:
-    return {
-        **asdict(job),
-        "status": f"error: {type(exc).__name__}: {exc}",
-        "metrics": {},
-        "extra": {},
-        "notices": [],
-        "series": {},
+def _crash_fields(exc: BaseException) -> Row:
+    """The status and traceback text of a run that crashed."""
+    text = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
+    return {"status": f"crash: {type(exc).__name__}: {exc}", "traceback": text}
+
+
+def _simulate_job(job: CompareJob, row: Row) -> None:
+    """Load, simulate and score one job, filling ``row`` in place."""
+    from ..robots import load_robot
+    from ..sim.simulate import simulate
+    from ..tasks.scenarios import load_scenario, load_weights
+
+    robot = load_robot(job.robot)
+    scenario = load_scenario(job.scenario, robot=robot)
+    full = load_weights(job.weights_file, scenario.weights) if job.weights_file else scenario.weights
+    weights = full
+    off = dict(ABLATIONS)[job.ablation]
+    if off is not None:
+        weights = replace(full, **{off: 0.0})
+    row["weights"] = asdict(weights)
+    settings = _settings(job, scenario)
+    res = simulate(
+        robot,
+        scenario.trajectory,
+        scenario.q_init,
+        settings,
+        weights=weights,
+        gains=scenario.gains,
+        attach_bar=scenario.bar,
+    )
+    row["metrics"] = dict(res.metrics)
+    row["extra"] = dict(res.extra)
+    row["notices"] = list(res.notices)
+    row["horizon"] = job.horizon
+    if len(res.log["t"]):
+        row["extra"].update(closed_loop_cost(robot, res.log, scenario.trajectory, full, scenario.lac_rate))
+    row["series"] = {
+        "t": res.log["sample_t"].tolist(),
+        "min_distance": res.log["sample_min_distance"].tolist(),
     }
+    if res.stopped_early:
+        row["status"] = f"stopped: {res.stopped_early}"
 
 
-def run_sweep(jobs: list[CompareJob], workers: int | None = None, scheduler: str | None = None, progress=print) -> list:
+def _lost_row(job: CompareJob, exc: BaseException) -> Row:
+    """The row of a run whose worker was lost (it died, or its connection closed): a crash of that run."""
+    return {**asdict(job), "metrics": {}, "extra": {}, "notices": [], "series": {}, **_crash_fields(exc)}
+
+
+def run_sweep(
+    jobs: list[CompareJob],
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: Say | None = print,
+) -> list[Row]:
     """Run every job; the rows come back in job order.
 
     Args:
+        jobs: The runs (:func:`expand_jobs`).
         workers: Processes (default: the CPU count); 1 runs in this process.
         scheduler: A Dask scheduler address, or ``"local"`` for a throw-away LocalCluster of ``workers`` processes.
-        progress: ``f(line)`` after each finished run.
+        progress: ``f(line)`` after each finished run (``None``: silent).
+
+    Raises:
+        InputError: ``workers`` < 1.
+        DependencyError: ``scheduler`` without Dask installed.
+        LacError: a scheduler that cannot be reached.
     """
     workers = workers or os.cpu_count() or 1
     if workers < 1:
-        raise LacError(f"workers = {workers}; it must be >= 1")
-    rows: list = [None] * len(jobs)
+        raise InputError(f"workers = {workers}; it must be >= 1")
+    rows: list[Row | None] = [None] * len(jobs)
     t0 = time.perf_counter()
-
     where = {id(job): k for k, job in enumerate(jobs)}
 
-    def done(job, row):
+    def done(job: CompareJob, row: Row) -> None:
         rows[where[id(job)]] = row
         n = sum(r is not None for r in rows)
         wall = row["metrics"].get("wall_s", float("nan"))
         status = "ok" if row["status"] == "ok" else row["status"][:120]
-        progress(f"[{n}/{len(jobs)}] {job.label}: {status} ({wall:.1f} s; {time.perf_counter() - t0:.0f} s elapsed)")
+        if progress is not None:
+            progress(
+                f"[{n}/{len(jobs)}] {job.label}: {status} ({wall:.1f} s; {time.perf_counter() - t0:.0f} s elapsed)"
+            )
 
     if scheduler is not None:
         _run_dask(jobs, workers, scheduler, done)
@@ -330,31 +271,40 @@ def run_sweep(jobs: list[CompareJob], workers: int | None = None, scheduler: str
         for job in jobs:
             done(job, run_job(job))
     else:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+        _run_pool(jobs, workers, done)
+    return rows  # type: ignore[return-value]  # every slot is filled by done()
 
-        # spawn: workers start clean (no inherited solver libraries or thread pools)
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx) as pool:
-            futures = {pool.submit(run_job, job): job for job in jobs}
-            for fut in as_completed(futures):
-                job = futures[fut]  # the submitted object itself: its position is known
-                try:
-                    row = fut.result()
-                except Exception as exc:  # noqa: BLE001 - a worker that died takes only its run
-                    row = _error_row(job, exc)
-                done(job, row)
-    return rows
+
+def _run_pool(jobs: list[CompareJob], workers: int, done: Callable[[CompareJob, Row], None]) -> None:
+    """The jobs on a local process pool; a worker process that dies takes only its run."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    # spawn: workers start clean (no inherited solver libraries or thread pools)
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx) as pool:
+        futures = {pool.submit(run_job, job): job for job in jobs}
+        for fut in as_completed(futures):
+            job = futures[fut]  # the submitted object itself: its position is known
+            try:
+                row = fut.result()  # run_job records every failure of the run itself
+            except BrokenProcessPool as exc:  # the worker process died (a signal, out of memory)
+                row = _lost_row(job, exc)
+            done(job, row)
 
 
 INSTALL_CLUSTER = 'pip install -e ".[cluster]"  (or: pip install "dask[distributed]")'
 
 
-def _run_dask(jobs, workers, scheduler, done):
+def _run_dask(jobs: list[CompareJob], workers: int, scheduler: str, done: Callable[[CompareJob, Row], None]) -> None:
+    """The jobs on a Dask cluster; a lost worker takes only its run."""
     try:
         from dask.distributed import Client, LocalCluster, as_completed
+        from distributed import KilledWorker
+        from distributed.comm import CommClosedError
     except ImportError as exc:
-        raise LacError(f"--scheduler needs the optional extra [cluster]: {INSTALL_CLUSTER} ({exc})") from None
+        raise DependencyError(f"--scheduler needs the optional extra [cluster]: {INSTALL_CLUSTER} ({exc})") from None
     cluster = None
     if scheduler == "local":
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
@@ -363,7 +313,7 @@ def _run_dask(jobs, workers, scheduler, done):
         try:
             client = Client(scheduler, timeout="5s")
         except (OSError, TimeoutError) as exc:
-            raise LacError(
+            raise InputError(
                 f"could not reach the Dask scheduler at {scheduler!r} ({exc}); start one with "
                 "`dask scheduler` and give its address, e.g. tcp://host:8786, or use --scheduler local"
             ) from None
@@ -373,9 +323,9 @@ def _run_dask(jobs, workers, scheduler, done):
         for fut in as_completed(futures):
             job = index[fut.key]
             try:
-                row = fut.result()
-            except Exception as exc:  # noqa: BLE001 - a lost worker takes only its run
-                row = _error_row(job, exc)
+                row = fut.result()  # run_job records every failure of the run itself
+            except (KilledWorker, CommClosedError, OSError) as exc:  # the worker or its connection was lost
+                row = _lost_row(job, exc)
             done(job, row)
     finally:
         client.close()
@@ -383,188 +333,92 @@ def _run_dask(jobs, workers, scheduler, done):
             cluster.close()
 
 
-# --- output -------------------------------------------------------------------------------
-
-COLUMNS = (
-    ("min_distance_m", "min dist [mm]", 1e3, ".1f"),
-    ("position_max_m", "pos max [mm]", 1e3, ".2f"),
-    ("position_rms_m", "pos rms [mm]", 1e3, ".2f"),
-    ("orientation_max_rad", "ori max [mrad]", 1e3, ".2f"),
-    ("min_mu", "min mu", 1.0, ".4f"),
-    ("min_limit_margin_rad", "limit margin [deg]", 180 / math.pi, ".1f"),
-    ("limit_violations", "limit viol.", 1, "d"),
-    ("torque_clip_steps", "clip steps", 1, "d"),
-    ("closed_loop_cost", "closed-loop cost", 1.0, ".4g"),
-    ("solve_ms_median", "solve med [ms]", 1.0, ".2f"),
-    ("solve_ms_p99", "solve p99 [ms]", 1.0, ".2f"),
-    ("failed_solves", "failed", 1, "d"),
-    ("best_effort_solves", "best effort", 1, "d"),
-    ("real_time_factor", "RTF", 1.0, ".2f"),
-)
-
-
-def _value(row: dict, key: str):
-    if key in row["metrics"]:
-        return row["metrics"][key]
-    return row["extra"].get(key)
-
-
-def _fmt(value, scale, spec) -> str:
-    if value is None or (isinstance(value, float) and not math.isfinite(value)):
-        return "-"
-    if spec == "d":
-        return str(int(value))
-    return format(value * scale, spec)
-
-
-def format_table(rows: list[dict]) -> str:
-    """The sweep as a markdown table: one row per run, the metrics as columns."""
-    head = ["scenario", "mode", "N", "weights"] + [c[1] for c in COLUMNS] + ["status"]
-    lines = [
-        "| " + " | ".join(head) + " |",
-        "|" + "|".join([" --- "] * 4 + [" ---: "] * len(COLUMNS) + [" --- "]) + "|",
-    ]
-    for r in rows:
-        cells = [r["scenario"], r["mode"], "-" if r["horizon"] is None else str(r["horizon"]), r["ablation"]]
-        cells += [_fmt(_value(r, key), scale, spec) for key, _, scale, spec in COLUMNS]
-        cells.append(r["status"].replace("|", "/"))
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines)
-
-
-def _flat(row: dict) -> dict:
-    out = {k: row[k] for k in ("scenario", "mode", "horizon", "ablation", "realtime", "status")}
-    out.update(row["metrics"])
-    out.update(row["extra"])
-    return out
-
-
-def write_outputs(rows: list[dict], out: str | Path) -> list[Path]:
-    """Write ``compare.md``, ``compare.csv``, ``compare.json`` and the PNG plots into ``out``."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    files = []
-    (out / "compare.md").write_text(format_table(rows) + "\n", encoding="utf-8")
-    files.append(out / "compare.md")
-    flat = [_flat(r) for r in rows]
-    keys: list[str] = []
-    for f in flat:
-        keys += [k for k in f if k not in keys]
-    with open(out / "compare.csv", "w", newline="", encoding="utf-8") as fh:
-        writer = csv.DictWriter(fh, fieldnames=keys)
-        writer.writeheader()
-        for f in flat:
-            writer.writerow(f)
-    files.append(out / "compare.csv")
-
-    def clean(v):
-        if isinstance(v, float) and not math.isfinite(v):
-            return None if math.isnan(v) else ("inf" if v > 0 else "-inf")
-        if isinstance(v, dict):
-            return {k: clean(x) for k, x in v.items()}
-        if isinstance(v, list):
-            return [clean(x) for x in v]
-        return v
-
-    (out / "compare.json").write_text(json.dumps({"rows": clean(rows)}, indent=1), encoding="utf-8")
-    files.append(out / "compare.json")
-    files += _plots(rows, out)
-    return files
-
-
-def _run_name(r: dict) -> str:
-    n = "" if r["horizon"] is None else f" N={r['horizon']}"
-    return f"{r['mode']}{n}" + ("" if r["ablation"] == "all" else f" ({r['ablation']})")
-
-
-def _plots(rows: list[dict], out: Path) -> list[Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    files = []
-    ok = [r for r in rows if r["metrics"].get("min_distance_m") is not None and r["status"] == "ok"]
-    scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
-
-    # 1. a metric per scenario across modes
-    shown = [c for c in COLUMNS if c[0] in ("min_distance_m", "position_max_m", "min_mu", "min_limit_margin_rad")]
-    shown.append(("closed_loop_cost", "closed-loop cost", 1.0, ".4g"))
-    fig, axes = plt.subplots(
-        len(shown), len(scenarios), figsize=(max(5, 4.5 * len(scenarios)), 2.4 * len(shown)), squeeze=False
+def machine_summary() -> str:
+    """The machine a sweep ran on: processor, CPU count and Python version, in one line."""
+    return (
+        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
+        f"Python {platform.python_version()}"
     )
-    for j, sc in enumerate(scenarios):
-        mine = [r for r in ok if r["scenario"] == sc]
-        names = [_run_name(r) for r in mine]
-        for i, (key, title, scale, _) in enumerate(shown):
-            ax = axes[i][j]
-            vals = [(_value(r, key) or float("nan")) * scale for r in mine]
-            ax.bar(range(len(vals)), vals, color=[f"C{list(MODES).index(r['mode'])}" for r in mine])
-            ax.set_xticks(range(len(vals)), names if i == len(shown) - 1 else [""] * len(vals), rotation=70, fontsize=7)
-            finite = [v for v in vals if math.isfinite(v)]
-            if key == "closed_loop_cost" and finite and min(finite) > 0:
-                ax.set_yscale("log")
-            ax.set_ylabel(title, fontsize=8)
-            if i == 0:
-                ax.set_title(sc)
-    fig.tight_layout()
-    files.append(out / "metrics.png")
-    fig.savefig(files[-1], dpi=90)
-    plt.close(fig)
 
-    # 2. solve time and closed-loop cost against N, per formulation
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
-    for sc_i, sc in enumerate(scenarios):
-        for mode in PLANNER_MODES:
-            pts = sorted(
-                (r["horizon"], r["metrics"]["solve_ms_median"], _value(r, "closed_loop_cost"))
-                for r in ok
-                if r["scenario"] == sc and r["mode"] == mode and r["ablation"] == "all"
-            )
-            if not pts:
-                continue
-            n, ms, cost = zip(*pts)
-            style = dict(color=f"C{MODES.index(mode)}", marker="os^"[sc_i % 3], label=f"{mode} ({sc})")
-            a1.plot(n, ms, **style)
-            a2.plot(n, cost, **style)
-        for mode in HORIZONLESS:
-            for r in ok:
-                if r["scenario"] == sc and r["mode"] == mode:
-                    c = _value(r, "closed_loop_cost")
-                    if c is not None:
-                        a2.axhline(c, color=f"C{MODES.index(mode)}", ls="--", lw=1, label=f"{mode} ({sc})")
-    a1.set(xlabel="horizon N", ylabel="median solve time per update [ms]")
-    a2.set(xlabel="horizon N", ylabel="closed-loop cost per step")
-    for ax in (a1, a2):  # log scale only where there is something positive to show
-        ys = [y for line in ax.get_lines() for y in np.asarray(line.get_ydata(), dtype=float)]
-        if ys and all(math.isfinite(y) and y > 0 for y in ys):
-            ax.set_yscale("log")
-    for ax in (a1, a2):
-        ax.grid(alpha=0.3)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=6)
-    fig.tight_layout()
-    files.append(out / "scaling.png")
-    fig.savefig(files[-1], dpi=90)
-    plt.close(fig)
 
-    # 3. minimum distance over time: none against horizon on the collision scenario
-    picks = [
-        r
-        for r in ok
-        if r["scenario"] == "collision" and r["mode"] in ("none", "horizon") and r["ablation"] == "all" and r["series"]
-    ]
-    if picks:
-        fig, ax = plt.subplots(figsize=(7, 3.5))
-        for r in picks:
-            s = r["series"]
-            ax.plot(s["t"], 1e3 * np.asarray(s["min_distance"], dtype=float), label=_run_name(r))
-        ax.set(xlabel="t [s]", ylabel="min inter-arm distance [mm]", title="collision: none vs horizon")
-        ax.axhline(0, color="k", lw=0.8)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-        fig.tight_layout()
-        files.append(out / "min_distance_collision.png")
-        fig.savefig(files[-1], dpi=90)
-        plt.close(fig)
-    return files
+@dataclass(frozen=True)
+class CompareOutcome:
+    """What :func:`compare` ran and wrote.
+
+    Attributes:
+        rows: One row per run, in job order (:func:`run_job`).
+        files: The files written (:func:`write_outputs`).
+        skipped_modes: Modes left out because an optional package is missing.
+    """
+
+    rows: list[Row]
+    files: list[Path]
+    skipped_modes: tuple[str, ...] = ()
+
+    @property
+    def failed(self) -> list[Row]:
+        """The rows of runs that did not finish cleanly (an error, a crash, or a run stopped early)."""
+        return [r for r in self.rows if r["status"] != "ok"]
+
+
+def _split(text: str | Sequence[str]) -> list[str]:
+    """``"a, b,"`` -> ``["a", "b"]``; a sequence is taken as it is."""
+    items = text.split(",") if isinstance(text, str) else list(text)
+    return [s.strip() for s in items if s.strip()]
+
+
+def _available_modes(modes: list[str], say: Say) -> tuple[list[str], tuple[str, ...]]:
+    """The modes whose optional packages are installed, and the ones skipped (each skip said once)."""
+    if "mink" in modes and importlib.util.find_spec("mink") is None:
+        from ..sim.peers import INSTALL_PEERS
+
+        say(f"skipping mode mink: it needs the optional extra [peers]: {INSTALL_PEERS}")
+        return [m for m in modes if m != "mink"], ("mink",)
+    return modes, ()
+
+
+def compare(
+    scenarios: str | Sequence[str],
+    modes: str | Sequence[str],
+    horizons: str | Sequence[int],
+    *,
+    out: str | Path,
+    ablate: bool = False,
+    weights_file: str | None = None,
+    realtime: bool = False,
+    duration: float | None = None,
+    generated_dir: str | Path | None = None,
+    use_generated: bool = True,
+    robot: str | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    say: Say = print,
+) -> CompareOutcome:
+    """``lac-casadi compare``: expand the sweep, build its solvers, run it and write its outputs into ``out``.
+
+    ``scenarios``, ``modes`` and ``horizons`` may be comma-separated text, as on the command
+    line. Mode ``mink`` is skipped, with a line said, when its optional package is missing.
+    Every other argument is :func:`expand_jobs`'s or :func:`run_sweep`'s.
+
+    Raises:
+        InputError, SpecError: invalid input, before anything runs (:func:`expand_jobs`).
+    """
+    modes, skipped = _available_modes(_split(modes), say)
+    hs = parse_horizons(horizons) if isinstance(horizons, str) else list(horizons)
+    jobs = expand_jobs(
+        _split(scenarios),
+        modes,
+        hs,
+        ablate=ablate,
+        weights_file=weights_file,
+        realtime=realtime,
+        duration=duration,
+        generated_dir=generated_dir,
+        use_generated=use_generated,
+        robot=robot,
+    )
+    where = f"Dask scheduler {scheduler}" if scheduler else f"{workers or os.cpu_count()} processes"
+    say(f"compare: {len(jobs)} runs on {where}")
+    prepare_solvers(jobs, say=say)
+    rows = run_sweep(jobs, workers=workers, scheduler=scheduler, progress=say)
+    return CompareOutcome(rows, write_outputs(rows, out), skipped)

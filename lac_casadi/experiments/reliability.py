@@ -8,12 +8,18 @@ figures (dicts of numbers); ``benchmarks/reliability.py`` and
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..robots.model import RobotModel
 from ..sim.simulate import FaultInjection, RunSettings, simulate
+
+if TYPE_CHECKING:
+    from ..tasks.scenarios import Scenario
+    from ..tasks.trajectory import PoseTrajectory
 
 __all__ = ["Push", "fault_run", "push_run", "push_schedule", "random_targets", "recovery_times", "rss_bytes", "soak"]
 
@@ -55,8 +61,10 @@ def push_schedule(
     return pushes
 
 
-def _force_fn(pushes: list[Push]):
-    def f(t):
+def _force_fn(pushes: list[Push]) -> Callable[[float], tuple[str, np.ndarray] | None]:
+    """The external force of the pushes at time t [s]: (body, force [N]) or ``None``."""
+
+    def f(t: float) -> tuple[str, np.ndarray] | None:
         for p in pushes:
             if p.t_start <= t < p.t_end:
                 return p.body, np.asarray(p.force)
@@ -87,7 +95,16 @@ def recovery_times(t: np.ndarray, error: np.ndarray, pushes: list[Push], tol: fl
     return np.array(out)
 
 
-def push_run(robot, scenario, n: int, seed: int, *, mode: str = "rti", use_generated: bool = True, **kw) -> dict:
+def push_run(
+    robot: RobotModel,
+    scenario: Scenario,
+    n: int,
+    seed: int,
+    *,
+    mode: str = "rti",
+    use_generated: bool = True,
+    **kw: Any,
+) -> dict[str, Any]:
     """``n`` pushes during one scenario run (held at its final pose after the trajectory ends)."""
     spacing = kw.pop("spacing", 2.5)
     pushes = push_schedule(robot, n, seed, spacing=spacing, **kw)
@@ -118,7 +135,9 @@ def push_run(robot, scenario, n: int, seed: int, *, mode: str = "rti", use_gener
     }
 
 
-def fault_run(robot, scenario, rate: float, kind: str, *, seed: int = 0, mode: str = "rti", **kw) -> dict:
+def fault_run(
+    robot: RobotModel, scenario: Scenario, rate: float, kind: str, *, seed: int = 0, mode: str = "rti", **kw: Any
+) -> dict[str, Any]:
     """One scenario run with a fraction ``rate`` of the solves corrupted (see :class:`FaultInjection`)."""
     budget = kw.pop("budget_ms", 1000.0 if kind in ("overrun", "mixed") else None)
     settings = RunSettings(
@@ -158,7 +177,9 @@ def rss_bytes() -> int:
         return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
 
-def random_targets(robot: RobotModel, q_home: np.ndarray, duration: float, seed: int, every: float = 2.0):
+def random_targets(
+    robot: RobotModel, q_home: np.ndarray, duration: float, seed: int, every: float = 2.0
+) -> PoseTrajectory:
     """Min-jerk flange motion through the poses of random collision-free configurations near ``q_home``.
 
     The targets are reachable by construction: each is the forward kinematics
@@ -190,7 +211,16 @@ def random_targets(robot: RobotModel, q_home: np.ndarray, duration: float, seed:
     return min_jerk(times, pos, rotations=rot)
 
 
-def soak(robot, q_home, duration: float, *, seed: int = 0, mode: str = "rti", horizon: int = 10, **kw) -> dict:
+def soak(
+    robot: RobotModel,
+    q_home: np.ndarray,
+    duration: float,
+    *,
+    seed: int = 0,
+    mode: str = "rti",
+    horizon: int = 10,
+    **kw: Any,
+) -> dict[str, Any]:
     """A long realtime run on random reachable targets: memory, solve-time drift and limits.
 
     Memory is the process RSS, sampled every simulated second; growth is
@@ -199,7 +229,7 @@ def soak(robot, q_home, duration: float, *, seed: int = 0, mode: str = "rti", ho
     traj = random_targets(robot, q_home, duration, seed)
     samples = []  # (fraction, rss [bytes])
 
-    def progress(fraction):
+    def progress(fraction: float) -> None:
         if not samples or fraction - samples[-1][0] >= 1.0 / max(duration, 1.0):
             samples.append((fraction, rss_bytes()))
 

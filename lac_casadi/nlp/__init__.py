@@ -8,17 +8,24 @@ Build a :class:`LacProblem` once, ask it for a solver, then solve requests::
     result = solver.solve(request, Weights())
 """
 
+from .backend import Backend, BackendBase, BackendResult, WarmStart
 from .config import ProblemConfig, SolverOptions, Weights
+from .nlp_backend import NlpBackend
 from .objectives import TERM_NAMES, StageFunctions
-from .problem import LacProblem, PlanRequest
+from .problem import LacProblem
+from .request import PlanRequest
 from .result import LacResult, StepMetrics
 from .rollout import RolloutResult, circle_targets, interpolated_targets, rollout
 from .solvers import Solver, shift_plan
 
 __all__ = [
     "TERM_NAMES",
+    "Backend",
+    "BackendBase",
+    "BackendResult",
     "LacProblem",
     "LacResult",
+    "NlpBackend",
     "PlanRequest",
     "RolloutResult",
     "ProblemConfig",
@@ -26,6 +33,7 @@ __all__ = [
     "SolverOptions",
     "StageFunctions",
     "StepMetrics",
+    "WarmStart",
     "Weights",
     "circle_targets",
     "interpolated_targets",

@@ -18,56 +18,19 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
-from ..errors import LacError
+from ..geometry import matrix_to_quat, quat_to_matrix
 from ..robots.model import RobotModel
 from ..symbolic.kinematics import SymbolicModel
 from .config import ProblemConfig, SolverOptions, Weights
-from .objectives import TARGET_PER_ARM, TERM_NAMES, FusedStage, build_fused_stage, build_stage
+from .request import PlanRequest, make_request
 from .result import StepMetrics
+from .solvers import Solver, make_solver
+from .stages import TARGET_PER_ARM, TERM_NAMES, FusedStage, build_fused_stage, build_stage
 
+# quat_to_matrix, matrix_to_quat: re-exported from lac_casadi.geometry (users import them from here)
 __all__ = ["HorizonFunctions", "LacProblem", "PlanRequest", "quat_to_matrix", "matrix_to_quat"]
-
-
-def quat_to_matrix(quat) -> np.ndarray:
-    """Unit quaternion(s) (w, x, y, z), shape (..., 4), to rotation matrices (..., 3, 3)."""
-    q = np.asarray(quat, dtype=float)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        -2,
-    )
-
-
-def matrix_to_quat(R) -> np.ndarray:
-    """Rotation matrix (3, 3) to a unit quaternion (w, x, y, z) with w >= 0."""
-    from ..robots.spec import matrix_to_quat as _m2q
-
-    return _m2q(np.asarray(R, dtype=float))
-
-
-@dataclass(frozen=True)
-class PlanRequest:
-    """The inputs of one look-ahead update (validated by :meth:`LacProblem.request`).
-
-    Attributes:
-        q_current: (nq,) measured configuration [rad]; the initial guess of a cold start.
-        q_commanded: (3, nq) the last three commanded configurations, oldest
-            first (the last row is the most recent command) [rad]; they enter
-            the jerk at the start of the horizon.
-        target_p: (N, n_arms, 3) desired flange positions at steps t+1..t+N [m].
-        target_R: (N, n_arms, 3, 3) desired flange rotations at those steps.
-    """
-
-    q_current: np.ndarray
-    q_commanded: np.ndarray
-    target_p: np.ndarray
-    target_R: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -152,8 +115,16 @@ class LacProblem:
 
     # --- inputs ---------------------------------------------------------------
 
-    def request(self, q_current, q_commanded, target_p, target_R=None, *, target_quat=None) -> PlanRequest:
-        """Validate and package the inputs of one update.
+    def request(
+        self,
+        q_current: ArrayLike,
+        q_commanded: ArrayLike,
+        target_p: ArrayLike,
+        target_R: ArrayLike | None = None,
+        *,
+        target_quat: ArrayLike | None = None,
+    ) -> PlanRequest:
+        """Validate and package the inputs of one update (:func:`~lac_casadi.nlp.request.make_request`).
 
         Args:
             q_current: (nq,) measured configuration [rad].
@@ -165,50 +136,19 @@ class LacProblem:
                 shape (N, n_arms, 4) or (n_arms, 4).
 
         Raises:
-            LacError: on a wrong shape (showing the shape given and the one
+            InputError: on a wrong shape (showing the shape given and the one
                 expected), NaN or inf anywhere, or a rotation that is not orthonormal.
         """
-        N, nq, na = self.horizon, self.nq, self.n_arms
-        q_current = self._array("q_current", q_current, [(nq,)])
-        q_cmd = np.asarray(q_commanded, dtype=float)
-        if q_cmd.shape == (nq,):
-            q_cmd = np.tile(q_cmd, (3, 1))
-        q_cmd = self._array("q_commanded", q_cmd, [(3, nq)])
-        target_p = self._array("target_p", target_p, [(N, na, 3), (na, 3)])
-        if target_p.ndim == 2:
-            target_p = np.broadcast_to(target_p, (N, na, 3)).copy()
-        if (target_R is None) == (target_quat is None):
-            raise LacError("give exactly one of target_R (rotation matrices) and target_quat (w, x, y, z)")
-        if target_quat is not None:
-            tq = self._array("target_quat", target_quat, [(N, na, 4), (na, 4)])
-            norms = np.linalg.norm(tq, axis=-1)
-            if np.any(np.abs(norms - 1) > 1e-3):
-                raise LacError(
-                    f"target_quat must hold unit quaternions (w, x, y, z); norms range {norms.min():.4g}"
-                    f"..{norms.max():.4g}"
-                )
-            target_R = quat_to_matrix(tq)
-        target_R = self._array("target_R", target_R, [(N, na, 3, 3), (na, 3, 3)])
-        if target_R.ndim == 3:
-            target_R = np.broadcast_to(target_R, (N, na, 3, 3)).copy()
-        ortho = np.abs(np.einsum("...ji,...jk->...ik", target_R, target_R) - np.eye(3)).max()
-        if ortho > 1e-6 or np.any(np.linalg.det(target_R) < 0):
-            raise LacError(f"target_R must hold rotation matrices (R^T R = I, det R = +1); deviation {ortho:.2e}")
-        return PlanRequest(q_current, q_cmd, target_p, target_R)
-
-    @staticmethod
-    def _array(name, value, shapes):
-        try:
-            arr = np.asarray(value, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise LacError(f"{name} must be numeric, got {type(value).__name__}: {exc}") from None
-        if arr.shape not in shapes:
-            want = " or ".join(str(s) for s in shapes)
-            raise LacError(f"{name} has shape {arr.shape}, expected {want}")
-        bad = ~np.isfinite(arr)
-        if bad.any():
-            raise LacError(f"{name} contains NaN or inf at {np.argwhere(bad)[:5].tolist()}; give finite values")
-        return arr
+        return make_request(
+            q_current,
+            q_commanded,
+            target_p,
+            target_R,
+            target_quat=target_quat,
+            horizon=self.horizon,
+            nq=self.nq,
+            n_arms=self.n_arms,
+        )
 
     def pack_targets(self, request: PlanRequest) -> np.ndarray:
         """(n_target, N) target matrix: per arm position then column-major rotation."""
@@ -324,8 +264,13 @@ class LacProblem:
             self._sequential_fns = self._nlp_functions(1, "lac_step")
         return self._sequential_fns
 
-    def solver(self, method: str = "ipopt", formulation: str = "horizon", options: SolverOptions | None = None):
-        """A solver for this problem.
+    def solver(
+        self, method: str = "ipopt", formulation: str = "horizon", options: SolverOptions | None = None
+    ) -> Solver:
+        """An in-process solver for this problem (:func:`lac_casadi.nlp.solvers.make_solver`).
+
+        Generated kinds (gn, gn-rti, and the generated sqp, rti, ipopt) come from
+        :func:`lac_casadi.codegen.registry.make_solver`, which makes every kind.
 
         Args:
             method: ``"ipopt"``, ``"sqp"`` (sqpmethod + DAQP, Gauss-Newton),
@@ -334,9 +279,10 @@ class LacProblem:
             formulation: ``"horizon"`` (one NLP over N steps) or
                 ``"sequential"`` (Algorithm 1: N one-step NLPs in turn).
             options: Solver options.
-        """
-        from .solvers import make_solver
 
+        Raises:
+            InputError: an unknown method or formulation.
+        """
         return make_solver(self, method, formulation, options or SolverOptions())
 
     # --- exact evaluation -------------------------------------------------------
@@ -420,7 +366,9 @@ class LacProblem:
             f"{self.robot.joint_names[j]}, more than the {s[j]:.4g} rad per step its velocity limit allows back"
         )
 
-    def evaluate(self, q_traj: np.ndarray, request: PlanRequest, weights: Weights):
+    def evaluate(
+        self, q_traj: np.ndarray, request: PlanRequest, weights: Weights
+    ) -> tuple[float, dict[str, float], dict[str, float], StepMetrics, np.ndarray]:
         """Terms (optimised, weighted), the method's exact terms, and exact metrics of a plan.
 
         Returns:

@@ -1,6 +1,6 @@
-"""Solvers for the look-ahead NLP: Ipopt, sqpmethod + DAQP (Gauss-Newton) and SciPy SLSQP.
+"""The Solver of the look-ahead NLP: one interface over every backend.
 
-All share one interface, :meth:`Solver.solve`, and one contract: invalid input
+All kinds share one interface, :meth:`Solver.solve`, and one contract: invalid input
 raises :class:`~lac_casadi.errors.LacError` before any solve; numerical trouble
 never raises, it returns a result with ``success=False`` and a status text.
 
@@ -12,26 +12,62 @@ inequalities), the sequential formulation as per-step bounds on q_k. Whatever
 the kind, a plan that breaks them by more than 1e-8 rad is not a success (a QP
 solver's tolerance, or a single rti step with no later iteration to repair it,
 would otherwise pass it on).
+
+The in-process backends live in :mod:`lac_casadi.nlp.nlp_backend` (re-exported here);
+generated ones in :mod:`lac_casadi.codegen`. One factory for every kind:
+:func:`lac_casadi.codegen.registry.make_solver`.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
-import casadi as ca
 import numpy as np
-from scipy.optimize import minimize
 
-from ..errors import LacError
+from ..errors import InputError
+from .backend import Backend, WarmStart
 from .config import SolverOptions, Weights
-from .problem import LacProblem, PlanRequest
+from .nlp_backend import (
+    METHODS,
+    NLPSOL_METHODS,
+    QPSOL,
+    RTI_DONE,
+    SQP_CONVERGED,
+    NlpBackend,
+    horizon_reference,
+    ipopt_options,
+    run_nlpsol,
+    sqp_options,
+)
+from .request import PlanRequest
 from .result import LacResult
 
-__all__ = ["Solver", "horizon_reference", "make_solver", "shift_plan"]
+if TYPE_CHECKING:
+    from .problem import LacProblem
 
-METHODS = ("ipopt", "sqp", "rti", "slsqp", "slsqp-fd")
+__all__ = [
+    "FORMULATIONS",
+    "METHODS",
+    "NLPSOL_METHODS",
+    "QPSOL",
+    "RTI_DONE",
+    "SQP_CONVERGED",
+    "NlpBackend",
+    "Solver",
+    "horizon_reference",
+    "ipopt_options",
+    "make_solver",
+    "run_nlpsol",
+    "shift_plan",
+    "sqp_options",
+]
+
 FORMULATIONS = ("horizon", "sequential")
+# A plan beyond the joint bounds or the velocity limits by more than this is not a success [rad]
+LIMIT_TOL = 1e-8
 
 
 def shift_plan(q_traj: np.ndarray, extrapolate: bool = True) -> np.ndarray:
@@ -55,277 +91,36 @@ def shift_plan(q_traj: np.ndarray, extrapolate: bool = True) -> np.ndarray:
     return out
 
 
-def _ipopt_options(options: SolverOptions, hess_lag, warm: bool) -> dict:
-    ipopt = {
-        "print_level": 0,
-        "sb": "yes",
-        "tol": options.tol,
-        "max_iter": options.max_iter,
-        "acceptable_tol": max(options.tol, 1e-6),
-        "bound_relax_factor": 0.0,  # q_min <= q <= q_max exactly, not relaxed by 1e-8
-    }
-    if warm:
-        ipopt.update(
-            {
-                "warm_start_init_point": "yes",
-                "warm_start_bound_push": 1e-9,
-                "warm_start_bound_frac": 1e-9,
-                "warm_start_mult_bound_push": 1e-9,
-                "bound_push": 1e-9,
-                "bound_frac": 1e-9,
-                "mu_init": 1e-4,
-            }
-        )
-    opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False}
-    if hess_lag is not None:
-        opts["hess_lag"] = hess_lag
-    return opts
+@dataclass
+class _Plan:
+    """A plan as the backend call(s) left it, before the limit checks."""
 
-
-# The QP solver of the sqpmethod kinds (in-process and generated): DAQP, a dual active-set method,
-# shipped in the casadi wheel with its headers and a static library (so the generated C links it).
-# qrqp, used before, returned steps that broke the rate-limit constraints by up to 1e-5 rad while
-# reporting success (and failed outright on some cold real-time iterations).
-QPSOL = "daqp"
-
-
-def sqp_options(options: SolverOptions, hess_lag, rti: bool = False) -> dict:
-    """sqpmethod + DAQP options; ``rti`` takes ``options.rti_steps`` full steps (no line search)."""
-    opts = {
-        "qpsol": QPSOL,
-        # DAQP's default primal tolerance (1e-6) let rate-limited steps overshoot by 1e-7 rad
-        "qpsol_options": {"error_on_fail": False, "daqp": {"primal_tol": 1e-11, "dual_tol": 1e-11}},
-        "hess_lag": hess_lag,
-        "max_iter": options.max_iter,
-        # sqpmethod takes the full step after max_iter_ls failed backtracks; its default of 3
-        # let long horizons (N = 20) diverge from a point near the optimum
-        "max_iter_ls": 10,
-        "tol_pr": options.tol,
-        "tol_du": options.tol,
-        "print_header": False,
-        "print_iteration": False,
-        "print_status": False,
-        "print_time": False,
-        "error_on_fail": False,
-    }
-    if rti:
-        opts.update({"max_iter": options.rti_steps, "max_iter_ls": 0})
-    return opts
-
-
-# sqpmethod statuses that mean the returned point is usable: converged, a zero
-# QP step (stationary for the convex QP model with the exact gradient, so a
-# KKT point to working precision), or, for a real-time iteration, the k steps done.
-SQP_CONVERGED = ("Solve_Succeeded", "Search_Direction_Becomes_Too_Small")
-RTI_DONE = SQP_CONVERGED + ("Maximum_Iterations_Exceeded",)
-
-
-def run_nlpsol(
-    cold, warm, method: str, options: SolverOptions, x0, p, lbx, ubx, lam_x0=None, *, lbg=None, ubg=None, lam_g0=None
-):
-    """One call of a CasADi nlpsol: ``(x, lam_x, iterations, status, converged)``, then ``lam_g`` if constrained.
-
-    ``warm`` (Ipopt with its warm-start options) is used when multipliers from
-    a previous plan are given (``lam_x0``); what counts as converged depends on the method.
-
-    Args:
-        lbg, ubg: Bounds of the NLP's constraints ``g`` (e.g. :meth:`LacProblem.step_constraint_bounds`
-            [rad]); give both for an NLP built with ``g``, neither for one without.
-        lam_g0: Constraint multipliers of a previous plan, used with ``lam_x0`` by the warm solver.
-
-    Returns:
-        ``(x, lam_x, iterations, status, converged)`` without ``lbg``; with it, the constraint
-        multipliers ``lam_g`` follow as a sixth element.
-    """
-    if (lbg is None) != (ubg is None):
-        raise LacError("run_nlpsol: give both lbg and ubg (an NLP with constraints g) or neither")
-    use_warm = lam_x0 is not None and method == "ipopt" and options.warm_start
-    solver = warm if use_warm else cold
-    args = {"x0": x0, "p": p, "lbx": lbx, "ubx": ubx}
-    if lbg is not None:
-        args["lbg"], args["ubg"] = lbg, ubg
-    if use_warm:
-        args["lam_x0"] = lam_x0
-        if lam_g0 is not None and lbg is not None:
-            args["lam_g0"] = lam_g0
-    sol = solver(**args)
-    st = solver.stats()
-    status = str(st.get("return_status", "unknown"))
-    if method == "ipopt":
-        converged = bool(st.get("success", False))
-    else:
-        converged = status in (RTI_DONE if method == "rti" else SQP_CONVERGED)
-    out = (
-        np.asarray(sol["x"]).ravel(),
-        np.asarray(sol["lam_x"]).ravel(),
-        int(st.get("iter_count", 0)),
-        status,
-        converged,
-    )
-    return out if lbg is None else (*out, np.asarray(sol["lam_g"]).ravel())
-
-
-class _Backend:
-    """One NLP (horizon or one step) behind a uniform numeric solve call.
-
-    Args:
-        fns: The NLP's functions (:meth:`LacProblem.horizon_functions` or
-            :meth:`LacProblem.sequential_functions`).
-        method: One of :data:`METHODS`.
-        options: Solver options.
-        lbx, ubx: Default bounds of x [rad]; :meth:`solve` may replace them per call.
-        name: Base name of the CasADi functions.
-        lbg, ubg: Bounds of ``fns.g`` (the joint steps) [rad]: the NLP gets the step
-            constraints when both are given, none when neither is.
-
-    Attributes:
-        uses_step_multipliers: :meth:`solve` takes ``lam_g0`` and returns ``lam_g`` (the
-            constrained nlpsol kinds).
-    """
-
-    def __init__(
-        self,
-        fns,
-        method: str,
-        options: SolverOptions,
-        lbx: np.ndarray,
-        ubx: np.ndarray,
-        name: str,
-        *,
-        lbg: np.ndarray | None = None,
-        ubg: np.ndarray | None = None,
-    ):
-        if (lbg is None) != (ubg is None):
-            raise LacError("_Backend: give both lbg and ubg (the step constraints) or neither")
-        self.method, self.options, self.lbx, self.ubx = method, options, lbx, ubx
-        self.lbg, self.ubg = lbg, ubg
-        self.uses_step_multipliers = lbg is not None and method in ("ipopt", "sqp", "rti")
-        nlp = {"x": fns.x, "p": fns.p, "f": fns.cost(fns.x, fns.p)}
-        if lbg is not None:
-            nlp["g"] = fns.g(fns.x, fns.p)
-        if method == "ipopt":
-            full = fns.gn_hessian if options.hessian == "gauss-newton" else fns.exact_hessian
-            lam = full.mx_in()[2:]
-            hess = ca.Function(
-                f"{name}_hess_triu",
-                [fns.x, fns.p, *lam],
-                [ca.triu(full(fns.x, fns.p, *lam))],
-                ["x", "p", "lam_f", "lam_g"],
-                ["h"],
-            )
-            self.cold = ca.nlpsol(f"{name}_ipopt", "ipopt", nlp, _ipopt_options(options, hess, warm=False))
-            self.warm = (
-                ca.nlpsol(f"{name}_ipopt_warm", "ipopt", nlp, _ipopt_options(options, hess, warm=True))
-                if options.warm_start
-                else self.cold
-            )
-        elif method in ("sqp", "rti"):
-            if options.hessian != "gauss-newton":
-                raise LacError(
-                    "sqpmethod is used with the Gauss-Newton Hessian only; set SolverOptions(hessian="
-                    "'gauss-newton') or use method='ipopt' for the exact Hessian"
-                )
-            opts = sqp_options(options, fns.gn_hessian, rti=method == "rti")
-            self.cold = self.warm = ca.nlpsol(f"{name}_{method}", "sqpmethod", nlp, opts)
-        else:
-            f = fns.cost(fns.x, fns.p)
-            self.fg = ca.Function(f"{name}_fg", [fns.x, fns.p], [f, ca.gradient(f, fns.x)])
-            self.f = fns.cost
-            if lbg is not None:
-                # SLSQP takes c(x) >= 0: ubg - g(x) and g(x) - lbg on the rows with a finite
-                # bound; g is linear in x, so its Jacobian is one constant matrix
-                self.g = fns.g
-                A = np.asarray(ca.Function(f"{name}_g_jac", [fns.x, fns.p], [ca.jacobian(nlp["g"], fns.x)])(0, 0))
-                self._upper, self._lower = np.isfinite(ubg), np.isfinite(lbg)
-                self._g_jac = np.vstack([-A[self._upper], A[self._lower]])
-
-    def solve(self, x0, p, lam_x0=None, *, lbx=None, ubx=None, lam_g0=None):
-        """One solve from ``x0`` with parameters ``p``.
-
-        Args:
-            x0: Initial guess; feasible for the bounds and the step constraints.
-            p: Parameter vector.
-            lam_x0: Bound multipliers of a previous plan (Ipopt's warm start).
-            lbx, ubx: Bounds of x for this call [rad] (the sequential formulation's per-step
-                boxes); the constructor's if ``None``.
-            lam_g0: Step-constraint multipliers of a previous plan (Ipopt's warm start).
-
-        Returns:
-            ``(x, lam_x, iterations, status, success)``, then ``lam_g`` when
-            ``uses_step_multipliers``.
-        """
-        lbx = self.lbx if lbx is None else lbx
-        ubx = self.ubx if ubx is None else ubx
-        if self.method in ("ipopt", "sqp", "rti"):
-            return run_nlpsol(
-                self.cold,
-                self.warm,
-                self.method,
-                self.options,
-                x0,
-                p,
-                lbx,
-                ubx,
-                lam_x0,
-                lbg=self.lbg,
-                ubg=self.ubg,
-                lam_g0=lam_g0,
-            )
-        constraints = ()
-        if self.lbg is not None:
-            ubg, lbg = self.ubg[self._upper], self.lbg[self._lower]
-            upper, lower, jac = self._upper, self._lower, self._g_jac
-
-            def steps(x):
-                g = np.asarray(self.g(x, p)).ravel()
-                return np.concatenate([ubg - g[upper], g[lower] - lbg])
-
-            constraints = ({"type": "ineq", "fun": steps, "jac": lambda x: jac},)
-        # Ipopt's gradient-based scaling (nlp_scaling_max_gradient = 100): SLSQP's line search
-        # failed on the step-limited horizon NLP, whose gradients reach 1e3-1e4, and
-        # converged once the cost was scaled so; ftol then applies to the scaled cost. The
-        # factor comes from one CasADi gradient at x0 for slsqp-fd too: it only sets the scale.
-        scale = 100.0 / max(float(np.max(np.abs(np.asarray(self.fg(x0, p)[1])))), 100.0)
-        options = {"ftol": self.options.tol, "maxiter": self.options.max_iter}
-        if self.method == "slsqp":
-
-            def fun(x):
-                f, g = self.fg(x, p)
-                return scale * float(f), scale * np.asarray(g).ravel()
-
-            res = minimize(
-                fun, x0, jac=True, method="SLSQP", bounds=list(zip(lbx, ubx)), constraints=constraints, options=options
-            )
-        else:
-            res = minimize(
-                lambda x: scale * float(self.f(x, p)),
-                x0,
-                method="SLSQP",
-                bounds=list(zip(lbx, ubx)),
-                constraints=constraints,
-                options=options,
-            )
-        return np.asarray(res.x), None, int(res.nit), str(res.message), bool(res.success)
-
-
-def horizon_reference(problem: LacProblem, options: SolverOptions, name: str = "lac_reference") -> _Backend:
-    """In-process Ipopt on the whole-horizon NLP, joint bounds and rate limits included.
-
-    The slow reference the generated solvers are checked against (tests, ``lac-casadi bench``):
-    its ``solve(x0, p)`` returns ``(x, lam_x, iterations, status, success, lam_g)``.
-    """
-    lo, hi = problem.bounds()
-    lbg, ubg = problem.step_constraint_bounds()
-    N = problem.horizon
-    return _Backend(
-        problem.horizon_functions(), "ipopt", options, np.tile(lo, N), np.tile(hi, N), name, lbg=lbg, ubg=ubg
-    )
+    q_traj: np.ndarray
+    lam_x: np.ndarray | None
+    lam_g: np.ndarray | None
+    iterations: int
+    status: str
+    ok: bool
 
 
 class Solver:
     """Solves a :class:`LacProblem` with one method and one formulation.
 
-    Use :meth:`LacProblem.solver` to make one.
+    Use :meth:`LacProblem.solver` (in-process kinds) or
+    :func:`lac_casadi.codegen.registry.make_solver` (every kind) to make one.
+
+    Args:
+        problem: The problem.
+        method: The solver kind (``"ipopt"``, ``"sqp"``, ..., or a generated kind's name).
+        formulation: ``"horizon"`` or ``"sequential"``.
+        options: Solver options.
+        backend: The backend that solves (e.g. a generated solver from
+            :mod:`lac_casadi.codegen`); an in-process :class:`NlpBackend` if ``None``.
+        label: The solver's name in results (default ``method``).
+
+    Attributes:
+        build: The cache entry (:class:`~lac_casadi.codegen.build.BuildInfo`) of a generated
+            solver, or ``None``.
     """
 
     def __init__(
@@ -335,34 +130,34 @@ class Solver:
         formulation: str,
         options: SolverOptions,
         *,
-        backend=None,
+        backend: Backend | None = None,
         label: str | None = None,
-    ):
+    ) -> None:
         self.problem, self.method, self.formulation, self.options = problem, method, formulation, options
         self.label = label or method
+        self.build: Any = None
         self._lo, self._hi = problem.bounds()
         self._max_step = problem.max_step()
         self._packed_weights = (None, None)  # (weights, their packed vector): the loop reuses one Weights
-        if backend is not None:  # e.g. a generated solver from lac_casadi.codegen
-            self._backend = backend
-            return
-        lo, hi = problem.bounds()
-        if formulation == "horizon":
-            fns = problem.horizon_functions()
-            lbg, ubg = problem.step_constraint_bounds()
-            self._backend = _Backend(
-                fns,
-                method,
-                options,
-                np.tile(lo, problem.horizon),
-                np.tile(hi, problem.horizon),
-                "lac_horizon",
-                lbg=lbg,
-                ubg=ubg,
+        if backend is not None and not isinstance(backend, Backend):
+            raise InputError(
+                f"backend {type(backend).__name__} does not implement lac_casadi.nlp.backend.Backend "
+                "(subclass BackendBase and implement solve)"
             )
-        else:
-            fns = problem.sequential_functions()
-            self._backend = _Backend(fns, method, options, lo, hi, "lac_step")
+        if backend is not None and formulation != "horizon":
+            raise InputError("a given backend solves the horizon formulation only; use formulation='horizon'")
+        self._backend: Backend = backend if backend is not None else self._in_process_backend()
+
+    def _in_process_backend(self) -> NlpBackend:
+        problem, lo, hi = self.problem, self._lo, self._hi
+        if self.formulation == "horizon":
+            lbg, ubg = problem.step_constraint_bounds()
+            N = problem.horizon
+            fns = problem.horizon_functions()
+            return NlpBackend(
+                fns, self.method, self.options, np.tile(lo, N), np.tile(hi, N), "lac_horizon", lbg=lbg, ubg=ubg
+            )
+        return NlpBackend(problem.sequential_functions(), self.method, self.options, lo, hi, "lac_step")
 
     @property
     def name(self) -> str:
@@ -370,10 +165,15 @@ class Solver:
         return f"{self.formulation}/{self.label}"
 
     @property
-    def last_stats(self):
-        """What a generated ``gn`` / ``gn-rti`` solver measured in its last call (iterations, QP
-        iterations, evaluations, seconds in evaluations, QPs and in all), or ``None`` for the others."""
-        return getattr(self._backend, "last_stats", None)
+    def backend(self) -> Backend:
+        """The backend that solves (:class:`~lac_casadi.nlp.backend.Backend`)."""
+        return self._backend
+
+    @property
+    def last_stats(self) -> Any:
+        """What a generated solver measured in its last call (the C library's ``lac_stats``: iterations,
+        QP iterations, evaluations, seconds in evaluations, QPs and in all), or ``None`` for the others."""
+        return self._backend.last_stats
 
     def solve(
         self,
@@ -411,53 +211,72 @@ class Solver:
             1e-8 rad (the status says by how much).
 
         Raises:
-            LacError: for an invalid request or weights, before any solve.
+            InputError: for an invalid request or weights, before any solve.
         """
-        prob = self.problem
-        if not isinstance(request, PlanRequest):
-            raise LacError(f"solve() takes a PlanRequest from LacProblem.request(), got {type(request).__name__}")
-        if not skip_checks:
-            request = prob.request(request.q_current, request.q_commanded, request.target_p, request.target_R)
-        weights = weights or Weights()
-        if not isinstance(weights, Weights):
-            raise LacError(f"weights must be a lac_casadi.nlp.Weights, got {type(weights).__name__}")
-        lo, hi = self._lo, self._hi
+        request, weights = self._checked(request, weights, skip_checks)
         q_last = request.q_commanded[-1]
         guess, lam, lam_g = self._initial_guess(request, warm)
         # checked once here: no solver runs when no first step can reach the bounds
-        infeasible = prob.start_infeasibility(q_last)
+        infeasible = self.problem.start_infeasibility(q_last)
         t0 = time.perf_counter()
         if infeasible is not None:
-            q_traj, lam_traj, lam_g_traj, iters, status, ok = guess, None, None, 0, infeasible, False
+            plan = _Plan(guess, None, None, 0, infeasible, False)
         else:
             try:
-                q_traj, lam_traj, lam_g_traj, iters, status, ok = self._run(request, weights, guess, lam, lam_g)
+                plan = self._run(request, weights, guess, lam, lam_g)
             except Exception as exc:  # a solver must never take the loop down
-                q_traj, lam_traj, lam_g_traj, iters, status, ok = guess, None, None, 0, f"solver error: {exc}", False
+                plan = _Plan(guess, None, None, 0, f"solver error: {exc}", False)
         wall = time.perf_counter() - t0
+        self._check_limits(plan, guess, q_last, check_steps=infeasible is None)
+        return self._result(plan, request, weights, wall, evaluate)
 
+    def _checked(self, request: PlanRequest, weights: Weights | None, skip_checks: bool) -> tuple[PlanRequest, Weights]:
+        """The request (re-validated unless ``skip_checks``) and the weights (the defaults for ``None``)."""
+        if not isinstance(request, PlanRequest):
+            raise InputError(f"solve() takes a PlanRequest from LacProblem.request(), got {type(request).__name__}")
+        if not skip_checks:
+            request = self.problem.request(request.q_current, request.q_commanded, request.target_p, request.target_R)
+        weights = weights or Weights()
+        if not isinstance(weights, Weights):
+            raise InputError(f"weights must be a lac_casadi.nlp.Weights, got {type(weights).__name__}")
+        return request, weights
+
+    def _check_limits(self, plan: _Plan, guess: np.ndarray, q_last: np.ndarray, *, check_steps: bool) -> None:
+        """Fail a plan (in place) that is not finite or leaves the joint bounds or velocity limits."""
+        lo, hi = self._lo, self._hi
         # one reduction covers both checks: with finite bounds (the model requires them),
         # max(lo - q, q - hi) is NaN or +inf exactly when q is not finite
-        violation = float(np.max(np.maximum(lo - q_traj, q_traj - hi)))
+        violation = float(np.max(np.maximum(lo - plan.q_traj, plan.q_traj - hi)))
         if not math.isfinite(violation):
-            status, ok = f"{status}; non-finite solution discarded", False
-            q_traj, lam_traj, lam_g_traj = guess, None, None
-            violation = float(np.max(np.maximum(lo - q_traj, q_traj - hi)))
-        if violation > 1e-8:
-            status, ok = f"{status}; joint bounds violated by {violation:.3g} rad", False
-        if infeasible is None:  # an infeasible start's status already says why its plan cannot keep them
+            plan.status, plan.ok = f"{plan.status}; non-finite solution discarded", False
+            plan.q_traj, plan.lam_x, plan.lam_g = guess, None, None
+            violation = float(np.max(np.maximum(lo - plan.q_traj, plan.q_traj - hi)))
+        if violation > LIMIT_TOL:
+            plan.status, plan.ok = f"{plan.status}; joint bounds violated by {violation:.3g} rad", False
+        if check_steps:  # an infeasible start's status already says why its plan cannot keep them
             # one reduction over all N steps, the first against the last command; -inf where unlimited
-            excess = float(np.max(np.abs(np.diff(q_traj, axis=0, prepend=q_last[None])) - self._max_step))
-            if excess > 1e-8:
-                status, ok = f"{status}; joint velocity limits violated by {excess:.3g} rad per step", False
+            steps = np.abs(np.diff(plan.q_traj, axis=0, prepend=q_last[None]))
+            excess = float(np.max(steps - self._max_step))
+            if excess > LIMIT_TOL:
+                plan.status = f"{plan.status}; joint velocity limits violated by {excess:.3g} rad per step"
+                plan.ok = False
+
+    def _position_errors(self, q_traj: np.ndarray, request: PlanRequest) -> np.ndarray:
+        """(N, n_arms) flange position errors [m]: the backend's if it has them, else the problem's."""
+        # the gn backend returns the errors its solve call computed when q_traj is its plan
+        fast = self._backend.position_errors(q_traj) if self.formulation == "horizon" else None
+        return fast if fast is not None else self.problem.position_errors(q_traj, request.target_p)
+
+    def _result(self, plan: _Plan, request: PlanRequest, weights: Weights, wall: float, evaluate: bool) -> LacResult:
+        """The typed result: the exact evaluation (or only the position errors) and the best-effort check."""
+        prob = self.problem
         if evaluate:
-            cost, terms, paper, metrics, stage_costs = prob.evaluate(q_traj, request, weights)
+            cost, terms, paper, metrics, stage_costs = prob.evaluate(plan.q_traj, request, weights)
             pos_err = metrics.position_error
         else:
             cost, terms, paper, metrics, stage_costs = float("nan"), {}, {}, None, None
-            fast = getattr(self._backend, "position_errors", None) if self.formulation == "horizon" else None
-            # the gn backend returns the errors its solve call computed when q_traj is its plan
-            pos_err = fast(q_traj) if fast is not None else prob.position_errors(q_traj, request.target_p)
+            pos_err = self._position_errors(plan.q_traj, request)
+        status, ok = plan.status, plan.ok
         best_effort = ok and bool(pos_err.max() > prob.config.pose_tolerance)
         if best_effort:
             status = (
@@ -465,11 +284,11 @@ class Solver:
                 f"{prob.config.pose_tolerance:g} m (target out of reach?)"
             )
         return LacResult(
-            q_traj=q_traj,
+            q_traj=plan.q_traj,
             success=ok and not best_effort,
             status=status,
             best_effort=best_effort,
-            iterations=iters,
+            iterations=plan.iterations,
             wall_time=wall,
             cost=cost,
             terms=terms,
@@ -478,22 +297,22 @@ class Solver:
             stage_costs=stage_costs,
             formulation=self.formulation,
             solver=self.label,
-            lam_x=lam_traj,
-            lam_g=lam_g_traj,
+            lam_x=plan.lam_x,
+            lam_g=plan.lam_g,
         )
 
-    def _initial_guess(self, request: PlanRequest, warm: LacResult | None):
+    def _initial_guess(
+        self, request: PlanRequest, warm: LacResult | None
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
         """(N, nq) feasible initial plan, and the shifted multipliers (lam_x, lam_g) or ``None``."""
         prob, N = self.problem, self.problem.horizon
         # a backend that takes no multipliers (the generated gn kinds) is not given shifted ones
-        wants_lam = getattr(self._backend, "uses_multipliers", True)
-        wants_lam_g = getattr(self._backend, "uses_step_multipliers", False)
         lam = lam_g = None
         if warm is not None:
             guess = shift_plan(warm.q_traj)
-            if wants_lam and warm.lam_x is not None:
+            if self._backend.uses_multipliers and warm.lam_x is not None:
                 lam = shift_plan(warm.lam_x, extrapolate=False)
-            if wants_lam_g and warm.lam_g is not None:
+            if self._backend.uses_step_multipliers and warm.lam_g is not None:
                 lam_g = shift_plan(warm.lam_g, extrapolate=False)
         else:
             guess = np.tile(request.q_current, (N, 1))
@@ -501,8 +320,15 @@ class Solver:
         # may break the velocity limits: every kind starts from a feasible point
         return prob.feasible_plan(guess, request.q_commanded[-1]), lam, lam_g
 
-    def _run(self, request: PlanRequest, weights: Weights, guess: np.ndarray, lam, lam_g):
-        """The backend call(s): ``(q_traj, lam_x, lam_g, iterations, status, converged)``."""
+    def _run(
+        self,
+        request: PlanRequest,
+        weights: Weights,
+        guess: np.ndarray,
+        lam: np.ndarray | None,
+        lam_g: np.ndarray | None,
+    ) -> _Plan:
+        """The backend call(s) of one update."""
         prob = self.problem
         if self.formulation != "horizon":
             return self._solve_sequential(request, weights, guess, lam)
@@ -510,27 +336,27 @@ class Solver:
         if self._packed_weights[0] is not weights:
             self._packed_weights = (weights, prob.pack_weights(weights))
         # a generated backend offers its own parameter buffer: packed in place, no copy
-        p = prob.pack_params_with(request, self._packed_weights[1], getattr(self._backend, "params", None))
-        lam_x0 = None if lam is None else lam.reshape(-1)
-        if getattr(self._backend, "uses_step_multipliers", False):
-            out = self._backend.solve(guess.reshape(-1), p, lam_x0, lam_g0=None if lam_g is None else lam_g.reshape(-1))
-        else:
-            out = self._backend.solve(guess.reshape(-1), p, lam_x0)
-        # a backend returns lam_g after the five common results when it has the step constraints
-        x, lam_x, iters, status, ok, *rest = out
-        lam_g_out = rest[0] if rest else None
-        return (
-            x.reshape(N, nq),
-            None if lam_x is None else lam_x.reshape(N, nq),
-            None if lam_g_out is None else np.asarray(lam_g_out).reshape(N, nq),
-            iters,
-            status,
-            ok,
+        p = prob.pack_params_with(request, self._packed_weights[1], self._backend.params)
+        lam_g0 = lam_g.reshape(-1) if lam_g is not None and self._backend.uses_step_multipliers else None
+        start = None
+        if lam is not None or lam_g0 is not None:
+            start = WarmStart(lam_x=None if lam is None else lam.reshape(-1), lam_g=lam_g0)
+        out = self._backend.solve(guess.reshape(-1), p, start)
+        return _Plan(
+            out.x.reshape(N, nq),
+            None if out.lam_x is None else out.lam_x.reshape(N, nq),
+            None if out.lam_g is None else np.asarray(out.lam_g).reshape(N, nq),
+            out.iterations,
+            out.status,
+            out.success,
         )
 
-    def _solve_sequential(self, request: PlanRequest, weights: Weights, guess: np.ndarray, lam):
+    def _solve_sequential(
+        self, request: PlanRequest, weights: Weights, guess: np.ndarray, lam: np.ndarray | None
+    ) -> _Plan:
         """Algorithm 1: one NLP per step, each with the box [max(lo, q_{k-1} - s), min(hi, q_{k-1} + s)]."""
         prob = self.problem
+        backend = self._backend  # an NlpBackend: the constructor built it (it takes per-step bounds)
         targets = prob.pack_targets(request)
         hist = [row for row in request.q_commanded]
         x0 = guess[0]
@@ -548,28 +374,37 @@ class Solver:
                 ok = False
                 break
             p = np.concatenate([hist[-3], hist[-2], hist[-1], targets[:, k], w])
-            x, lam_x, it, status, success = self._backend.solve(
-                x0, p, None if lam is None else lam[k], lbx=lbx, ubx=ubx
-            )
+            start = None if lam is None else WarmStart(lam_x=lam[k])
+            out = backend.solve(x0, p, start, lbx=lbx, ubx=ubx)
+            x, success, status = out.x, out.success, out.status
             if not np.all(np.isfinite(x)):
                 x, success, status = x0, False, f"{status} (non-finite step {k})"
             q_traj.append(x)
-            lams.append(lam_x)
+            lams.append(out.lam_x)
             hist.append(x)
             x0 = x  # Algorithm 1: the next step starts from this step's optimum
-            iters += it
+            iters += out.iterations
             ok = ok and success
             if not success:
                 statuses.append(f"step {k}: {status}")
         status = "; ".join(statuses) if statuses else "all steps converged"
         lam_traj = None if any(row is None for row in lams) else np.vstack(lams)
-        return np.vstack(q_traj), lam_traj, None, iters, status, ok
+        return _Plan(np.vstack(q_traj), lam_traj, None, iters, status, ok)
 
 
-def make_solver(problem: LacProblem, method: str, formulation: str, options: SolverOptions) -> Solver:
-    """Check the names and build a :class:`Solver`."""
+def make_solver(
+    problem: LacProblem, method: str, formulation: str = "horizon", options: SolverOptions | None = None
+) -> Solver:
+    """An in-process :class:`Solver` after checking the names (what :meth:`LacProblem.solver` calls).
+
+    Every kind, generated ones included, comes from :func:`lac_casadi.codegen.registry.make_solver`,
+    which calls this one for the in-process kinds.
+
+    Raises:
+        InputError: an unknown method or formulation (the message lists the valid ones).
+    """
     if method not in METHODS:
-        raise LacError(f"unknown solver method {method!r}; valid methods are: {', '.join(METHODS)}")
+        raise InputError(f"unknown solver method {method!r}; valid methods are: {', '.join(METHODS)}")
     if formulation not in FORMULATIONS:
-        raise LacError(f"unknown formulation {formulation!r}; valid formulations are: {', '.join(FORMULATIONS)}")
-    return Solver(problem, method, formulation, options)
+        raise InputError(f"unknown formulation {formulation!r}; valid formulations are: {', '.join(FORMULATIONS)}")
+    return Solver(problem, method, formulation, options or SolverOptions())

@@ -6,18 +6,27 @@ joint frames, limits, inertias and armature, and the same collision capsules
 (``capsule`` geoms in the MJCF, :class:`~lac_casadi.robots.spec.Capsule` in the
 symbolic model). URDF has no capsule primitive, so the URDF carries kinematics
 and inertia only.
+
+The MJCF is written as text rather than with ``mujoco.MjSpec``: ``MjSpec.to_xml``
+(MuJoCo 4.1) prints numbers with six significant digits, so the compiled model
+would differ from the description (joint ranges by up to 5e-6 rad, body
+orientations by 2e-7); the text below keeps every float's shortest exact decimal.
+tests/test_model_files.py compiles it and checks it against the description.
 """
 
 from __future__ import annotations
 
+import os
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
+from ..geometry import matrix_to_quat, rpy_to_matrix
 from ..paths import data_dir
-from .spec import DualArmDescription, load_description, matrix_to_quat, rpy_to_matrix
+from .description import DualArmDescription, LinkDescription, load_description
 
-__all__ = ["write_model_files", "urdf_text", "mjcf_text"]
+__all__ = ["bundled_robot_spec", "mjcf_text", "spec_text", "urdf_text", "write_model_files"]
 
 # MuJoCo collision filtering: left geoms collide only with right geoms and the
 # bar/floor, never with their own arm (adjacent housings overlap by design).
@@ -31,7 +40,7 @@ def _f(x: float) -> str:
     return "0" if x == 0 else repr(x)
 
 
-def _v(values) -> str:
+def _v(values: Sequence[float] | np.ndarray) -> str:
     return " ".join(_f(v) for v in values)
 
 
@@ -105,13 +114,14 @@ def urdf_text(desc: DualArmDescription) -> str:
     return "\n".join(out) + "\n"
 
 
-def _quat_of_rpy(rpy) -> str:
+def _quat_text(rpy: Sequence[float]) -> str:
+    """The MJCF ``quat`` of a URDF roll-pitch-yaw [rad]."""
     q = matrix_to_quat(rpy_to_matrix(rpy))
     q[np.abs(q) < 1e-12] = 0.0  # round-off of sin(pi) and cos(pi/2), not geometry
     return _v(q)
 
 
-def _capsule_geom(name: str, link, bits: tuple[int, int], indent: str) -> list[str]:
+def _capsule_geom(name: str, link: LinkDescription, bits: tuple[int, int], indent: str) -> list[str]:
     if link.capsule_radius is None:
         return []
     contype, conaffinity = bits
@@ -151,9 +161,9 @@ def mjcf_text(desc: DualArmDescription) -> str:
         for i, link in enumerate(arm.links):
             name = desc.link_name(mount.arm, i)
             if i == 0:
-                pos, quat = mount.xyz, _quat_of_rpy(mount.rpy)
+                pos, quat = mount.xyz, _quat_text(mount.rpy)
             else:
-                pos, quat = arm.joint_xyz[i - 1], _quat_of_rpy(arm.joint_rpy[i - 1])
+                pos, quat = arm.joint_xyz[i - 1], _quat_text(arm.joint_rpy[i - 1])
             out.append(f'{indent}<body name="{name}" pos="{_v(pos)}" quat="{quat}">')
             out.append(
                 f'{indent}  <inertial pos="{_v(link.com)}" mass="{_f(link.mass)}" diaginertia="{_v(link.inertia)}"/>'
@@ -196,7 +206,7 @@ def mjcf_text(desc: DualArmDescription) -> str:
         pitch = -np.pi / 2 if k == 0 else np.pi / 2
         out.append(
             f'    <weld name="{mount.arm}_grasp" body1="{desc.flange_name(mount.arm)}" body2="bar" '
-            f'relpose="0 0 {_f(centre)} {_quat_of_rpy((0.0, pitch, 0.0))}" active="false"/>'
+            f'relpose="0 0 {_f(centre)} {_quat_text((0.0, pitch, 0.0))}" active="false"/>'
         )
     out.append("  </equality>")
     # The grasped bar sits against the wrist links; their contact would fight the welds.
@@ -217,8 +227,6 @@ def mjcf_text(desc: DualArmDescription) -> str:
 def spec_text(desc: DualArmDescription) -> str:
     """The robot spec (``specs/<name>.toml``) of the generated model: its URDF, MJCF scene and capsules."""
     arms = desc.arm_specs()
-    import os
-
     where = desc.spec.parent if desc.spec is not None else desc.urdf.parent
     rel = Path(os.path.relpath(desc.urdf.parent, where))
     out = [
@@ -269,7 +277,7 @@ def bundled_robot_spec() -> Path:
     return data_dir("specs") / "dual_iiwa14.toml"
 
 
-def write_model_files(spec: str | Path | None = None, *, check: bool = False) -> list[Path]:
+def write_model_files(spec: str | os.PathLike[str] | None = None, *, check: bool = False) -> list[Path]:
     """Write (or with ``check=True`` verify) the URDF and MJCF generated from a description.
 
     Args:

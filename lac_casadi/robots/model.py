@@ -21,63 +21,26 @@ kept, less the pairs a spec lists explicitly.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
 
-from ..errors import LacError, closest_names
-from .spec import ArmSpec, load_description
+from ..errors import InputError, SpecError, closest_names
+from .arms import ArmSpec, Capsule
+from .tree import SUPPORTED_JOINTS, JointKind, joint_ancestors, joint_kind
 
-__all__ = ["CollisionPair", "JointKind", "RobotModel", "load_robot"]
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
+    from .capsules import CapsuleFit
+    from .spec import RobotSpec
 
-@dataclass(frozen=True)
-class JointKind:
-    """The motion of one 1-DoF joint: ``kind`` is ``"revolute"`` or ``"prismatic"``.
-
-    ``axis`` is the unit axis in the joint frame.
-    """
-
-    kind: str
-    axis: tuple[float, float, float]
-
-
-_ALIGNED = {
-    "JointModelRX": ("revolute", (1.0, 0.0, 0.0)),
-    "JointModelRY": ("revolute", (0.0, 1.0, 0.0)),
-    "JointModelRZ": ("revolute", (0.0, 0.0, 1.0)),
-    "JointModelPX": ("prismatic", (1.0, 0.0, 0.0)),
-    "JointModelPY": ("prismatic", (0.0, 1.0, 0.0)),
-    "JointModelPZ": ("prismatic", (0.0, 0.0, 1.0)),
-}
-_UNALIGNED = {"JointModelRevoluteUnaligned": "revolute", "JointModelPrismaticUnaligned": "prismatic"}
-SUPPORTED_JOINTS = "revolute (aligned or unaligned axis), prismatic (aligned or unaligned axis) and fixed joints"
-
-
-def joint_kind(model: pin.Model, joint_id: int) -> JointKind:
-    """Classify a Pinocchio joint as revolute or prismatic.
-
-    Raises:
-        LacError: for any other joint type (continuous, spherical, free-flyer,
-            planar, mimic, ...), naming the joint and its type.
-    """
-    jm = model.joints[joint_id]
-    short = jm.shortname()
-    if short in _ALIGNED:
-        kind, axis = _ALIGNED[short]
-        return JointKind(kind, axis)
-    if short in _UNALIGNED:
-        axis = np.asarray(jm.extract().axis, dtype=float)
-        axis = axis / np.linalg.norm(axis)
-        return JointKind(_UNALIGNED[short], tuple(float(a) for a in axis))
-    raise LacError(
-        f"joint '{model.names[joint_id]}' has type {short}, which lac_casadi does not support as an "
-        f"arm joint; supported are {SUPPORTED_JOINTS}. Make it one of these in the model file "
-        "(a continuous joint can be given limits and become revolute), or leave it out of the arm "
-        "spec so that it is held fixed"
-    )
+# JointKind, joint_kind and SUPPORTED_JOINTS were defined here; re-exported for their old import path.
+__all__ = ["SUPPORTED_JOINTS", "CollisionPair", "JointKind", "RobotModel", "joint_kind"]
 
 
 @dataclass(frozen=True)
@@ -105,10 +68,15 @@ class RobotModel:
         exclude: Extra capsule pairs (by capsule name) to leave out.
         q_reference: Full Pinocchio configuration at which joints that belong
             to no arm are held; Pinocchio's neutral configuration by default.
+        home: The home configuration (nq,) [rad], inside the joint limits; None for none.
+        default_gains: Default controller gains (``ControllerGains`` field -> value).
+        capsule_report: How each candidate link's capsule came about (robot specs).
+        spec: The parsed robot spec the model was loaded from, if any.
 
     Raises:
-        LacError: for an unknown joint, frame or capsule link (listing the
-            valid names), a joint used twice, or an unsupported arm joint type.
+        InputError: for an unknown joint, frame or capsule link (listing the
+            valid names), a joint used twice, bad limits, capsules or home.
+        SpecError: for an unsupported arm joint type.
     """
 
     def __init__(
@@ -121,97 +89,117 @@ class RobotModel:
         mjcf_path: Path | None = None,
         exclude: tuple[tuple[str, str], ...] = (),
         q_reference: np.ndarray | None = None,
-    ):
+        home: np.ndarray | None = None,
+        default_gains: Mapping[str, Any] | None = None,
+        capsule_report: Sequence[CapsuleFit] = (),
+        spec: RobotSpec | None = None,
+    ) -> None:
         self.pin_model = pin_model
         self.arms = tuple(arms)
         self.name = name
         self.source = source
         self.mjcf_path = mjcf_path
-        if not self.arms:
-            raise LacError("a robot model needs at least one arm spec")
-        if len({a.name for a in self.arms}) != len(self.arms):
-            raise LacError(f"arm names must be unique, got {[a.name for a in self.arms]}")
-
-        joint_names = list(pin_model.names)
-        frame_names = [f.name for f in pin_model.frames]
-        self._frame_ids = {}
-        for i, n in enumerate(frame_names):
-            self._frame_ids.setdefault(n, i)  # first frame of a name, as Pinocchio's getFrameId
-
-        ids = []
-        for arm in self.arms:
-            if not arm.joints:
-                raise LacError(f"arm '{arm.name}' lists no joints")
-            for jn in arm.joints:
-                if jn not in joint_names[1:]:
-                    raise LacError(
-                        f"arm '{arm.name}': unknown joint '{jn}'; " + closest_names(jn, [n for n in joint_names[1:]])
-                    )
-                jid = pin_model.getJointId(jn)
-                if jid in ids:
-                    raise LacError(f"joint '{jn}' is listed twice in the arm specs")
-                joint_kind(pin_model, jid)
-                ids.append(jid)
-            for frame in (arm.base_frame, arm.flange_frame):
-                self.frame_id(frame)
-        self.joint_ids = tuple(ids)
-        self.joint_names = tuple(joint_names[j] for j in ids)
-        self.joint_kinds = tuple(joint_kind(pin_model, j) for j in ids)
-        self.q_index = np.array([pin_model.joints[j].idx_q for j in ids], dtype=int)
-        self.v_index = np.array([pin_model.joints[j].idx_v for j in ids], dtype=int)
+        self._frame_ids: dict[str, int] = {}
+        for i, f in enumerate(pin_model.frames):
+            self._frame_ids.setdefault(f.name, i)  # first frame of a name, as Pinocchio's getFrameId
+        self.joint_ids = self._arm_joint_ids()
+        self.joint_names = tuple(pin_model.names[j] for j in self.joint_ids)
+        self.joint_kinds = tuple(joint_kind(pin_model, j) for j in self.joint_ids)
+        self.q_index = np.array([pin_model.joints[j].idx_q for j in self.joint_ids], dtype=int)
+        self.v_index = np.array([pin_model.joints[j].idx_v for j in self.joint_ids], dtype=int)
         self.lower = np.asarray(pin_model.lowerPositionLimit)[self.q_index].copy()
         self.upper = np.asarray(pin_model.upperPositionLimit)[self.q_index].copy()
         self.velocity_limit = np.asarray(pin_model.velocityLimit)[self.v_index].copy()
         self.effort_limit = np.asarray(pin_model.effortLimit)[self.v_index].copy()
+        self._check_limits()
+        self.q_reference = self._checked_reference(q_reference)
+        self.capsules, self.capsule_arm = self._checked_capsules()
+        self.pairs, self.excluded = self._collision_pairs(exclude)
+        # For each capsule, the indices of the pairs it is in (its distances to the other arm).
+        self.capsule_pairs = tuple(
+            tuple(k for k, p in enumerate(self.pairs) if c in (p.first, p.second)) for c in range(len(self.capsules))
+        )
+        self.capsule_report: list[CapsuleFit] = list(capsule_report)
+        self.default_gains: dict[str, Any] = dict(default_gains or {})
+        self.spec = spec
+        self.home = None if home is None else self._checked_home(home)
+
+    # --- checks of the constructor's arguments -------------------------------
+
+    def _arm_joint_ids(self) -> tuple[int, ...]:
+        """The Pinocchio ids of the arm joints in the project's order, each checked."""
+        if not self.arms:
+            raise InputError("a robot model needs at least one arm spec")
+        if len({a.name for a in self.arms}) != len(self.arms):
+            raise InputError(f"arm names must be unique, got {[a.name for a in self.arms]}")
+        joint_names = list(self.pin_model.names)[1:]
+        ids: list[int] = []
+        for arm in self.arms:
+            if not arm.joints:
+                raise InputError(f"arm '{arm.name}' lists no joints")
+            for jn in arm.joints:
+                if jn not in joint_names:
+                    raise InputError(f"arm '{arm.name}': unknown joint '{jn}'; " + closest_names(jn, joint_names))
+                jid = self.pin_model.getJointId(jn)
+                if jid in ids:
+                    raise InputError(f"joint '{jn}' is listed twice in the arm specs")
+                joint_kind(self.pin_model, jid)
+                ids.append(jid)
+            for frame in (arm.base_frame, arm.flange_frame):
+                self.frame_id(frame)
+        return tuple(ids)
+
+    def _check_limits(self) -> None:
         for jn, lo, hi in zip(self.joint_names, self.lower, self.upper):
             if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
-                raise LacError(
+                raise InputError(
                     f"joint '{jn}' has position limits [{lo}, {hi}]; arm joints need finite "
                     "limits with lower < upper: set <limit lower= upper=> in the model file"
                 )
 
+    def _checked_reference(self, q_reference: np.ndarray | None) -> np.ndarray:
         if q_reference is None:
-            q_reference = pin.neutral(pin_model)
+            q_reference = pin.neutral(self.pin_model)
         q_reference = np.asarray(q_reference, dtype=float)
-        if q_reference.shape != (pin_model.nq,):
-            raise LacError(
-                f"q_reference has shape {q_reference.shape}, expected ({pin_model.nq},) "
+        if q_reference.shape != (self.pin_model.nq,):
+            raise InputError(
+                f"q_reference has shape {q_reference.shape}, expected ({self.pin_model.nq},) "
                 "(the full Pinocchio configuration)"
             )
-        self.q_reference = q_reference.copy()
+        return q_reference.copy()
 
+    def _checked_capsules(self) -> tuple[tuple[Capsule, ...], tuple[int, ...]]:
+        """(every arm's capsules in arm order, the index of each capsule's arm)."""
         caps, owner = [], []
         for k, arm in enumerate(self.arms):
             for cap in arm.capsules:
                 if cap.link not in self._frame_ids:
-                    raise LacError(
+                    raise InputError(
                         f"capsule '{cap.name}' of arm '{arm.name}' is on unknown link '{cap.link}'; "
-                        + closest_names(cap.link, frame_names)
+                        + closest_names(cap.link, [f.name for f in self.pin_model.frames])
                     )
                 if not (np.isfinite(cap.radius) and cap.radius > 0):
-                    raise LacError(f"capsule '{cap.name}' has radius {cap.radius}; it must be > 0 [m]")
+                    raise InputError(f"capsule '{cap.name}' has radius {cap.radius}; it must be > 0 [m]")
                 for end in (cap.a, cap.b):
                     if np.shape(end) != (3,) or not np.all(np.isfinite(end)):
-                        raise LacError(f"capsule '{cap.name}' endpoint {end!r} must be 3 finite numbers [m]")
+                        raise InputError(f"capsule '{cap.name}' endpoint {end!r} must be 3 finite numbers [m]")
                 caps.append(cap)
                 owner.append(k)
         names = [c.name for c in caps]
         dupes = sorted({n for n in names if names.count(n) > 1})
         if dupes:
-            raise LacError(f"capsule names must be unique; repeated: {dupes}")
-        self.capsules = tuple(caps)
-        self.capsule_arm = tuple(owner)
-        self.pairs, self.excluded = self._collision_pairs(exclude)
-        # Set by robot specs (lac_casadi.robots.load): how each link's capsule came about, the
-        # home configuration, default controller gains (ControllerGains fields) and the parsed spec.
-        self.capsule_report: list = []
-        self.home: np.ndarray | None = None
-        self.default_gains: dict = {}
-        self.spec = None
-        # For each capsule, the indices of the pairs it is in (its distances to the other arm).
-        self.capsule_pairs = tuple(
-            tuple(k for k, p in enumerate(self.pairs) if c in (p.first, p.second)) for c in range(len(self.capsules))
-        )
+            raise InputError(f"capsule names must be unique; repeated: {dupes}")
+        return tuple(caps), tuple(owner)
+
+    def _checked_home(self, home: ArrayLike) -> np.ndarray:
+        """``home`` as a vector inside the joint limits; a spec's error names its file."""
+        q = self.check_q(home, "[home]").copy()
+        bad = np.flatnonzero((q < self.lower) | (q > self.upper))
+        if bad.size:
+            where = f"{self.spec.path}: " if self.spec is not None else ""
+            error = SpecError if self.spec is not None else InputError
+            raise error(f"{where}[home] is outside the joint limits at " + ", ".join(self.joint_names[i] for i in bad))
+        return q
 
     # --- names and lookups -------------------------------------------------
 
@@ -229,19 +217,19 @@ class RobotModel:
         """Pinocchio frame index of ``name``.
 
         Raises:
-            LacError: for an unknown frame, listing the valid names.
+            InputError: for an unknown frame, listing the valid names.
         """
         try:
             return self._frame_ids[name]
         except (KeyError, TypeError):
-            raise LacError(f"unknown frame '{name}'; " + closest_names(str(name), list(self._frame_ids))) from None
+            raise InputError(f"unknown frame '{name}'; " + closest_names(str(name), list(self._frame_ids))) from None
 
     def arm(self, name: str) -> ArmSpec:
         """The :class:`ArmSpec` called ``name``."""
         for arm in self.arms:
             if arm.name == name:
                 return arm
-        raise LacError(f"unknown arm '{name}'; valid arms are: {', '.join(a.name for a in self.arms)}")
+        raise InputError(f"unknown arm '{name}'; valid arms are: {', '.join(a.name for a in self.arms)}")
 
     def arm_slice(self, name: str) -> slice:
         """The slice of ``q`` that holds arm ``name``'s joints."""
@@ -250,21 +238,25 @@ class RobotModel:
             if arm.name == name:
                 return slice(start, start + len(arm.joints))
             start += len(arm.joints)
-        raise LacError(f"unknown arm '{name}'; valid arms are: {', '.join(a.name for a in self.arms)}")
+        raise InputError(f"unknown arm '{name}'; valid arms are: {', '.join(a.name for a in self.arms)}")
 
-    def check_q(self, q, what: str = "configuration") -> np.ndarray:
-        """Return ``q`` as a float vector, or raise if its shape or values are wrong."""
+    def check_q(self, q: ArrayLike, what: str = "configuration") -> np.ndarray:
+        """Return ``q`` as a float vector.
+
+        Raises:
+            InputError: if its shape is not (nq,) or it holds NaN or inf.
+        """
         arr = np.asarray(q, dtype=float)
         if arr.shape != (self.nq,):
             order = "; ".join(f"{a.name}: {', '.join(a.joints)}" for a in self.arms)
-            raise LacError(
+            raise InputError(
                 f"{what} has shape {arr.shape}, expected ({self.nq},): one angle per arm joint in the order {order}"
             )
         if not np.all(np.isfinite(arr)):
-            raise LacError(f"{what} contains NaN or inf at indices {np.flatnonzero(~np.isfinite(arr)).tolist()}")
+            raise InputError(f"{what} contains NaN or inf at indices {np.flatnonzero(~np.isfinite(arr)).tolist()}")
         return arr
 
-    def full_q(self, q) -> np.ndarray:
+    def full_q(self, q: ArrayLike) -> np.ndarray:
         """The full Pinocchio configuration for arm configuration ``q``."""
         full = self.q_reference.copy()
         full[self.q_index] = self.check_q(q)
@@ -278,19 +270,17 @@ class RobotModel:
 
     def joint_ancestors(self, joint_id: int) -> set[int]:
         """Pinocchio joint ids from ``joint_id`` up to (not including) the universe."""
-        out = set()
-        while joint_id > 0:
-            out.add(joint_id)
-            joint_id = self.pin_model.parents[joint_id]
-        return out
+        return joint_ancestors(self.pin_model, joint_id)
 
-    def _collision_pairs(self, exclude):
+    def _collision_pairs(
+        self, exclude: tuple[tuple[str, str], ...]
+    ) -> tuple[tuple[CollisionPair, ...], tuple[tuple[str, str, str], ...]]:
         valid = {c.name for c in self.capsules}
         explicit = set()
         for a, b in exclude:
             for n in (a, b):
                 if n not in valid:
-                    raise LacError(
+                    raise InputError(
                         f"excluded pair ({a}, {b}) names unknown capsule '{n}'; " + closest_names(n, sorted(valid))
                     )
             explicit.add(frozenset((a, b)))
@@ -321,8 +311,12 @@ class RobotModel:
         model_path: str | Path,
         arms: tuple[ArmSpec, ...] | list[ArmSpec],
         *,
-        armature: dict[str, float] | None = None,
-        **kwargs,
+        armature: Mapping[str, float] | None = None,
+        name: str | None = None,
+        source: Path | None = None,
+        mjcf_path: Path | None = None,
+        exclude: tuple[tuple[str, str], ...] = (),
+        q_reference: np.ndarray | None = None,
     ) -> RobotModel:
         """Load a URDF (``.urdf``) or MJCF (``.xml``) with Pinocchio and attach arm specs.
 
@@ -331,64 +325,45 @@ class RobotModel:
             arms: The arm specs.
             armature: Reflected rotor inertia per joint name [kg*m^2], added to
                 the model's mass matrix (URDF cannot carry it).
-            **kwargs: Passed to :class:`RobotModel`.
+            name: The display name (default: the file's stem).
+            source: The file the model came from (default: ``model_path``).
+            mjcf_path: The MuJoCo scene of the same robot, if there is one.
+            exclude: Extra capsule pairs (by capsule name) to leave out.
+            q_reference: The full configuration of the joints that belong to no arm.
 
         Raises:
-            LacError: if the file is missing or Pinocchio cannot parse it.
+            SpecError: if the file is missing, Pinocchio cannot parse it, or an armature names an
+                unknown joint.
         """
         path = Path(model_path)
         if not path.is_file():
-            raise LacError(f"robot model file not found: {path.resolve()}")
-        suffix = path.suffix.lower()
-        try:
-            if suffix == ".urdf":
-                pin_model = pin.buildModelFromUrdf(str(path))
-            elif suffix in (".xml", ".mjcf"):
-                pin_model = pin.buildModelFromMJCF(str(path))
-            else:
-                raise LacError(f"{path}: unknown model format '{suffix}'; give a .urdf or an MJCF .xml file")
-        except LacError:
-            raise
-        except Exception as exc:  # Pinocchio raises plain RuntimeError/ValueError
-            raise LacError(f"Pinocchio could not load {path}: {exc}") from exc
+            raise SpecError(f"robot model file not found: {path.resolve()}")
+        pin_model = _read_model_file(path)
         for jn, value in (armature or {}).items():
             if jn not in pin_model.names:
-                raise LacError(
+                raise SpecError(
                     f"armature given for unknown joint '{jn}'; " + closest_names(jn, list(pin_model.names)[1:])
                 )
             pin_model.armature[pin_model.joints[pin_model.getJointId(jn)].idx_v] = float(value)
-        kwargs.setdefault("source", path)
-        kwargs.setdefault("name", path.stem)
-        return cls(pin_model, arms, **kwargs)
+        return cls(
+            pin_model,
+            arms,
+            name=path.stem if name is None else name,
+            source=path if source is None else source,
+            mjcf_path=mjcf_path,
+            exclude=exclude,
+            q_reference=q_reference,
+        )
 
 
-def load_robot(
-    spec: str | Path | None = None, *, from_mjcf: bool = False, cache: str | Path = "generated"
-) -> RobotModel:
-    """Load a robot from a robot spec (``specs/*.toml``) or a description TOML (``models/*.toml``).
-
-    Args:
-        spec: The file; ``None`` for the bundled dual iiwa 14 (``specs/dual_iiwa14.toml``).
-        from_mjcf: For a description: build the Pinocchio model from its MJCF instead of its URDF.
-        cache: Where a spec's MuJoCo scene is built when the spec names none.
-    """
-    from .bundled import bundled_robot_spec
-    from .load import is_robot_spec, load_robot_spec
-
-    if spec is None and not from_mjcf and bundled_robot_spec().is_file():
-        spec = bundled_robot_spec()
-    if spec is not None and Path(spec).suffix == ".toml" and Path(spec).is_file() and is_robot_spec(spec):
-        if from_mjcf:
-            raise LacError("from_mjcf applies to a description (models/*.toml); a robot spec names its model file")
-        return load_robot_spec(spec, cache=cache)
-    desc = load_description(spec)
-    arms = desc.arm_specs()
-    armature = {jn: a for arm in arms for jn, a in zip(arm.joints, desc.arm.armature)}
-    return RobotModel.load(
-        desc.mjcf if from_mjcf else desc.urdf,
-        arms,
-        armature=armature,
-        name=desc.name,
-        mjcf_path=desc.mjcf,
-        exclude=desc.exclude,
-    )
+def _read_model_file(path: Path) -> pin.Model:
+    """The Pinocchio model of a URDF or MJCF file."""
+    suffix = path.suffix.lower()
+    if suffix not in (".urdf", ".xml", ".mjcf"):
+        raise SpecError(f"{path}: unknown model format '{suffix}'; give a .urdf or an MJCF .xml file")
+    try:
+        if suffix == ".urdf":
+            return pin.buildModelFromUrdf(str(path))
+        return pin.buildModelFromMJCF(str(path))
+    except (RuntimeError, ValueError, OSError) as exc:  # Pinocchio's parsers raise plain RuntimeError / ValueError
+        raise SpecError(f"Pinocchio could not load {path}: {exc}") from exc

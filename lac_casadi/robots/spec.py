@@ -1,419 +1,343 @@
-"""Robot specifications: what the arms are, and the bundled dual iiwa 14 description.
+"""Robot spec files (``specs/*.toml``): which model file, which arms, capsules, dynamics and home.
 
-Two kinds of data live here, both plain frozen dataclasses:
+A robot spec names a model file (URDF or MJCF, a path relative to the spec or a
+``package://`` URI resolved against example-robot-data and the spec's
+``package_dirs``), each arm's joints, base and flange frames, the collision
+capsules (explicit, or ``auto``: fitted from the links' collision geometry),
+excluded pairs, the joint dynamics the URDF cannot carry (armature, damping,
+effort), the home configuration and default controller gains. Two single-arm
+models placed side by side are one model file with a ``mount`` per arm: the
+file is instantiated once per arm, its names prefixed with ``<arm>_``.
 
-* :class:`ArmSpec` and :class:`Capsule` say which joints, frames and collision
-  capsules make up one arm of any loaded model. The model layer
-  (:mod:`lac_casadi.robots.model`) checks them against the Pinocchio model.
-* :class:`DualArmDescription` is the parsed ``models/dual_iiwa14.toml``: the
-  single source of truth from which the bundled URDF and MJCF are generated
-  (:mod:`lac_casadi.robots.bundled`) and from which the arm specs are derived.
+:func:`read_robot_spec` only parses and checks the file; nothing is loaded.
+
+The arm specs (:class:`ArmSpec`, :class:`Capsule`), the bundled description
+(:func:`load_description`) and the rotation helpers were defined here before;
+they are re-exported so that their old import path keeps working.
 """
 
 from __future__ import annotations
 
+import importlib.metadata as md
 import math
-import tomllib
+import os
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..errors import LacError
-from ..paths import data_dir
+from ..errors import SpecError, closest_names
+from ..geometry import matrix_to_quat, rpy_to_matrix
+from ..toml_io import is_toml_table, read_toml
+from .arms import ArmSpec, Capsule
+from .description import DualArmDescription, bundled_spec_path, load_description
 
 __all__ = [
+    "SPEC_KEYS",
+    "ArmEntry",
     "ArmSpec",
     "Capsule",
     "DualArmDescription",
+    "RobotSpec",
     "bundled_spec_path",
+    "example_robot_data_dir",
+    "is_robot_spec",
     "load_description",
+    "matrix_to_quat",
+    "read_robot_spec",
+    "resolve_uri",
+    "rpy_to_matrix",
 ]
 
-Vec3 = tuple[float, float, float]
+# The tables a robot spec may have; any other is a typo.
+SPEC_KEYS = {"robot", "arms", "capsules", "collision", "dynamics", "home", "gains", "reference"}
 
 
 @dataclass(frozen=True)
-class Capsule:
-    """A capsule fixed to a link: the set of points within ``radius`` of segment ``a``-``b``.
-
-    Attributes:
-        name: Unique capsule name (by default the link name).
-        link: Name of the Pinocchio frame the capsule is attached to.
-        a: First segment endpoint in the link frame [m].
-        b: Second segment endpoint in the link frame [m]. ``a == b`` gives a sphere.
-        radius: Capsule radius [m], > 0.
-    """
-
-    name: str
-    link: str
-    a: Vec3
-    b: Vec3
-    radius: float
-
-
-@dataclass(frozen=True)
-class ArmSpec:
-    """One arm of a loaded robot model.
-
-    Attributes:
-        name: Arm name, for example ``"left"``.
-        joints: The arm's joint names in chain order (base to flange).
-        base_frame: Frame the arm is mounted by (its link 0).
-        flange_frame: Frame whose pose the Cartesian task controls.
-        capsules: Collision capsules on the arm's links.
-    """
+class ArmEntry:
+    """One ``[[arms]]`` table of a spec, names as written (not yet prefixed)."""
 
     name: str
     joints: tuple[str, ...]
     base_frame: str
     flange_frame: str
-    capsules: tuple[Capsule, ...] = ()
+    mount: tuple[tuple[float, ...], tuple[float, ...]] | None  # (xyz [m], rpy [rad]) or None
 
 
 @dataclass(frozen=True)
-class LinkDescription:
-    """Inertial data and capsule of one link of the generated arm (link frame)."""
-
-    name: str
-    mass: float  # [kg]
-    com: Vec3  # [m]
-    inertia: Vec3  # principal moments about the CoM, link-frame axes [kg*m^2]
-    capsule_a: Vec3 | None  # [m]
-    capsule_b: Vec3 | None  # [m]
-    capsule_radius: float | None  # [m]
-
-
-@dataclass(frozen=True)
-class ArmDescription:
-    """The kinematic and dynamic description shared by both generated arms."""
-
-    model: str
-    joint_xyz: tuple[Vec3, ...]  # joint origin in the parent link frame [m]
-    joint_rpy: tuple[Vec3, ...]  # URDF roll-pitch-yaw of the joint origin [rad]
-    flange_xyz: Vec3  # [m]
-    lower: tuple[float, ...]  # [rad]
-    upper: tuple[float, ...]  # [rad]
-    velocity: tuple[float, ...]  # [rad/s]
-    effort: tuple[float, ...]  # [N*m]
-    damping: tuple[float, ...]  # [N*m*s/rad]
-    armature: tuple[float, ...]  # [kg*m^2]
-    links: tuple[LinkDescription, ...]  # link_0 .. link_n
-
-    @property
-    def n_joints(self) -> int:
-        """Number of joints of one arm."""
-        return len(self.joint_xyz)
-
-
-@dataclass(frozen=True)
-class Mount:
-    """Pose of an arm's link_0 in the torso (world) frame."""
-
-    arm: str
-    xyz: Vec3  # [m]
-    rpy: Vec3  # [rad]
-    home_deg: tuple[float, ...] | None = None  # the arm's home configuration [deg]
-
-
-@dataclass(frozen=True)
-class DualArmDescription:
-    """The parsed bundled robot description (``models/dual_iiwa14.toml``)."""
+class RobotSpec:
+    """A parsed robot spec file."""
 
     path: Path
     name: str
-    urdf: Path
-    mjcf: Path
-    arm: ArmDescription
-    mounts: tuple[Mount, ...]
-    torso_size: Vec3  # [m]
-    torso_position: Vec3  # [m]
-    bar_size: Vec3  # [m]
-    bar_mass: float  # [kg]
-    bar_position: Vec3  # [m]
-    bar_grasp_offset: float  # [m]
+    model: Path
+    package_dirs: tuple[Path, ...]
+    arms: tuple[ArmEntry, ...]
+    capsule_mode: str  # "auto" or "explicit"
+    explicit: tuple[Capsule, ...]
+    explicit_arms: tuple[str | None, ...]  # the arm each explicit capsule belongs to (None: found from its link)
+    skip_links: tuple[str, ...]
+    min_radius: float  # [m]
     exclude: tuple[tuple[str, str], ...]
-    spec: Path | None = None  # the robot spec build-model writes (None: none)
+    armature: dict[str, float]  # joint -> reflected rotor inertia [kg m^2]
+    damping: dict[str, float]  # joint -> viscous damping [N m s/rad]
+    effort: dict[str, float]  # joint -> torque limit [N m] replacing the model file's (empty: keep them)
+    home: dict[str, np.ndarray]  # arm name -> angles [rad]
+    gains: dict[str, Any]
+    reference: dict[str, float]  # non-arm joint name -> value
+    mjcf: Path | None = None  # an existing MuJoCo scene to simulate instead of a built one
 
-    def joint_name(self, arm: str, i: int) -> str:
-        """Name of joint ``i`` (1-based) of ``arm``."""
-        return f"{arm}_joint_{i}"
-
-    def link_name(self, arm: str, i: int) -> str:
-        """Name of link ``i`` (0-based, link_0 is the base) of ``arm``."""
-        return f"{arm}_link_{i}"
-
-    def flange_name(self, arm: str) -> str:
-        """Name of the flange frame of ``arm``."""
-        return f"{arm}_flange"
-
-    def arm_specs(self) -> tuple[ArmSpec, ...]:
-        """The :class:`ArmSpec` of each arm, in mount order (left first)."""
-        specs = []
-        for mount in self.mounts:
-            caps = tuple(
-                Capsule(
-                    name=self.link_name(mount.arm, i),
-                    link=self.link_name(mount.arm, i),
-                    a=link.capsule_a,
-                    b=link.capsule_b,
-                    radius=link.capsule_radius,
-                )
-                for i, link in enumerate(self.arm.links)
-                if link.capsule_radius is not None
-            )
-            specs.append(
-                ArmSpec(
-                    name=mount.arm,
-                    joints=tuple(self.joint_name(mount.arm, i + 1) for i in range(self.arm.n_joints)),
-                    base_frame=self.link_name(mount.arm, 0),
-                    flange_frame=self.flange_name(mount.arm),
-                    capsules=caps,
-                )
-            )
-        return tuple(specs)
+    @property
+    def mounted(self) -> bool:
+        """True when each arm is its own instance of the model file (names prefixed ``<arm>_``)."""
+        return self.arms[0].mount is not None
 
 
-def bundled_spec_path() -> Path:
-    """Path of the bundled ``models/dual_iiwa14.toml``.
+def is_robot_spec(path: str | os.PathLike[str]) -> bool:
+    """True when ``path`` is a robot spec (it has a ``[robot]`` table with a ``model``), not a description."""
+    return is_toml_table(path, "robot", "model")
+
+
+def example_robot_data_dir() -> Path | None:
+    """The folder that holds ``example-robot-data/robots`` (for ``package://`` URIs), if installed."""
+    try:
+        share = Path(md.distribution("example-robot-data").locate_file("cmeel.prefix/share"))
+    except md.PackageNotFoundError:
+        return None
+    return share if (share / "example-robot-data").is_dir() else None
+
+
+def resolve_uri(uri: str, base: Path, package_dirs: Iterable[str | os.PathLike[str]]) -> Path:
+    """A ``package://pkg/rest``, ``file://`` or relative path as an existing file path.
 
     Raises:
-        LacError: if the package was installed without its ``models/`` folder.
+        SpecError: naming the URI and the folders searched.
     """
-    path = data_dir("models") / "dual_iiwa14.toml"
-    if not path.is_file():
-        raise LacError(
-            f"bundled robot description not found at {path}; the package "
-            "data is missing: reinstall lac_casadi (pip install --force-reinstall lac_casadi)"
+    if uri.startswith("package://"):
+        rest = uri[len("package://") :]
+        dirs = [Path(d) for d in package_dirs]
+        for d in dirs:
+            if (d / rest).is_file():
+                return (d / rest).resolve()
+        raise SpecError(
+            f"cannot resolve {uri}: not found under the package folders "
+            + (", ".join(map(str, dirs)) or "(none)")
+            + "; add its folder to [robot] package_dirs"
         )
-    return path
+    if uri.startswith("file://"):
+        uri = uri[len("file://") :]
+    p = Path(uri)
+    p = p if p.is_absolute() else (base / p)
+    if not p.is_file():
+        raise SpecError(f"file not found: {p}")
+    return p.resolve()
 
 
-# --- TOML parsing ----------------------------------------------------------
+class _Table:
+    """Typed access to one table of a spec; every error names the file and the key."""
 
+    def __init__(self, path: Path, table: Any, where: str):
+        self.path, self.where = path, where
+        if not isinstance(table, dict):
+            raise SpecError(f"{path}: '{where}' must be a table")
+        self.t = table
 
-class _Reader:
-    """Typed access to a TOML table that names the file and key on error."""
-
-    def __init__(self, path: Path, table: dict[str, Any], where: str):
-        self.path, self.table, self.where = path, table, where
-
-    def _err(self, key: str, msg: str) -> LacError:
-        loc = f"{self.where}.{key}" if self.where else key
-        return LacError(f"{self.path}: '{loc}' {msg}")
+    def err(self, key: str, msg: str) -> SpecError:
+        return SpecError(f"{self.path}: {self.where}.{key}: {msg}")
 
     def get(self, key: str, default: Any = ...) -> Any:
-        if key not in self.table:
+        if key not in self.t:
             if default is ...:
-                raise self._err(key, "is missing; add it to the file")
+                raise SpecError(f"{self.path}: {self.where} needs '{key}'")
             return default
-        return self.table[key]
+        return self.t[key]
 
-    def sub(self, key: str) -> _Reader:
-        value = self.get(key)
-        if not isinstance(value, dict):
-            raise self._err(key, f"must be a table, got {type(value).__name__}")
-        return _Reader(self.path, value, f"{self.where}.{key}" if self.where else key)
+    def string(self, key: str, default: Any = ...) -> Any:
+        v = self.get(key, default)
+        if v is not default and not isinstance(v, str):
+            raise self.err(key, f"must be a string, got {v!r}")
+        return v
 
-    def string(self, key: str, default: Any = ...) -> str:
-        value = self.get(key, default)
-        if not isinstance(value, str):
-            raise self._err(key, f"must be a string, got {value!r}")
-        return value
+    def strings(self, key: str, default: Any = ...) -> Any:
+        v = self.get(key, default)
+        if v is default:
+            return v
+        if not isinstance(v, list) or not all(isinstance(s, str) for s in v):
+            raise self.err(key, f"must be a list of strings, got {v!r}")
+        return tuple(v)
 
-    def number(self, key: str, default: Any = ..., positive: bool = False) -> float:
-        value = self.get(key, default)
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self._err(key, f"must be a number, got {value!r}")
-        if not math.isfinite(value) or (positive and value <= 0):
-            raise self._err(key, f"must be a finite{' positive' if positive else ''} number, got {value!r}")
-        return float(value)
+    def vector(self, key: str, n: int | None = None, default: Any = ...) -> Any:
+        v = self.get(key, default)
+        if v is default:
+            return v
+        try:
+            arr = np.asarray(v, dtype=float)
+        except (TypeError, ValueError):
+            raise self.err(key, f"must be a list of numbers, got {v!r}") from None
+        if arr.ndim != 1 or (n is not None and arr.size != n) or not np.all(np.isfinite(arr)):
+            raise self.err(key, f"must be {n or 'a list of'} finite numbers, got {v!r}")
+        return tuple(float(x) for x in arr)
 
-    def vector(self, key: str, n: int | None = None, value: Any = ..., default: Any = ...) -> tuple[float, ...]:
-        if value is ...:
-            value = self.get(key, default)
-        if not isinstance(value, list) or not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value
-        ):
-            raise self._err(key, f"must be a list of finite numbers, got {value!r}")
-        if n is not None and len(value) != n:
-            raise self._err(key, f"must have {n} entries, got {len(value)}")
-        return tuple(float(v) for v in value)
-
-    def vectors(self, key: str, count: int, n: int) -> tuple[tuple[float, ...], ...]:
-        value = self.get(key)
-        if not isinstance(value, list) or len(value) != count:
-            raise self._err(key, f"must be a list of {count} vectors of {n} numbers")
-        return tuple(self.vector(f"{key}[{i}]", n, value=v) for i, v in enumerate(value))
+    def number(self, key: str, default: Any = ..., minimum: float | None = None) -> Any:
+        v = self.get(key, default)
+        if v is default:
+            return v
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise self.err(key, f"must be a finite number, got {v!r}")
+        if minimum is not None and v < minimum:
+            raise self.err(key, f"must be >= {minimum}, got {v!r}")
+        return float(v)
 
 
-def load_description(path: str | Path | None = None) -> DualArmDescription:
-    """Parse a dual-arm description TOML (by default the bundled dual iiwa 14).
+def _read_arms(path: Path, data: dict[str, Any]) -> tuple[ArmEntry, ...]:
+    """The ``[[arms]]`` tables: all mounted or none, unique names, no joint in two arms."""
+    arms_raw = data.get("arms")
+    if not isinstance(arms_raw, list) or not arms_raw:
+        raise SpecError(f"{path}: give one [[arms]] table per arm (name, joints, base_frame, flange_frame)")
+    arms = []
+    for i, raw in enumerate(arms_raw):
+        t = _Table(path, raw, f"arms[{i}]")
+        mount = None
+        if "mount" in t.t:
+            m = _Table(path, t.t["mount"], f"arms[{i}].mount")
+            mount = (m.vector("xyz", 3, (0.0, 0.0, 0.0)), m.vector("rpy", 3, (0.0, 0.0, 0.0)))
+        joints = t.strings("joints")
+        if not joints:
+            raise t.err("joints", "must list the arm's joints, base to flange")
+        arms.append(ArmEntry(t.string("name"), joints, t.string("base_frame"), t.string("flange_frame"), mount))
+    if len({a.mount is None for a in arms}) > 1:
+        raise SpecError(f"{path}: give a mount to every arm (one model per arm) or to none (one model for all)")
+    names = [a.name for a in arms]
+    if len(set(names)) != len(names):
+        raise SpecError(f"{path}: arm names must be unique, got {names}")
+    return tuple(arms)
 
-    Args:
-        path: The TOML file; ``None`` for ``models/dual_iiwa14.toml``.
 
-    Returns:
-        The parsed, validated description.
+def _read_explicit(caps: _Table, arms: tuple[ArmEntry, ...]) -> tuple[list[Capsule], list[str | None]]:
+    """``[[capsules.explicit]]``: the capsules and the arm each names (None: found from its link)."""
+    explicit, explicit_arms = [], []
+    for i, raw in enumerate(caps.get("explicit", [])):
+        c = _Table(caps.path, raw, f"capsules.explicit[{i}]")
+        link = c.string("link")
+        arm_name = c.string("arm", None)
+        if arm_name is not None and arm_name not in [a.name for a in arms]:
+            raise c.err("arm", f"unknown arm {arm_name!r}; valid arms are: {', '.join(a.name for a in arms)}")
+        explicit_arms.append(arm_name)
+        radius = c.number("radius", minimum=0.0)
+        if radius <= 0:
+            raise c.err("radius", "must be > 0 [m]")
+        explicit.append(Capsule(c.string("name", link), link, c.vector("a", 3), c.vector("b", 3), radius))
+    return explicit, explicit_arms
+
+
+def _read_exclude(path: Path, data: dict[str, Any]) -> tuple[tuple[str, str], ...]:
+    coll = _Table(path, data.get("collision", {}), "collision")
+    exclude = []
+    for pair in coll.get("exclude", []):
+        if not (isinstance(pair, list) and len(pair) == 2 and all(isinstance(s, str) for s in pair)):
+            raise coll.err("exclude", f"each entry must be two capsule names, got {pair!r}")
+        exclude.append((pair[0], pair[1]))
+    return tuple(exclude)
+
+
+def _per_arm(tbl: _Table, key: str, joints: list[str], n_total: int, k: int, arms: tuple[ArmEntry, ...]) -> dict:
+    """One arm's values of a [dynamics] entry: a number for every joint, a list for one arm
+    (applied to each), or a list for all joints in arm order."""
+    v = tbl.get(key, 0.0)
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        return dict.fromkeys(joints, tbl.number(key, 0.0, minimum=0.0))
+    vals = tbl.vector(key)
+    if min(vals, default=0.0) < 0:
+        raise tbl.err(key, "must be >= 0")
+    if len(vals) == len(joints) and all(len(a.joints) == len(joints) for a in arms):
+        return dict(zip(joints, vals))
+    if len(vals) == n_total:
+        start = sum(len(a.joints) for a in arms[:k])
+        return dict(zip(joints, vals[start : start + len(joints)]))
+    raise tbl.err(key, f"give a number, one value per joint of an arm, or {n_total} values; got {len(vals)}")
+
+
+def _read_dynamics(path: Path, data: dict[str, Any], arms: tuple[ArmEntry, ...]) -> tuple[dict, dict, dict]:
+    """``[dynamics]``: (armature, damping, effort), each keyed by the joint's name in the loaded model."""
+    all_joints = [j for a in arms for j in a.joints]
+    shared = sorted({j for j in all_joints if all_joints.count(j) > 1})
+    if shared and arms[0].mount is None:
+        raise SpecError(f"{path}: arms share joints {shared}; each joint belongs to one arm")
+    dyn = _Table(path, data.get("dynamics", {}), "dynamics")
+    armature, damping, effort = {}, {}, {}
+    n_total = len(all_joints)
+    for k, a in enumerate(arms):
+        full = [f"{a.name}_{j}" for j in a.joints] if arms[0].mount else list(a.joints)
+        for key, out in (("armature", armature), ("damping", damping)):
+            out.update(_per_arm(dyn, key, full, n_total, k, arms))
+        if "effort" in dyn.t:
+            effort.update(_per_arm(dyn, "effort", full, n_total, k, arms))
+    return armature, damping, effort
+
+
+def _read_home(path: Path, data: dict[str, Any], arms: tuple[ArmEntry, ...]) -> dict[str, np.ndarray]:
+    home_t = _Table(path, data.get("home", {}), "home")
+    home = {}
+    for a in arms:
+        deg = home_t.vector(f"{a.name}_deg", len(a.joints), None)
+        if deg is not None:
+            home[a.name] = np.radians(deg)
+    return home
+
+
+def _model_paths(path: Path, robot: _Table) -> tuple[list[Path], Path, str | None]:
+    """(package folders, the model file, the ``mjcf`` entry as written) of ``[robot]``."""
+    base = path.parent
+    pkg = [base / d for d in robot.strings("package_dirs", ())]
+    erd = example_robot_data_dir()
+    if erd is not None:
+        pkg.append(erd)
+    return pkg, resolve_uri(robot.string("model"), base, pkg), robot.string("mjcf", None)
+
+
+def read_robot_spec(path: str | os.PathLike[str]) -> RobotSpec:
+    """Parse and check a robot spec file (nothing is loaded yet).
 
     Raises:
-        LacError: if the file is missing, is not valid TOML, or a value is
-            missing or has the wrong type or size. The message names the file
-            and the key.
+        SpecError: a missing file, malformed TOML (with its line), unknown keys, or bad values, naming the key.
     """
-    path = Path(path) if path is not None else bundled_spec_path()
-    if not path.is_file():
-        raise LacError(f"robot description file not found: {path}")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise LacError(f"{path}: not valid TOML ({exc}); fix the syntax at the position shown") from exc
-    top = _Reader(path, data, "")
-    robot = top.sub("robot")
-    arm = top.sub("arm")
-
-    n = len(arm.get("joint_xyz")) if isinstance(arm.get("joint_xyz"), list) else 0
-    if n < 1:
-        raise LacError(f"{path}: 'arm.joint_xyz' must list one origin per joint")
-    joint_xyz = arm.vectors("joint_xyz", n, 3)
-    joint_rpy = tuple(tuple(math.radians(v) for v in rpy) for rpy in arm.vectors("joint_rpy_deg", n, 3))
-    lower = tuple(math.radians(v) for v in arm.vector("lower_deg", n))
-    upper = tuple(math.radians(v) for v in arm.vector("upper_deg", n))
-    for i, (lo, hi) in enumerate(zip(lower, upper)):
-        if not lo < hi:
-            raise LacError(
-                f"{path}: joint {i + 1} has lower limit {math.degrees(lo)} deg >= upper "
-                f"limit {math.degrees(hi)} deg; swap or correct them"
-            )
-    velocity = tuple(math.radians(v) for v in arm.vector("velocity_deg_s", n))
-    effort = arm.vector("effort_nm", n)
-    damping = arm.vector("damping", n)
-    armature = arm.vector("armature", n)
-    for key, values in (("velocity_deg_s", velocity), ("effort_nm", effort)):
-        if any(v <= 0 for v in values):
-            raise LacError(f"{path}: every entry of 'arm.{key}' must be positive, got {values}")
-
-    raw_links = arm.get("links")
-    if not isinstance(raw_links, list) or len(raw_links) != n + 1:
-        raise LacError(
-            f"{path}: 'arm.links' must have {n + 1} entries (link_0 .. link_{n}), "
-            f"got {len(raw_links) if isinstance(raw_links, list) else raw_links!r}"
-        )
-    links = []
-    for i, raw in enumerate(raw_links):
-        lr = _Reader(path, raw, f"arm.links[{i}]")
-        name = lr.string("name")
-        if name != f"link_{i}":
-            raise LacError(f"{path}: 'arm.links[{i}].name' must be 'link_{i}', got {name!r}")
-        inertia = lr.vector("inertia", 3)
-        a, b, r = None, None, None
-        if "capsule" in raw:
-            cap = lr.sub("capsule")
-            a, b, r = cap.vector("a", 3), cap.vector("b", 3), cap.number("radius", positive=True)
-        links.append(
-            LinkDescription(
-                name=name,
-                mass=lr.number("mass", positive=True),
-                com=lr.vector("com", 3),
-                inertia=inertia,
-                capsule_a=a,
-                capsule_b=b,
-                capsule_radius=r,
-            )
-        )
-        i1, i2, i3 = inertia
-        if min(inertia) <= 0 or i1 + i2 < i3 or i2 + i3 < i1 or i1 + i3 < i2:
-            raise LacError(
-                f"{path}: 'arm.links[{i}].inertia' {inertia} is not a physical inertia "
-                "(moments must be positive and satisfy the triangle inequality)"
-            )
-
-    arm_desc = ArmDescription(
-        model=arm.string("model", ""),
-        joint_xyz=joint_xyz,
-        joint_rpy=joint_rpy,
-        flange_xyz=arm.vector("flange_xyz", 3),
-        lower=lower,
-        upper=upper,
-        velocity=velocity,
-        effort=effort,
-        damping=damping,
-        armature=armature,
-        links=tuple(links),
-    )
-
-    raw_mounts = top.get("mounts")
-    if not isinstance(raw_mounts, list) or len(raw_mounts) != 2:
-        raise LacError(f"{path}: 'mounts' must list exactly two arms, got {raw_mounts!r}")
-    mounts = []
-    for i, raw in enumerate(raw_mounts):
-        mr = _Reader(path, raw, f"mounts[{i}]")
-        mounts.append(
-            Mount(
-                arm=mr.string("arm"),
-                xyz=mr.vector("xyz", 3),
-                rpy=tuple(math.radians(v) for v in mr.vector("rpy_deg", 3)),
-                home_deg=mr.vector("home_deg", n) if "home_deg" in raw else None,
-            )
-        )
-    if mounts[0].arm == mounts[1].arm:
-        raise LacError(f"{path}: the two mounts must name different arms, both are {mounts[0].arm!r}")
-
-    torso, bar = top.sub("torso"), top.sub("bar")
-    exclude_raw = top.sub("collision").get("exclude", [])
-    if not isinstance(exclude_raw, list) or not all(
-        isinstance(p, list) and len(p) == 2 and all(isinstance(s, str) for s in p) for p in exclude_raw
-    ):
-        raise LacError(
-            f"{path}: 'collision.exclude' must be a list of [capsule, capsule] name pairs, got {exclude_raw!r}"
-        )
-    return DualArmDescription(
+    path = Path(path).resolve()
+    data = read_toml(path, "robot spec")
+    for key in data:
+        if key not in SPEC_KEYS:
+            raise SpecError(f"{path}: unknown table '{key}'; " + closest_names(key, sorted(SPEC_KEYS)))
+    robot = _Table(path, data.get("robot", {}), "robot")
+    pkg, model, mjcf = _model_paths(path, robot)
+    arms = _read_arms(path, data)
+    caps = _Table(path, data.get("capsules", {}), "capsules")
+    mode = caps.string("mode", "auto")
+    if mode not in ("auto", "explicit"):
+        raise caps.err("mode", f"must be 'auto' or 'explicit', got {mode!r}")
+    explicit, explicit_arms = _read_explicit(caps, arms)
+    exclude = _read_exclude(path, data)
+    armature, damping, effort = _read_dynamics(path, data, arms)
+    home = _read_home(path, data, arms)
+    gains = dict(_Table(path, data.get("gains", {}), "gains").t)
+    reference = _Table(path, data.get("reference", {}), "reference")
+    return RobotSpec(
         path=path,
-        name=robot.string("name"),
-        urdf=path.parent / robot.string("urdf"),
-        mjcf=path.parent / robot.string("mjcf"),
-        spec=(path.parent / robot.string("spec")) if "spec" in data.get("robot", {}) else None,
-        arm=arm_desc,
-        mounts=tuple(mounts),
-        torso_size=torso.vector("size", 3),
-        torso_position=torso.vector("position", 3),
-        bar_size=bar.vector("size", 3),
-        bar_mass=bar.number("mass", positive=True),
-        bar_position=bar.vector("position", 3),
-        bar_grasp_offset=bar.number("grasp_offset"),
-        exclude=tuple((p[0], p[1]) for p in exclude_raw),
+        name=robot.string("name", path.stem),
+        model=model,
+        package_dirs=tuple(pkg),
+        arms=arms,
+        capsule_mode=mode,
+        explicit=tuple(explicit),
+        explicit_arms=tuple(explicit_arms),
+        skip_links=caps.strings("skip", ()),
+        min_radius=caps.number("min_radius", 0.005, minimum=0.0),
+        exclude=exclude,
+        armature=armature,
+        damping=damping,
+        effort=effort,
+        home=home,
+        gains=gains,
+        reference={k: reference.number(k) for k in reference.t},
+        mjcf=resolve_uri(mjcf, path.parent, pkg) if mjcf else None,
     )
-
-
-# --- small rotation helpers shared by the file writers and the tests -------
-
-
-def rpy_to_matrix(rpy: Vec3) -> np.ndarray:
-    """URDF roll-pitch-yaw [rad] to a rotation matrix, R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    r, p, y = rpy
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
-    return rz @ ry @ rx
-
-
-def matrix_to_quat(rot: np.ndarray) -> np.ndarray:
-    """Rotation matrix to a unit quaternion (w, x, y, z) with w >= 0."""
-    m = np.asarray(rot, dtype=float)
-    tr = np.trace(m)
-    if tr > 0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        q = np.array([0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s])
-    else:
-        i = int(np.argmax(np.diag(m)))
-        j, k = (i + 1) % 3, (i + 2) % 3
-        s = 2.0 * math.sqrt(1.0 + m[i, i] - m[j, j] - m[k, k])
-        q = np.empty(4)
-        q[0] = (m[k, j] - m[j, k]) / s
-        q[1 + i] = 0.25 * s
-        q[1 + j] = (m[j, i] + m[i, j]) / s
-        q[1 + k] = (m[k, i] + m[i, k]) / s
-    q /= np.linalg.norm(q)
-    return q if q[0] >= 0 else -q

@@ -17,23 +17,28 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from types import ModuleType
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..errors import LacError
+from ..errors import DependencyError, InputError, SpecError
 from ..robots.model import RobotModel
+
+if TYPE_CHECKING:
+    from .planners import PlanInput, PlannerResult
 
 __all__ = ["MinkPlanner", "MinkSettings", "PeerStep", "require_mink"]
 
 INSTALL_PEERS = 'pip install -e ".[peers]"  (or: pip install mink)'
 
 
-def require_mink():
-    """Import mink, or raise :class:`LacError` naming the install command."""
+def require_mink() -> ModuleType:
+    """Import mink, or raise :class:`~lac_casadi.errors.DependencyError` naming the install command."""
     try:
         import mink
     except ImportError as exc:
-        raise LacError(f"mode 'mink' needs the optional extra [peers]: {INSTALL_PEERS} ({exc})") from None
+        raise DependencyError(f"mode 'mink' needs the optional extra [peers]: {INSTALL_PEERS} ({exc})") from None
     return mink
 
 
@@ -64,12 +69,21 @@ class MinkSettings:
 
 @dataclass
 class PeerStep:
-    """The result of one peer update, shaped like a planner result for the runtime."""
+    """The result of one peer update: a :class:`~lac_casadi.sim.planners.PlannerResult`.
 
-    q_traj: np.ndarray  # (1, nq) [rad]
+    Attributes:
+        q_traj: (1, nq) the q_d one update ahead [rad].
+        success: The IK step was solved and is finite.
+        status: ``"ok"``, or why not.
+        wall_time: Seconds in the step [s].
+        best_effort: Always ``False``: the IK step has no notion of unreachable targets.
+    """
+
+    q_traj: np.ndarray
     success: bool
     status: str
-    wall_time: float  # [s]
+    wall_time: float
+    best_effort: bool = False
 
 
 class MinkPlanner:
@@ -86,11 +100,14 @@ class MinkPlanner:
     def __init__(self, robot: RobotModel, q_posture: np.ndarray, settings: MinkSettings | None = None):
         mink = require_mink()
         import mujoco
+        import qpsolvers  # a dependency of mink: its QP backends raise qpsolvers' errors
 
         if robot.mjcf_path is None:
-            raise LacError("mode 'mink' needs the robot's MuJoCo scene (mjcf_path)")
+            raise InputError("mode 'mink' needs the robot's MuJoCo scene (mjcf_path)")
         self.robot, self.settings = robot, settings or MinkSettings()
         self._mink = mink
+        # What a step may raise when its QP has no solution or is ill-posed (NaN targets, say).
+        self._ik_errors = (mink.MinkError, qpsolvers.QPError)
         spec = mujoco.MjSpec.from_file(str(robot.mjcf_path))
         # The bar's free joint and its grasp welds are not the arms' to solve for.
         for eq in list(spec.equalities):
@@ -102,7 +119,7 @@ class MinkPlanner:
         m = self.model
         jids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in robot.joint_names]
         if min(jids) < 0 or m.nq != robot.nq:
-            raise LacError("mode 'mink': the MJCF's joints do not match the robot's arm joints")
+            raise SpecError("mode 'mink': the MJCF's joints do not match the robot's arm joints")
         self._qadr = np.array([m.jnt_qposadr[j] for j in jids])
         s = self.settings
         self.frame_tasks = []
@@ -132,7 +149,13 @@ class MinkPlanner:
         self.configuration = mink.Configuration(m)
         self.configuration.update(q_full)
 
-    def solve(self, q: np.ndarray, targets, dt: float) -> PeerStep:
+    def plan(self, inputs: PlanInput, warm: PlannerResult | None) -> PeerStep:
+        """:meth:`solve` towards the first of the update's targets (the :class:`~lac_casadi.sim.planners.Planner`
+        interface); ``warm`` is unused: the IK carries its own configuration."""
+        targets = list(zip(inputs.target_positions, inputs.target_rotations, inputs.target_twists, strict=True))
+        return self.solve(inputs.q, targets, inputs.dt)
+
+    def solve(self, q: np.ndarray, targets: list[tuple[np.ndarray, np.ndarray, np.ndarray]], dt: float) -> PeerStep:
         """One step of the IK configuration towards the flange targets one update ahead.
 
         As in mink's own examples, the IK integrates its own configuration
@@ -141,7 +164,7 @@ class MinkPlanner:
 
         Args:
             q: Measured configuration (nq,) [rad].
-            targets: ``[(p (n_arms, 3), R (n_arms, 3, 3)), ...]``; the first is used.
+            targets: ``[(p (n_arms, 3) [m], R (n_arms, 3, 3), v (n_arms, 6)), ...]``; the first's pose is used.
             dt: Update period [s].
 
         Never raises for a solver failure: a failed step is flagged not successful.
@@ -168,6 +191,6 @@ class MinkPlanner:
             q_next = self.configuration.q[self._qadr].copy()
             ok = bool(np.all(np.isfinite(q_next)))
             status = "ok" if ok else "non-finite step"
-        except Exception as exc:  # noqa: BLE001 - any IK failure keeps the last plan in the loop
+        except self._ik_errors as exc:  # an IK step without a solution keeps the last plan in the loop
             q_next, ok, status = np.full(self.robot.nq, np.nan), False, f"mink: {type(exc).__name__}: {exc}"
         return PeerStep(q_traj=q_next[None, :], success=ok, status=status, wall_time=time.perf_counter() - t0)

@@ -13,15 +13,22 @@ from __future__ import annotations
 import csv
 import math
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 import pinocchio as pin
 
-from ..errors import LacError
-from ..nlp.problem import matrix_to_quat, quat_to_matrix
+from ..errors import InputError, SpecError
+from ..geometry import matrix_to_quat, quat_to_matrix
 
 __all__ = ["CSV_COLUMNS", "PoseTrajectory", "circle", "line", "load_csv", "min_jerk"]
+
+ArrayLike = npt.ArrayLike
+"""Anything numpy turns into an array of floats."""
+Sample = tuple[np.ndarray, np.ndarray, np.ndarray]
+"""(positions, rotations, twists) of every arm at one instant or at several."""
 
 MAX_POSITION = 10.0  # [m]: a target farther from the world origin is taken for a unit error
 
@@ -33,7 +40,7 @@ CSV_COLUMNS = (
 def _normalised(quat: np.ndarray, where: str) -> np.ndarray:
     n = np.linalg.norm(quat, axis=-1, keepdims=True)
     if np.any(n < 1e-9):
-        raise LacError(f"{where}: a quaternion is zero; give unit quaternions (w, x, y, z)")
+        raise InputError(f"{where}: a quaternion is zero; give unit quaternions (w, x, y, z)")
     if np.any(np.abs(n - 1) > 1e-6):
         warnings.warn(f"{where}: quaternions with norms {n.min():.4g}..{n.max():.4g} were normalised", stacklevel=3)
     return quat / n
@@ -49,7 +56,7 @@ class PoseTrajectory:
         profile: ``"linear"`` or ``"min-jerk"`` between knots.
     """
 
-    def __init__(self, times, positions, quats, profile: str = "linear"):
+    def __init__(self, times: ArrayLike, positions: ArrayLike, quats: ArrayLike, profile: str = "linear") -> None:
         self.times = np.asarray(times, dtype=float)
         self.positions = np.asarray(positions, dtype=float)
         quats = np.asarray(quats, dtype=float)
@@ -61,17 +68,17 @@ class PoseTrajectory:
             or quats.shape[:2] != (K, self.positions.shape[1])
             or quats.shape[2:] != (4,)
         ):
-            raise LacError(
+            raise InputError(
                 f"trajectory knots need times (K,), positions (K, n_arms, 3) and quaternions (K, n_arms, 4); got "
                 f"{self.times.shape}, {self.positions.shape}, {quats.shape}"
             )
         if not (np.all(np.isfinite(self.times)) and np.all(np.isfinite(self.positions)) and np.all(np.isfinite(quats))):
-            raise LacError("trajectory knots contain NaN or inf")
+            raise InputError("trajectory knots contain NaN or inf")
         if K > 1 and np.any(np.diff(self.times) <= 0):
             k = int(np.argmax(np.diff(self.times) <= 0)) + 1
-            raise LacError(f"trajectory times must increase strictly; knot {k} at t = {self.times[k]} does not")
+            raise InputError(f"trajectory times must increase strictly; knot {k} at t = {self.times[k]} does not")
         if profile not in ("linear", "min-jerk"):
-            raise LacError(f"unknown trajectory profile {profile!r}; use 'linear' or 'min-jerk'")
+            raise InputError(f"unknown trajectory profile {profile!r}; use 'linear' or 'min-jerk'")
         quats = _normalised(quats, "trajectory")
         # Keep consecutive quaternions in the same hemisphere so that slerp takes the short way.
         for k in range(1, K):
@@ -95,7 +102,7 @@ class PoseTrajectory:
         """Time of the last knot [s]."""
         return float(self.times[-1])
 
-    def sample(self, t: float):
+    def sample(self, t: float) -> Sample:
         """(p (n_arms, 3), R (n_arms, 3, 3), v (n_arms, 6)) at time t: pose and world twist [m/s, rad/s]."""
         times = self.times
         if t <= times[0] or len(times) == 1:
@@ -121,7 +128,7 @@ class PoseTrajectory:
             v[a, 3:] = self.rotations[k, a] @ w * ds  # body-axis rotation rate, in world axes
         return p, R, v
 
-    def sample_many(self, ts):
+    def sample_many(self, ts: ArrayLike) -> Sample:
         """:meth:`sample` at every time of ``ts`` (T,) at once.
 
         Returns:
@@ -172,21 +179,30 @@ class PoseTrajectory:
         return p, R, v
 
 
-def min_jerk(times, positions, rotations=None, quats=None) -> PoseTrajectory:
+def min_jerk(
+    times: ArrayLike, positions: ArrayLike, rotations: ArrayLike | None = None, quats: ArrayLike | None = None
+) -> PoseTrajectory:
     """Min-jerk motion through waypoints, at rest at each (give rotations (K, n_arms, 3, 3) or quats)."""
     if quats is None:
         quats = np.array([[matrix_to_quat(R) for R in step] for step in np.asarray(rotations, dtype=float)])
     return PoseTrajectory(times, positions, quats, profile="min-jerk")
 
 
-def line(p_start, p_end, rotations, t_start: float, t_end: float) -> PoseTrajectory:
+def line(p_start: ArrayLike, p_end: ArrayLike, rotations: ArrayLike, t_start: float, t_end: float) -> PoseTrajectory:
     """Each flange on a straight line from ``p_start`` to ``p_end`` (n_arms, 3), min-jerk timed, orientation held."""
     quats = np.array([matrix_to_quat(R) for R in np.asarray(rotations, dtype=float)])
     return PoseTrajectory([t_start, t_end], [p_start, p_end], [quats, quats], profile="min-jerk")
 
 
 def circle(
-    centers, radius: float, normal, rotations, period: float, duration: float, phase_signs=None, start: float = 0.0
+    centers: ArrayLike,
+    radius: float,
+    normal: Sequence[float],
+    rotations: ArrayLike,
+    period: float,
+    duration: float,
+    phase_signs: Sequence[float] | None = None,
+    start: float = 0.0,
 ) -> PoseTrajectory:
     """Each flange on a circle of ``radius`` [m] about its center (n_arms, 3), in the plane normal to ``normal``.
 
@@ -212,50 +228,50 @@ def load_csv(path: str | Path) -> PoseTrajectory:
     """Read a dual-arm trajectory CSV (header :data:`CSV_COLUMNS`; s, m, unit quaternions w first, world frame).
 
     Raises:
-        LacError: for a missing file, a wrong header, or a cell that is not a
+        SpecError: for a missing file, a wrong header, or a cell that is not a
             finite number, naming the line and the column.
     """
     path = Path(path)
     if not path.is_file():
-        raise LacError(f"trajectory file not found: {path}")
+        raise SpecError(f"trajectory file not found: {path}")
     try:
         text = path.read_text(encoding="utf-8")
     except UnicodeDecodeError as exc:
-        raise LacError(f"{path}: not a UTF-8 text file ({exc})") from None
+        raise SpecError(f"{path}: not a UTF-8 text file ({exc})") from None
     rows = list(csv.reader(text.splitlines()))
     if not rows:
-        raise LacError(f"{path}: empty file; the first line must be the header {','.join(CSV_COLUMNS)}")
+        raise SpecError(f"{path}: empty file; the first line must be the header {','.join(CSV_COLUMNS)}")
     header = [c.strip() for c in rows[0]]
     if header != CSV_COLUMNS:
-        raise LacError(f"{path} line 1: the header must be exactly {','.join(CSV_COLUMNS)}; got {','.join(header)}")
+        raise SpecError(f"{path} line 1: the header must be exactly {','.join(CSV_COLUMNS)}; got {','.join(header)}")
     data = []
     for line_no, row in enumerate(rows[1:], start=2):
         if not row or all(not c.strip() for c in row):
             continue
         if len(row) != len(CSV_COLUMNS):
-            raise LacError(f"{path} line {line_no}: {len(row)} columns, expected {len(CSV_COLUMNS)}")
+            raise SpecError(f"{path} line {line_no}: {len(row)} columns, expected {len(CSV_COLUMNS)}")
         values = []
         for col, cell in zip(CSV_COLUMNS, row):
             try:
                 v = float(cell)
             except ValueError:
-                raise LacError(f"{path} line {line_no}, column '{col}': {cell.strip()!r} is not a number") from None
+                raise SpecError(f"{path} line {line_no}, column '{col}': {cell.strip()!r} is not a number") from None
             if not math.isfinite(v):
-                raise LacError(f"{path} line {line_no}, column '{col}': {cell.strip()!r} is not finite")
+                raise SpecError(f"{path} line {line_no}, column '{col}': {cell.strip()!r} is not finite")
             values.append(v)
         data.append(values)
     if not data:
-        raise LacError(f"{path}: no data rows after the header")
+        raise SpecError(f"{path}: no data rows after the header")
     arr = np.array(data)
     bad = np.flatnonzero(np.diff(arr[:, 0]) <= 0)
     if bad.size:
-        raise LacError(f"{path} line {bad[0] + 3}, column 't': times must increase strictly")
+        raise SpecError(f"{path} line {bad[0] + 3}, column 't': times must increase strictly")
     pos = np.stack([arr[:, 1:4], arr[:, 8:11]], axis=1)
     quat = np.stack([arr[:, 4:8], arr[:, 11:15]], axis=1)
     far = np.abs(pos).max(axis=(1, 2)) > MAX_POSITION
     if np.any(far):
         k = int(np.argmax(far))
-        raise LacError(
+        raise SpecError(
             f"{path} line {k + 2}: a position of {np.abs(pos[k]).max():g} m is farther than {MAX_POSITION:g} m "
             "from the world origin; positions are in metres (millimetres given?)"
         )
@@ -264,7 +280,7 @@ def load_csv(path: str | Path) -> PoseTrajectory:
         norms = np.linalg.norm(quat, axis=-1)
     if np.any(norms < 1e-9):
         k = int(np.argwhere(norms < 1e-9)[0][0])
-        raise LacError(f"{path} line {k + 2}: a quaternion is zero; give unit quaternions (w, x, y, z)")
+        raise SpecError(f"{path} line {k + 2}: a quaternion is zero; give unit quaternions (w, x, y, z)")
     if np.any(np.abs(norms - 1) > 1e-6):
         k = int(np.argwhere(np.abs(norms - 1) > 1e-6)[0][0])
         warnings.warn(f"{path}: non-unit quaternions (first on line {k + 2}) were normalised", stacklevel=2)

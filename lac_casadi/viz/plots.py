@@ -3,14 +3,16 @@ minimum distance, manipulability, tracking error)."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 __all__ = ["plot_run"]
 
 
-def plot_run(log: dict, out: str | Path, joint_names, title: str = "") -> list[Path]:
+def plot_run(log: dict[str, np.ndarray], out: str | Path, joint_names: Sequence[str], title: str = "") -> list[Path]:
     """Write the plots of a run's log into ``out``; returns the files written."""
     import matplotlib
 
@@ -21,7 +23,7 @@ def plot_run(log: dict, out: str | Path, joint_names, title: str = "") -> list[P
     t = log["t"]
     files = []
 
-    def save(fig, name):
+    def save(fig: Any, name: str) -> None:
         fig.suptitle(f"{title}: {name.replace('_', ' ')}" if title else name.replace("_", " "))
         fig.tight_layout()
         path = out / f"{name}.png"

@@ -16,8 +16,8 @@ from lac_casadi.experiments.bench import (
     BenchEntry,
     BenchReport,
     UpdateRecords,
-    _checks,
     binding_start_and_targets,
+    check_targets,
     format_table,
     plan_binding,
     stats_reader,
@@ -83,14 +83,14 @@ def _report(rtf_horizon, rtf_rti, rel_cost):
 
 
 def test_checks_compare_each_target_in_its_direction():
-    met = {c["target"]: c["met"] for c in _checks(_report(12.0, 2.0, 1e-8))}
+    met = {c["target"]: c["met"] for c in check_targets(_report(12.0, 2.0, 1e-8))}
     assert met["closed loop horizon real-time factor [x]"] and met["closed loop rti 1 kHz real-time factor [x]"]
     assert met["relative cost difference to Ipopt, closed loop"] and met["converged speed-up over SLSQP [x]"]
     assert not met["RTI update median [ms]"]  # 0.3 > 0.25
     assert not met["gn time N = 40 / N = 5"]  # 20 > 10
     assert met["gn-rti time N = 40 / N = 5"]  # 8 <= 10
     assert met["realtime against instant plans, largest change"]
-    met = {c["target"]: c["met"] for c in _checks(_report(8.0, 0.5, 2e-6))}
+    met = {c["target"]: c["met"] for c in check_targets(_report(8.0, 0.5, 2e-6))}
     assert not met["closed loop horizon real-time factor [x]"] and not met["closed loop rti 1 kHz real-time factor [x]"]
     assert not met["relative cost difference to Ipopt, closed loop"]
     assert set(TARGETS) >= {"rtf_horizon", "rtf_rti", "realtime_change"}
@@ -99,7 +99,7 @@ def test_checks_compare_each_target_in_its_direction():
 def test_report_prints_and_writes_strict_json(tmp_path):
     report = _report(12.0, 2.0, 1e-8)
     report.entries.append(_entry("broken", float("nan")))
-    report.checks = _checks(report)
+    report.checks = check_targets(report)
     text = format_table(report)
     assert "`run --mode rti --lac-rate 1000` | 2.00" in text and "closed-loop updates" in text
     write_json(report, tmp_path / "b.json")
@@ -280,12 +280,12 @@ def test_worst_case_checks_and_table():
     report = _report(12.0, 2.0, 1e-8)
     summary = worst_case_summary(_records())
     report.worst_case = {"horizon": 10, "bench": summary, "binding": summary, "all": summary}
-    checks = {c["target"]: c for c in _checks(report)}
+    checks = {c["target"]: c for c in check_targets(report)}
     binding = checks["worst case: binding updates with active QP constraints"]
     assert binding["op"] == ">" and binding["value"] == pytest.approx(0.25) and binding["met"]
     assert checks["worst case: update p99.9 [ms]"]["value"] == pytest.approx(0.999001)
     report.worst_case["binding"] = {**summary, "qp_active_fraction": 0.0}
-    report.checks = _checks(report)
+    report.checks = check_targets(report)
     assert not {c["target"]: c["met"] for c in report.checks}["worst case: binding updates with active QP constraints"]
     text = format_table(report)
     assert "Worst case, gn, N = 10" in text and "| binding | 1000 | 0.50" in text and "| > 0 | NO |" in text

@@ -125,10 +125,10 @@ def test_a_failing_run_is_reported_and_the_others_finish(tmp_path):
     bad.write_text("[scenario]\nduration = 1.0\n[trajectory\n", encoding="utf-8")
     jobs = expand_jobs([str(bad), "collision"], ["none"], [], duration=0.2)
     rows = run_sweep(jobs, workers=1, progress=lambda m: None)
-    assert rows[0]["status"].startswith("error: LacError:") and "not valid TOML" in rows[0]["status"]
+    assert rows[0]["status"].startswith("error: SpecError:") and "not valid TOML" in rows[0]["status"]
     assert rows[1]["status"] == "ok" and rows[1]["metrics"]["min_distance_m"] > 0
     table = format_table(rows)
-    assert "error: LacError" in table and "| collision | none | - | all |" in table
+    assert "error: SpecError" in table and "| collision | none | - | all |" in table
 
 
 def test_ablation_switches_off_one_objective_per_row():
@@ -196,3 +196,19 @@ def test_cli_errors_and_mink_skip(capsys, monkeypatch, tmp_path):
     assert "skipping mode mink: it needs the optional extra [peers]: pip install" in out
     assert "| collision | none | - | all |" in out and "| collision | mink |" not in out
     assert (tmp_path / "c" / "compare.csv").is_file()
+
+
+def test_a_crashing_run_is_recorded_as_a_crash_with_its_traceback(monkeypatch):
+    """A programming error in one run is not a solver failure: the row says crash, with the traceback."""
+    import lac_casadi.experiments.compare as compare
+
+    def broken(job, row):
+        raise ZeroDivisionError("division by zero in a run")
+
+    jobs = expand_jobs(["collision"], ["none"], [], duration=0.05)
+    monkeypatch.setattr(compare, "_simulate_job", broken)
+    rows = run_sweep(jobs + expand_jobs(["reach"], ["none"], [], duration=0.05), workers=1, progress=None)
+    assert rows[0]["status"] == "crash: ZeroDivisionError: division by zero in a run"
+    assert "ZeroDivisionError" in rows[0]["traceback"] and "broken" in rows[0]["traceback"]
+    assert rows[0]["metrics"] == {"wall_s": rows[0]["metrics"]["wall_s"]} and "failed_solves" not in rows[0]["metrics"]
+    assert rows[1]["status"].startswith("crash:")  # the same broken function runs the second job

@@ -192,3 +192,25 @@ def test_scene_model_parks_the_unattached_bar(robot):
         runs.append((d.qpos[qa].copy(), np.linalg.norm(d.xpos[bar] - bar0)))
     assert np.array_equal(runs[0][0], runs[1][0])
     assert runs[1][1] < 1e-9
+
+
+def test_generate_command_leaves_out_the_defaults(tmp_path):
+    from lac_casadi.sim.notices import MissingBuild, generate_command
+
+    assert generate_command("gn", 10, 0.01) == "lac-casadi generate --horizon 10 --solver gn"
+    spec = tmp_path / "robot.toml"
+    assert generate_command("gn-rti", 5, 0.02, spec) == (
+        f"lac-casadi generate --horizon 5 --solver gn-rti --dt 0.02 --robot {spec}"
+    )
+    assert MissingBuild("gn", 10, 0.01, None, "generated").notice() == (
+        "no generated 'gn' solver for N = 10 in generated/; using the in-process one "
+        "(build it with `lac-casadi generate --horizon 10 --solver gn`)"
+    )
+
+
+def test_a_missing_build_is_a_record_and_a_notice(robot, reach, tmp_path):
+    q0, traj = reach
+    res = simulate(robot, traj, q0, RunSettings(duration=0.02, mode="rti", horizon=3, generated_dir=str(tmp_path)))
+    (missing,) = res.missing_builds
+    assert (missing.kind, missing.horizon, missing.robot_spec) == ("gn-rti", 3, None)
+    assert missing.notice() in res.notices and res.loop == "python"

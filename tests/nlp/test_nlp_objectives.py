@@ -6,11 +6,10 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import ELBOWS_2CM, mirrored
-from test_capsules import coal_distance
+from conftest import ELBOWS_2CM, coal_distance, mirrored
 
 from lac_casadi.nlp import ProblemConfig
-from lac_casadi.nlp.objectives import (
+from lac_casadi.nlp.terms import (
     collision_outer,
     manipulability_surrogate,
     smooth_clearance,
@@ -243,3 +242,15 @@ def test_config_validation():
         ProblemConfig(collision_form="sum")
     with pytest.raises(LacError, match="hessian"):
         SolverOptions(hessian="bfgs")
+
+
+def test_old_objectives_path_reexports_terms_and_stages():
+    """``lac_casadi.nlp.objectives`` (the module before the split) keeps every name, as the same object."""
+    from lac_casadi.nlp import objectives, stages, terms
+
+    for name in objectives.__all__:
+        here = getattr(objectives, name)
+        home = getattr(terms, name, getattr(stages, name, None))
+        if home is not None:
+            assert here is home, name
+    assert objectives.build_stage is stages.build_stage and objectives.TERM_NAMES is terms.TERM_NAMES

@@ -16,7 +16,16 @@ import pytest
 from conftest import HOME, hold_request, mirrored
 
 from lac_casadi import LacError
-from lac_casadi.nlp import LacProblem, ProblemConfig, Solver, SolverOptions, Weights, rollout
+from lac_casadi.nlp import (
+    BackendBase,
+    BackendResult,
+    LacProblem,
+    ProblemConfig,
+    Solver,
+    SolverOptions,
+    Weights,
+    rollout,
+)
 
 N = 5
 # The targets jump 5 cm (mirrored in y): more than the velocity limits let the flanges
@@ -233,15 +242,15 @@ def test_feasible_plan_recovers_a_last_command_just_outside_the_bounds(limited, 
     assert out[0, 3] == lo[3]
 
 
-class _RecordingBackend:
+class _RecordingBackend(BackendBase):
     """Stands in for a solver: records the initial guesses and returns a fixed plan."""
 
     def __init__(self, plan):
         self.plan, self.guesses = plan, []
 
-    def solve(self, x0, p, lam_x0=None):
+    def solve(self, x0, p, warm=None):
         self.guesses.append(np.array(x0).reshape(N, -1))
-        return self.plan.reshape(-1).copy(), None, 1, "Solve_Succeeded", True
+        return BackendResult(self.plan.reshape(-1).copy(), None, None, 1, "Solve_Succeeded", True)
 
 
 def test_the_solver_starts_from_a_feasible_guess(limited):
@@ -270,15 +279,15 @@ def test_the_solver_starts_from_a_feasible_guess(limited):
 # --- an infeasible start ------------------------------------------------------------
 
 
-class _CountingBackend:
+class _CountingBackend(BackendBase):
     """Stands in for a solver; counts its calls and returns the guess."""
 
     def __init__(self):
         self.calls = 0
 
-    def solve(self, x0, p, lam_x0=None):
+    def solve(self, x0, p, warm=None):
         self.calls += 1
-        return np.array(x0), None, 1, "Solve_Succeeded", True
+        return BackendResult(np.array(x0), None, None, 1, "Solve_Succeeded", True)
 
 
 def _outside_request(problem, excess):
@@ -328,14 +337,14 @@ def test_a_start_just_outside_the_bounds_is_solved_within_the_limits(limited):
 # --- the post-solve check -----------------------------------------------------------
 
 
-class _PlanBackend:
+class _PlanBackend(BackendBase):
     """Returns a fixed plan as a converged solve."""
 
     def __init__(self, plan):
         self.plan = plan
 
-    def solve(self, x0, p, lam_x0=None):
-        return self.plan.reshape(-1).copy(), None, 1, "Solve_Succeeded", True
+    def solve(self, x0, p, warm=None):
+        return BackendResult(self.plan.reshape(-1).copy(), None, None, 1, "Solve_Succeeded", True)
 
 
 @pytest.mark.parametrize("step", [0, 3])

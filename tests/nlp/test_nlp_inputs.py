@@ -9,7 +9,8 @@ import pytest
 from conftest import HOME, hold_request, mirrored
 
 from lac_casadi import LacError
-from lac_casadi.nlp import PlanRequest, Weights
+from lac_casadi.errors import InputError
+from lac_casadi.nlp import Backend, NlpBackend, PlanRequest, Solver, SolverOptions, Weights
 
 
 @pytest.fixture(scope="module")
@@ -22,11 +23,11 @@ def base(problem):
 def test_non_finite_input_raises_before_solving(problem, base, field, bad):
     args = {f: getattr(base, f).copy() for f in ("q_current", "q_commanded", "target_p", "target_R")}
     args[field].flat[3] = bad
-    with pytest.raises(LacError, match=f"{field} contains NaN or inf"):
+    with pytest.raises(InputError, match=f"{field} contains NaN or inf"):
         problem.request(**args)
     # A PlanRequest built by hand is checked again inside solve(), before the solver runs.
     solver = problem.solver("sqp", "horizon")
-    with pytest.raises(LacError, match=f"{field} contains NaN or inf"):
+    with pytest.raises(InputError, match=f"{field} contains NaN or inf"):
         solver.solve(PlanRequest(**args))
 
 
@@ -37,7 +38,7 @@ def test_non_finite_input_raises_before_solving(problem, base, field, bad):
 def test_wrong_shape_shows_both_shapes(problem, base, field, shape):
     args = {f: getattr(base, f) for f in ("q_current", "q_commanded", "target_p", "target_R")}
     args[field] = np.zeros(shape)
-    with pytest.raises(LacError, match=re.escape(f"{field} has shape {shape}, expected (")):
+    with pytest.raises(InputError, match=re.escape(f"{field} has shape {shape}, expected (")):
         problem.request(**args)
 
 
@@ -47,16 +48,16 @@ def test_quaternion_targets(problem, base):
     quat = np.array([[matrix_to_quat(R) for R in step] for step in base.target_R])
     req = problem.request(base.q_current, base.q_commanded, base.target_p, target_quat=quat)
     assert np.allclose(req.target_R, base.target_R, atol=1e-12)
-    with pytest.raises(LacError, match="unit quaternions"):
+    with pytest.raises(InputError, match="unit quaternions"):
         problem.request(base.q_current, base.q_commanded, base.target_p, target_quat=2 * quat)
-    with pytest.raises(LacError, match="exactly one of target_R"):
+    with pytest.raises(InputError, match="exactly one of target_R"):
         problem.request(base.q_current, base.q_commanded, base.target_p)
 
 
 def test_not_a_rotation(problem, base):
     R = base.target_R.copy()
     R[0, 0] = np.diag([1.0, 1.0, -1.0])
-    with pytest.raises(LacError, match="rotation matrices"):
+    with pytest.raises(InputError, match="rotation matrices"):
         problem.request(base.q_current, base.q_commanded, base.target_p, R)
 
 
@@ -66,17 +67,39 @@ def test_held_targets_and_rest_history_broadcast(problem, base):
 
 
 def test_bad_solver_names(problem):
-    with pytest.raises(LacError, match="unknown solver method 'snopt'; valid methods are: ipopt, sqp, rti, slsqp"):
+    with pytest.raises(InputError, match="unknown solver method 'snopt'; valid methods are: ipopt, sqp, rti, slsqp"):
         problem.solver("snopt")
-    with pytest.raises(LacError, match="unknown formulation 'tree'"):
+    with pytest.raises(InputError, match="unknown formulation 'tree'"):
         problem.solver("ipopt", "tree")
+
+
+def test_input_errors_are_lac_errors():
+    """Existing ``except LacError`` handlers keep catching invalid input."""
+    assert issubclass(InputError, LacError) and issubclass(InputError, ValueError)
+
+
+def test_backends_implement_the_protocol(problem):
+    for method, formulation in (("ipopt", "horizon"), ("sqp", "horizon"), ("slsqp", "sequential")):
+        backend = problem.solver(method, formulation).backend
+        assert isinstance(backend, NlpBackend) and isinstance(backend, Backend)
+        assert backend.params is None and backend.last_stats is None and backend.position_errors(None) is None
+    assert problem.solver("sqp").backend.uses_step_multipliers and problem.solver("sqp").last_stats is None
+
+
+def test_a_backend_without_the_protocol_is_refused(problem):
+    class Bare:
+        def solve(self, x0, p, warm=None):
+            return None
+
+    with pytest.raises(InputError, match="Bare does not implement lac_casadi.nlp.backend.Backend"):
+        Solver(problem, "sqp", "horizon", SolverOptions(), backend=Bare())
 
 
 def test_solve_rejects_raw_arrays_and_bad_weights(problem, base):
     solver = problem.solver("sqp", "horizon")
-    with pytest.raises(LacError, match="PlanRequest"):
+    with pytest.raises(InputError, match="PlanRequest"):
         solver.solve(base.q_current)
-    with pytest.raises(LacError, match="Weights"):
+    with pytest.raises(InputError, match="Weights"):
         solver.solve(base, weights=(1, 1, 1, 1, 1))
 
 

@@ -110,8 +110,9 @@ def test_gn_reaches_the_ipopt_optimum(small, gn):
         x0 = np.tile(req.q_current, N)
         res = gn.solve(req, Weights())
         assert res.success, res.status
-        x_ref, _, _, _, ok, _ = ref.solve(x0, p)
-        assert ok
+        ref_out = ref.solve(x0, p)
+        x_ref = ref_out.x
+        assert ref_out.success
         f_gn, f_ref = float(fns.cost(res.q_traj.reshape(-1), p)), float(fns.cost(x_ref, p))
         worst = max(worst, abs(f_gn - f_ref) / abs(f_ref))
         assert np.abs(res.q_traj.reshape(-1) - x_ref).max() < 1e-3
@@ -136,8 +137,9 @@ def test_gn_active_set_with_binding_joint_limits(small, gn, robot):
     assert res.lam_x is not None and np.all(res.lam_x[:, elbows] < 0), "lower-bound multipliers are negative"
     p = small.pack_params(req, weights)
     fns, ref = small.horizon_functions(), _ipopt_reference(small)
-    x_ref, _, _, _, ok, _ = ref.solve(np.tile(q0, N), p)
-    assert ok
+    ref_out = ref.solve(np.tile(q0, N), p)
+    x_ref = ref_out.x
+    assert ref_out.success
     f_gn, f_ref = float(fns.cost(res.q_traj.reshape(-1), p)), float(fns.cost(x_ref, p))
     assert abs(f_gn - f_ref) / abs(f_ref) < 1e-6, (f_gn, f_ref)
 
@@ -156,7 +158,7 @@ def test_gn_rti_step_equals_one_sqpmethod_step(small, gn_rti):
 def test_gn_stats_split_the_time(small, gn):
     req = _rollout_requests(small, 1, 5)[0]
     gn.solve(req)
-    st = gn._backend.last_stats
+    st = gn.last_stats
     assert st.iterations >= 1 and st.qp_iterations >= st.iterations and st.evaluations >= 1
     assert 0 < st.t_eval < st.t_total and 0 < st.t_qp < st.t_total
     assert st.t_eval + st.t_qp <= st.t_total
@@ -169,8 +171,8 @@ def test_gn_never_raises_on_bad_numbers(small, gn, gn_rti):
         x0 = np.tile(req.q_current, N)
         p = small.pack_params(req, Weights())
         p[3 * small.nq + 2] = np.nan
-        x, _, _, status, ok = solver._backend.solve(x0, p)
-        assert not ok and status == "Invalid_Input" and np.all(np.isfinite(x)), status
+        out = solver.backend.solve(x0, p)
+        assert not out.success and out.status == "Invalid_Input" and np.all(np.isfinite(out.x)), out.status
         res = solver.solve(req)  # and the next good call works
         assert res.success, res.status
 
@@ -190,7 +192,7 @@ def test_c_program_prints_the_gn_plan(small, gn, tmp_path):
     import subprocess
     from pathlib import Path
 
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     cc = shutil.which("cc") or shutil.which("gcc")
     d = gn.build.directory
     exe = tmp_path / "plan_once"
@@ -225,21 +227,21 @@ def test_gn_converges_on_a_long_horizon_with_warm_starts(sym, gn_cache):
     problem = LacProblem(sym, ProblemConfig(horizon=30))
     solver = load_solver(problem, "gn", out=gn_cache, progress=False, log=False)
     calls = []
-    backend_solve = solver._backend.solve
+    backend_solve = solver.backend.solve
 
-    def recording(x0, p, lam=None):
-        out = backend_solve(x0, p, lam)
-        calls.append((np.array(x0), np.array(p), out[0].copy(), solver.last_stats.status))
+    def recording(x0, p, warm=None):
+        out = backend_solve(x0, p, warm)
+        calls.append((np.array(x0), np.array(p), out.x.copy(), out.stats.status))
         return out
 
-    solver._backend.solve = recording
+    solver.backend.solve = recording
     q0, targets = bench_start_and_targets(problem)
     run = rollout(problem, solver, q0, targets, 12)
     assert run.success_rate == 1.0
     fns, ref = problem.horizon_functions(), _ipopt_reference(problem)
     for x0, p, x_gn, status in calls[4::4]:
         assert status in (0, 1)
-        x_ref, *_ = ref.solve(x0, p)
+        x_ref = ref.solve(x0, p).x
         f_gn, f_ref = float(fns.cost(x_gn, p)), float(fns.cost(x_ref, p))
         assert (f_gn - f_ref) / abs(f_ref) < 1e-6
 

@@ -152,34 +152,14 @@ def test_compiled_loop_matches_the_python_loop_with_the_gn_planner(robot, reach,
 def test_compiled_loop_switches_realtime_plans_at_the_same_step(robot, reach, cache):
     """With realtime, a plan takes effect at the first step after its solve time: a chunk boundary."""
     q0, traj = reach
-
-    class Slow:  # every plan takes 3.5 ms of simulated time
-        def __init__(self, solver):
-            self.solver = solver
-
-        def solve(self, *args, **kwargs):
-            import dataclasses
-
-            return dataclasses.replace(self.solver.solve(*args, **kwargs), wall_time=0.0035)
-
-    import lac_casadi.sim.simulate as rt
-
-    pick = rt._pick_solver
-    try:
-        rt._pick_solver = lambda *a: Slow(pick(*a))
-        runs = [
-            simulate(
-                robot,
-                traj,
-                q0,
-                RunSettings(
-                    duration=0.1, mode="rti", loop=loop, realtime=True, use_generated=False, generated_dir=str(cache)
-                ),
-            )  # fmt: skip
-            for loop in ("python", "compiled")
-        ]
-    finally:
-        rt._pick_solver = pick
+    runs = []
+    for loop in ("python", "compiled"):
+        settings = RunSettings(
+            duration=0.1, mode="rti", loop=loop, realtime=True, use_generated=False, generated_dir=str(cache)
+        )
+        # every plan takes 3.5 ms of simulated time
+        solver = _Delayed(planner_problem(robot, settings).solver("rti", "horizon"), 0.0035)
+        runs.append(simulate(robot, traj, q0, settings, solver=solver))
     assert runs[1].loop == "compiled"
     switch = np.flatnonzero(np.abs(runs[1].log["q_d"] - q0).max(axis=1) > 1e-12)[0]
     assert runs[1].log["t"][switch] == pytest.approx(0.004)  # the first plan (from t = 0) is ready at 3.5 ms

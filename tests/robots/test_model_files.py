@@ -167,3 +167,29 @@ def test_pinocchio_from_mjcf_matches_urdf(robot, rng):
     pin.framesForwardKinematics(other.pin_model, d2, other.full_q(q))
     for f in ("left_flange", "right_flange", "right_link_3"):
         assert np.allclose(d1.oMf[robot.frame_id(f)].homogeneous, d2.oMf[other.frame_id(f)].homogeneous, atol=1e-12)
+
+
+def test_mjspec_xml_would_change_the_model():
+    """Why the MJCF writers print text instead of using ``mujoco.MjSpec``: its XML is not lossless.
+
+    ``MjSpec.to_xml`` prints six significant digits, so the bundled scene written through it
+    compiles to other joint ranges. If this fails, MuJoCo writes exact numbers now and the
+    writers in robots/bundled.py and robots/mjcf.py can move to MjSpec.
+    """
+    desc = load_description()
+    spec = mujoco.MjSpec.from_file(str(desc.mjcf))
+    spec.compile()
+    exact = mujoco.MjModel.from_xml_path(str(desc.mjcf))
+    rewritten = mujoco.MjModel.from_xml_string(spec.to_xml())
+    assert np.allclose(rewritten.jnt_range, exact.jnt_range, atol=1e-5)
+    assert not np.array_equal(rewritten.jnt_range, exact.jnt_range)
+
+
+def test_description_errors_are_spec_errors(tmp_path):
+    from lac_casadi.errors import SpecError
+    from lac_casadi.robots.spec import bundled_spec_path
+
+    bad = tmp_path / "robot.toml"
+    bad.write_text(bundled_spec_path().read_text().replace("lower_deg", "lower_degrees"))
+    with pytest.raises(SpecError, match=r"'arm.lower_deg' is missing"):
+        load_description(bad)

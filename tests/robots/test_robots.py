@@ -10,11 +10,12 @@ import pinocchio as pin
 import pytest
 from conftest import mj_index
 
-from lac_casadi import LacError, SymbolicModel, load_robot
+from lac_casadi import LacError, RobotModel, SymbolicModel, load_robot
 from lac_casadi.cli import main
+from lac_casadi.errors import InputError, SpecError
 from lac_casadi.nlp import LacProblem, ProblemConfig, Weights
 from lac_casadi.paths import data_dir
-from lac_casadi.robots.load import example_robot_data_dir, fit_capsule, read_robot_spec
+from lac_casadi.robots import bundled_robot_names, example_robot_data_dir, fit_capsule, read_robot_spec
 from lac_casadi.sim.simulate import RunSettings, simulate
 from lac_casadi.tasks.scenarios import load_scenario
 
@@ -113,7 +114,7 @@ def test_fit_capsule_is_tight_on_primitives():
     # one sphere: a sphere
     a, b, r = fit_capsule(np.zeros((0, 3)), [[1.0, 2.0, 3.0]], [0.2])
     assert np.allclose(a, b) and np.allclose(a, [1, 2, 3]) and r == pytest.approx(0.2)
-    with pytest.raises(LacError, match="at least one point"):
+    with pytest.raises(InputError, match="at least one point"):
         fit_capsule(np.zeros((0, 3)))
 
 
@@ -199,27 +200,75 @@ def _spec(tmp_path, name="dual_panda", edit=lambda s: s):
 
 def test_missing_joint_or_frame_is_named(tmp_path):
     p = _spec(tmp_path, edit=lambda s: s.replace('"panda_joint7"]', '"panda_joint77"]', 1))
-    with pytest.raises(LacError, match="arm 'left': unknown joint 'panda_joint77'.*Did you mean"):
+    with pytest.raises(SpecError, match="arm 'left': unknown joint 'panda_joint77'.*Did you mean"):
         load_robot(p, cache=tmp_path)
     p = _spec(tmp_path, edit=lambda s: s.replace('flange_frame = "panda_hand_tcp"', 'flange_frame = "hand"', 1))
-    with pytest.raises(LacError, match="arm 'left': unknown frame 'left_hand'"):
+    with pytest.raises(SpecError, match="arm 'left': unknown frame 'left_hand'"):
         load_robot(p, cache=tmp_path)
 
 
 def test_arms_sharing_joints(tmp_path):
     p = _spec(tmp_path, "baxter", edit=lambda s: s.replace('"right_s0", "right_s1"', '"left_s0", "right_s1"'))
-    with pytest.raises(LacError, match=r"arms share joints \['left_s0'\]"):
+    with pytest.raises(SpecError, match=r"arms share joints \['left_s0'\]"):
         read_robot_spec(p)
 
 
 def test_malformed_toml_gives_the_line(tmp_path):
     p = tmp_path / "bad.toml"
     p.write_text('[robot]\nname = "x"\nmodel = "a.urdf\n')
-    with pytest.raises(LacError, match=r"invalid TOML: .*\(at line 3, column 16\)"):
+    with pytest.raises(SpecError, match=r"not valid TOML \(.*\(at line 3, column 16\)\)"):
         read_robot_spec(p)
     p.write_text('[robot]\nmodel = "x.urdf"\n[arm]\n')
-    with pytest.raises(LacError, match="unknown table 'arm'.*Did you mean 'arms'"):
+    with pytest.raises(SpecError, match="unknown table 'arm'.*Did you mean 'arms'"):
         read_robot_spec(p)
+
+
+def test_bundled_specs_by_name(tmp_path, monkeypatch):
+    assert {"baxter", "dual_iiwa14", "dual_panda"} <= set(bundled_robot_names())
+    by_name = load_robot("dual_panda", cache=tmp_path)
+    by_path = load_robot(data_dir("specs") / "dual_panda.toml", cache=tmp_path)
+    assert by_name.spec.path == by_path.spec.path and by_name.joint_names == by_path.joint_names
+    with pytest.raises(SpecError, match=r"no robot spec 'baxtr'.*baxter.*Did you mean 'baxter'"):
+        load_robot("baxtr")
+    # the source tree's old relative paths name the bundled files when no such file is here
+    monkeypatch.chdir(tmp_path)
+    assert load_robot("specs/dual_panda.toml", cache=tmp_path).spec.path == by_path.spec.path
+    with pytest.raises(SpecError, match="not found"):
+        load_robot("specs/no_such_robot.toml")
+    # a path wins over a bundled name
+    (tmp_path / "baxter").write_text("not toml [")
+    with pytest.raises(SpecError, match="not valid TOML"):
+        load_robot("baxter")
+
+
+def test_scene_cache_defaults_to_the_cache_folder(tmp_path, monkeypatch):
+    monkeypatch.setenv("LAC_CASADI_CACHE", str(tmp_path / "cache"))
+    robot = load_robot("dual_panda")
+    assert robot.mjcf_path.is_relative_to((tmp_path / "cache" / "robots").resolve())
+    assert load_robot("dual_panda", cache=tmp_path / "other").mjcf_path.is_relative_to((tmp_path / "other").resolve())
+
+
+def test_every_field_is_a_constructor_argument():
+    """A RobotModel rebuilt from its fields is the same robot; a bad home is refused at construction."""
+    robot = load_robot()
+    copy = RobotModel(
+        robot.pin_model,
+        robot.arms,
+        name=robot.name,
+        source=robot.source,
+        mjcf_path=robot.mjcf_path,
+        q_reference=robot.q_reference,
+        home=robot.home,
+        default_gains=robot.default_gains,
+        capsule_report=robot.capsule_report,
+        spec=robot.spec,
+    )
+    assert np.array_equal(copy.home, robot.home) and copy.spec is robot.spec
+    assert copy.pairs == robot.pairs and copy.default_gains == robot.default_gains
+    with pytest.raises(SpecError, match=r"dual_iiwa14.toml: \[home\] is outside the joint limits at left_joint_1"):
+        RobotModel(robot.pin_model, robot.arms, home=np.full(robot.nq, 3.0), spec=robot.spec)
+    with pytest.raises(InputError, match=r"\[home\] has shape \(3,\)"):
+        RobotModel(robot.pin_model, robot.arms, home=np.zeros(3))
 
 
 @pytest.mark.skipif(ERD is None, reason="example-robot-data is not installed")
@@ -240,7 +289,7 @@ def test_unreadable_mesh_names_the_link_or_uses_the_explicit_capsule(tmp_path):
         )
 
     p = _spec(tmp_path, edit=edit)
-    with pytest.raises(LacError, match=r"link 'left_panda_link3': its collision mesh is unreadable.*explicit capsule"):
+    with pytest.raises(SpecError, match=r"link 'left_panda_link3': its collision mesh is unreadable.*explicit capsule"):
         load_robot(p, cache=tmp_path)
     p.write_text(
         p.read_text()
@@ -271,7 +320,7 @@ def test_six_joint_arms_say_their_nullspace_is_empty(tmp_path, capsys):
     assert "nullspace dimensions (joints - 6): left 0, right 0" in out
     assert "note: arm left has 6 joints for the 6-D flange task: its nullspace is empty" in out
     p.write_text(p.read_text().replace(', "wrist_3_joint"]', "]"))
-    with pytest.raises(LacError, match="arm 'left' has 5 joints; the 6-D flange task needs at least 6"):
+    with pytest.raises(SpecError, match="arm 'left' has 5 joints; the 6-D flange task needs at least 6"):
         load_robot(p, cache=tmp_path)
 
 
@@ -302,10 +351,14 @@ def test_mjcf_model_file_with_auto_capsules(tmp_path):
 
 
 def test_missing_generated_solver_notice_names_the_spec(tmp_path):
-    from lac_casadi.sim.simulate import RunSettings, _pick_solver, planner_problem
+    from lac_casadi.sim.choice import pick_solver
+    from lac_casadi.sim.notices import Notices
+    from lac_casadi.sim.simulate import RunSettings, planner_problem
 
     robot = load_robot(data_dir("specs") / "dual_panda.toml")
     settings = RunSettings(mode="rti", horizon=2, generated_dir=str(tmp_path))
-    notices = []
-    _pick_solver(planner_problem(robot, settings), settings, notices)
-    assert len(notices) == 1 and f"--solver gn-rti --robot {data_dir('specs') / 'dual_panda.toml'}`" in notices[0]
+    notices = Notices()
+    pick_solver(planner_problem(robot, settings), settings, notices)
+    spec = data_dir("specs") / "dual_panda.toml"
+    assert len(notices.texts) == 1 and f"--solver gn-rti --robot {spec}`" in notices.texts[0]
+    assert notices.missing_builds[0].robot_spec == spec

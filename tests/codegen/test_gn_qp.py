@@ -1,4 +1,4 @@
-"""The box-and-rate-constrained QP solver lac_casadi/codegen/gn_qp.h against daqp and its own KKT conditions.
+"""The box-and-rate-constrained QP solver lac_casadi/codegen/templates/gn_qp.h against daqp and its own KKT conditions.
 
 The QP, with d = (d_0, ..., d_{N-1}) ordered stage by stage, d_k in R^NQ:
 
@@ -15,7 +15,7 @@ minimiser is unique) and by a KKT check that needs no reference. Instances built
 KKT conditions also have a known minimiser. Then the degenerate families, one test each, and
 the failure statuses, each reached with its reason checked.
 
-LAC_GN_QP_DIR names the folder holding gn_qp.h (default: lac_casadi/codegen of this checkout).
+LAC_GN_QP_DIR names the folder holding gn_qp.h (default: lac_casadi/codegen/templates of this checkout).
 """
 
 from __future__ import annotations
@@ -34,8 +34,8 @@ import pytest
 
 from lac_casadi.codegen.build import find_compiler
 
-ROOT = Path(__file__).resolve().parent.parent
-GN_QP_DIR = Path(os.environ.get("LAC_GN_QP_DIR", ROOT / "lac_casadi" / "codegen")).resolve()
+ROOT = Path(__file__).resolve().parents[2]
+GN_QP_DIR = Path(os.environ.get("LAC_GN_QP_DIR", ROOT / "lac_casadi" / "codegen" / "templates")).resolve()
 HEADER = GN_QP_DIR / "gn_qp.h"
 HARNESS = Path(__file__).resolve().parent / "gn_qp_harness.c"
 

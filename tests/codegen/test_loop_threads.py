@@ -18,10 +18,10 @@ import numpy as np
 import pytest
 from conftest import HOME, mirrored
 
-from lac_casadi import LacError
 from lac_casadi.codegen import loop as loop_lib
 from lac_casadi.codegen.loop_lib import GeneratedLoop, build_loop
 from lac_casadi.control.impedance import ImpedanceController
+from lac_casadi.errors import BuildError, InputError
 from lac_casadi.sim.simulate import scene_model
 from lac_casadi.tasks.trajectory import min_jerk
 
@@ -86,7 +86,7 @@ def folder(robot, tmp_path_factory):
 
 def test_loop_sources_have_no_mutable_static_memory(folder):
     """Neither loop.c nor the generated library source (the CasADi control law plus loop.c)."""
-    loop_c = Path(loop_lib.__file__).with_name("loop.c").read_text(encoding="utf-8")
+    loop_c = loop_lib.LOOP_C.read_text(encoding="utf-8")
     assert "static" in loop_c  # the check looks at a file that has static functions
     assert mutable_statics(loop_c) == []
     generated = (Path(folder) / "lac_loop.c").read_text(encoding="utf-8")
@@ -209,9 +209,9 @@ def test_a_closed_loop_refuses_to_run(robot, folder):
     assert loop.run(0, 5) == 0
     loop.close()
     loop.close()  # the context is freed once; closing again does nothing
-    with pytest.raises(LacError, match="closed"):
+    with pytest.raises(InputError, match="closed"):
         loop.run(5, 10)
-    with pytest.raises(LacError, match="closed"):
+    with pytest.raises(InputError, match="closed"):
         loop.set_plan(np.array([0.0]), q0[None])
 
 
@@ -221,7 +221,7 @@ def test_a_loop_without_a_plan_does_not_run(robot, folder):
 
 
 def test_a_failed_allocation_raises(robot, folder, monkeypatch):
-    """lac_loop_create returning NULL (no memory for the context) is a LacError, not a crash later."""
+    """lac_loop_create returning NULL (no memory for the context) is a BuildError, not a crash later."""
     real = ctypes.CDLL
 
     class NoMemory:
@@ -239,13 +239,13 @@ def test_a_failed_allocation_raises(robot, folder, monkeypatch):
             return None  # ctypes' c_void_p NULL
 
     monkeypatch.setattr(loop_lib.ctypes, "CDLL", NoMemory)
-    with pytest.raises(LacError, match="lac_loop_create .* returned NULL"):
+    with pytest.raises(BuildError, match="lac_loop_create .* returned NULL"):
         _loop(robot, folder, 10)
 
 
 def test_bad_shapes_are_refused(robot, folder):
     loop, _, _, q0 = _loop(robot, folder, 10)
-    with pytest.raises(LacError, match=r"plan values have shape \(2, 14\), expected \(3, 14\)"):
+    with pytest.raises(InputError, match=r"plan values have shape \(2, 14\), expected \(3, 14\)"):
         loop.set_plan(np.zeros(3), np.zeros((2, 14)))
-    with pytest.raises(LacError, match=r"steps 0..11 asked for, targets given for 0..10"):
+    with pytest.raises(InputError, match=r"steps 0..11 asked for, targets given for 0..10"):
         loop.run(0, 11)

@@ -13,12 +13,21 @@ import numpy as np
 import pytest
 from conftest import HOME, hold_request, mirrored
 
-from lac_casadi import LacError
-from lac_casadi.codegen import generate, load_solver, validate_entry
+from lac_casadi.codegen import generate, load_solver, lookup, validate_entry
 from lac_casadi.codegen.emit import emit
+from lac_casadi.codegen.registry import (
+    GENERATED_KIND,
+    MODE_KINDS,
+    SOLVER_KINDS,
+    kind_for_mode,
+    lookup_generated,
+    make_solver,
+)
+from lac_casadi.errors import BuildError, InputError
 from lac_casadi.nlp import LacProblem, ProblemConfig, SolverOptions, Weights
+from lac_casadi.nlp.backend import Backend
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 N = 5
 # A cache folder whose name a shell would mangle: the compiler must get it as one argument, unparsed.
 ODD = "cache dir; touch PWNED $(touch PWNED2) 'q\""
@@ -192,17 +201,17 @@ def test_n20_compiles_within_a_minute(sym, cache):
 
 
 def test_missing_compiler_is_a_clear_error(small, tmp_path, monkeypatch):
-    with pytest.raises(LacError, match="no C compiler found: looked for 'no-such-cc'.*apt-get install gcc"):
+    with pytest.raises(BuildError, match="no C compiler found: looked for 'no-such-cc'.*apt-get install gcc"):
         generate(small, "sqp", out=tmp_path, compiler="no-such-cc", log=False)
     monkeypatch.setenv("PATH", str(tmp_path / "empty"))
     monkeypatch.delenv("CC", raising=False)
-    with pytest.raises(LacError, match="looked for 'cc', 'gcc'"):
+    with pytest.raises(BuildError, match="looked for 'cc', 'gcc'"):
         generate(small, "sqp", out=tmp_path, log=False)
 
 
 def test_failed_compile_names_the_log(small, tmp_path):
     with pytest.raises(
-        LacError,
+        BuildError,
         match=r"compiling .*lac_sqp_n5\.c failed \(exit code \d+\); the compiler's log is "
         r".*build\.log",
     ) as err:
@@ -232,7 +241,7 @@ def test_tampered_entries_are_rebuilt_not_loaded(small, sqp_build, cache, tmp_pa
     from lac_casadi.codegen.build import BuildInfo
     from lac_casadi.codegen.solver_lib import _checked_library
 
-    with pytest.raises(LacError, match="refusing to load"):
+    with pytest.raises(BuildError, match="refusing to load"):
         _checked_library(BuildInfo(sqp_build.name, "sqp", entry, so, sqp_build.meta, True, 0.0))
     rebuilt = generate(small, "sqp", SolverOptions(), out=entry.parent, progress=False, log=False)
     assert not rebuilt.reused and validate_entry(rebuilt.directory)[0] is not None
@@ -242,3 +251,76 @@ def test_tampered_entries_are_rebuilt_not_loaded(small, sqp_build, cache, tmp_pa
     assert validate_entry(rebuilt.directory)[0] is None
     (rebuilt.directory / "meta.json").unlink()
     assert "incomplete" in validate_entry(rebuilt.directory)[1]
+
+
+# --- the cache folder -----------------------------------------------------------------
+
+
+def test_cache_env_moves_the_cache(small, sqp_build, tmp_path, monkeypatch):
+    """Without ``out``, the cache is $LAC_CASADI_CACHE (else generated/ under the current folder)."""
+    moved = tmp_path / "elsewhere"
+    shutil.copytree(sqp_build.directory, moved / sqp_build.directory.name)
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    monkeypatch.setenv("LAC_CASADI_CACHE", str(moved))
+    again = generate(small, "sqp", SolverOptions(), progress=False, log=False)
+    assert again.reused and again.directory == moved / sqp_build.directory.name
+    assert lookup(small, "sqp") == again.directory and lookup_generated(small, "sqp")
+    assert not (work / "generated").exists(), "nothing is written to the default folder"
+    monkeypatch.delenv("LAC_CASADI_CACHE")
+    assert lookup(small, "sqp") is None and not lookup_generated(small, "sqp"), "generated/ is empty"
+
+
+# --- one factory ----------------------------------------------------------------------
+
+
+def test_registry_tables_name_every_kind_and_mode():
+    assert set(SOLVER_KINDS) == {"gn", "gn-rti", "sqp", "rti", "ipopt", "slsqp", "slsqp-fd"}
+    assert set(MODE_KINDS) == {"none", "sequential", "horizon", "rti", "mink"}
+    assert GENERATED_KIND == {"horizon": "gn", "rti": "gn-rti"}
+    assert kind_for_mode("horizon", generated=True) == "gn" and kind_for_mode("horizon", generated=False) == "sqp"
+    from lac_casadi.sim.settings import RunSettings
+
+    assert kind_for_mode("rti", generated=False) == "rti"
+    # the table names the kind a sequential run actually uses
+    assert kind_for_mode("sequential", generated=False) == RunSettings().sequential_method
+    with pytest.raises(InputError, match="unknown run mode 'horizn'.*Did you mean 'horizon'"):
+        kind_for_mode("horizn", generated=True)
+    with pytest.raises(InputError, match="run mode 'none' plans with no generated solver kind"):
+        kind_for_mode("none", generated=True)
+
+
+def test_make_solver_makes_every_kind_behind_one_interface(small, sqp_build):
+    cache = sqp_build.directory.parent
+    in_process = make_solver(small, "sqp")
+    assert in_process.build is None and in_process.label == "sqp" and isinstance(in_process.backend, Backend)
+    generated = make_solver(small, "sqp", generated=True, generated_dir=cache, progress=False, log=False)
+    assert generated.build.reused and generated.build.directory == sqp_build.directory
+    assert generated.label == "sqp-generated" and isinstance(generated.backend, Backend)
+    # the old signatures: positional formulation and options, out=
+    old = load_solver(small, "sqp", SolverOptions(), out=cache, progress=False, log=False)
+    assert old.build.directory == sqp_build.directory
+    from lac_casadi.codegen import make_solver as codegen_make_solver
+
+    assert codegen_make_solver(small, "slsqp", "sequential", SolverOptions()).formulation == "sequential"
+    assert codegen_make_solver(small, "sqp", "horizon", None, generated=True, out=cache, log=False).build.reused
+    req = hold_request(small, mirrored(HOME))
+    a, b = generated.solve(req), in_process.solve(req)
+    assert a.success and b.success and np.abs(a.q_traj - b.q_traj).max() < 1e-6
+
+
+@pytest.mark.parametrize(
+    "kind, kwargs, message",
+    [
+        ("sqpp", {}, r"unknown solver kind 'sqpp'.*Did you mean 'sqp'"),
+        ("slsqp", {"generated": True}, "solver kind 'slsqp' has no generated solver; the generated kinds are: gn"),
+        ("gn", {"generated": False}, "solver kind 'gn' exists only as generated C"),
+        ("gn", {"formulation": "sequential"}, "solver kind 'gn' solves the horizon formulation, not 'sequential'"),
+        ("sqp", {"generated": True, "formulation": "sequential"}, "generated solvers cover the horizon formulation"),
+        ("sqp", {"generated_dir": "a", "out": "b"}, "give the cache folder once"),
+    ],
+)
+def test_make_solver_refuses_what_no_kind_has(small, kind, kwargs, message):
+    with pytest.raises(InputError, match=message):
+        make_solver(small, kind, **kwargs)

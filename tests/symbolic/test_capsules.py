@@ -2,33 +2,13 @@
 
 from __future__ import annotations
 
-import coal
 import numpy as np
 import pytest
+from conftest import coal_distance
 
 from lac_casadi.symbolic.kinematics import capsule_distance_function
 
 DIST = capsule_distance_function()
-
-
-def _frame_with_z(u):
-    """A rotation whose z axis is the unit vector u."""
-    helper = np.array([1.0, 0, 0]) if abs(u[0]) < 0.9 else np.array([0, 1.0, 0])
-    x = np.cross(helper, u)
-    x /= np.linalg.norm(x)
-    return np.column_stack([x, np.cross(u, x), u])
-
-
-def coal_distance(a1, b1, r1, a2, b2, r2):
-    """Reference: coal's distance between two coal.Capsule shapes placed on the segments."""
-    shapes = []
-    for a, b, r in ((a1, b1, r1), (a2, b2, r2)):
-        a, b = np.asarray(a, float), np.asarray(b, float)
-        length = np.linalg.norm(b - a)
-        R = _frame_with_z((b - a) / length) if length > 0 else np.eye(3)
-        shapes.append((coal.Capsule(r, length), coal.Transform3s(R, (a + b) / 2)))
-    res = coal.DistanceResult()
-    return coal.distance(shapes[0][0], shapes[0][1], shapes[1][0], shapes[1][1], coal.DistanceRequest(), res)
 
 
 def ours(a1, b1, r1, a2, b2, r2):

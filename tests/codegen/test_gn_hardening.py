@@ -213,13 +213,14 @@ def test_a_command_far_outside_the_bounds_is_infeasible(small, gn):
     res = gn.solve(req)
     assert not res.success and res.status.startswith("infeasible") and "left_joint_1" in res.status, res.status
     # the C solver finds it too, on its own
-    x, _, _, status, ok = gn._backend.solve(np.tile(q, N), small.pack_params(req, Weights()))
-    assert gn.last_stats.status == 6 and not ok and status == "Infeasible" and np.all(np.isfinite(x)), status
+    out = gn.backend.solve(np.tile(q, N), small.pack_params(req, Weights()))
+    assert gn.last_stats.status == 6 and out.stats.status == 6, "the result carries a copy of the statistics"
+    assert not out.success and out.status == "Infeasible" and np.all(np.isfinite(out.x)), out.status
 
 
 def test_invalid_packed_inputs_are_refused_before_any_evaluation(small, gn):
     """NaN in the parameters, or a negative weight, reach the C solver only through its packed API."""
-    backend = gn._backend
+    backend = gn.backend
     req = hold_request(small, mirrored(HOME))
     p = small.pack_params(req, Weights())
     x0 = np.tile(req.q_current, N)
@@ -233,9 +234,10 @@ def test_invalid_packed_inputs_are_refused_before_any_evaluation(small, gn):
             q[-10 + 3] = np.nan
         else:
             q[0] = np.inf
-        x, _, _, status, ok = backend.solve(x0, q)
-        assert not ok and status == "Invalid_Input" and backend.last_stats.evaluations == 0, (broken, status)
-        assert np.all(np.isfinite(x)), broken  # the plan returned holds q_0
+        out = backend.solve(x0, q)
+        assert not out.success and out.status == "Invalid_Input", (broken, out.status)
+        assert backend.last_stats.evaluations == 0, broken
+        assert np.all(np.isfinite(out.x)), broken  # the plan returned holds q_0
 
 
 def test_lac_plan_refuses_bad_weights(small, gn):

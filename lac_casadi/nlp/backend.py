@@ -1,0 +1,102 @@
+"""The interface every solver backend implements: one numeric solve on the packed NLP vectors.
+
+A :class:`~lac_casadi.nlp.solvers.Solver` turns a request into the packed vectors
+(x0: the initial plan, p: history, targets and weights) and hands them to its
+backend. In-process backends (:class:`~lac_casadi.nlp.solvers.NlpBackend`: Ipopt,
+sqpmethod, SLSQP) and generated ones (``lac_casadi.codegen.solver_lib``) implement
+:class:`Backend`; :class:`BackendBase` gives the defaults of its optional
+capabilities.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+__all__ = ["Backend", "BackendBase", "BackendResult", "WarmStart"]
+
+
+@dataclass(frozen=True)
+class WarmStart:
+    """Multipliers of a previous plan, shifted by one step, for a backend that takes them.
+
+    Attributes:
+        lam_x: (n,) bound multipliers, or ``None``.
+        lam_g: (n,) step-constraint multipliers, or ``None``.
+    """
+
+    lam_x: np.ndarray | None = None
+    lam_g: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class BackendResult:
+    """What one backend solve returns.
+
+    Attributes:
+        x: (n,) the plan vec(q_1..q_N) (the sequential formulation: q_k) [rad].
+        lam_x: (n,) bound multipliers, or ``None`` (SLSQP has none).
+        lam_g: (n,) step-constraint multipliers when the backend has the step
+            constraints as ``g`` (:attr:`Backend.uses_step_multipliers`), else ``None``.
+        iterations: Solver iterations.
+        status: The solver's status text.
+        success: The returned point is usable (what counts depends on the kind).
+        stats: The backend's own statistics of this call (a generated kind's
+            :class:`~lac_casadi.codegen.solver_lib.LacStats` copy), or ``None``.
+    """
+
+    x: np.ndarray
+    lam_x: np.ndarray | None
+    lam_g: np.ndarray | None
+    iterations: int
+    status: str
+    success: bool
+    stats: Any = None
+
+
+@runtime_checkable
+class Backend(Protocol):
+    """One NLP behind a numeric solve call.
+
+    Attributes:
+        uses_multipliers: :meth:`solve` uses ``warm.lam_x`` (the generated gn kinds
+            do not: their dual QP starts from the unconstrained step).
+        uses_step_multipliers: :meth:`solve` uses ``warm.lam_g`` and returns ``lam_g``.
+        params: A parameter buffer of length ``n_params`` that :meth:`solve` reads
+            when it is passed as ``p`` (the caller packs into it, no copy), or ``None``.
+        last_stats: The statistics of the last call (generated kinds: the struct the
+            C library writes into, overwritten by each solve), or ``None``.
+    """
+
+    uses_multipliers: bool
+    uses_step_multipliers: bool
+    params: np.ndarray | None
+    last_stats: Any
+
+    def solve(self, x0: np.ndarray, p: np.ndarray, warm: WarmStart | None = None) -> BackendResult:
+        """One solve from the feasible initial guess ``x0`` with parameters ``p``."""
+        ...
+
+    def position_errors(self, x: np.ndarray) -> np.ndarray | None:
+        """(N, n_arms) flange position errors of plan ``x`` [m], or ``None`` if this backend cannot tell."""
+        ...
+
+
+class BackendBase:
+    """Defaults of the optional capabilities of :class:`Backend`: multipliers taken, no step
+    multipliers, no parameter buffer, no statistics, no position errors."""
+
+    uses_multipliers: bool = True
+    uses_step_multipliers: bool = False
+    params: np.ndarray | None = None
+    last_stats: Any = None
+
+    def solve(self, x0: np.ndarray, p: np.ndarray, warm: WarmStart | None = None) -> BackendResult:
+        """One solve; every backend implements it."""
+        raise NotImplementedError(f"{type(self).__name__} does not implement solve()")
+
+    def position_errors(self, x: np.ndarray) -> np.ndarray | None:
+        """``None``: the solver computes the position errors itself."""
+        return None
