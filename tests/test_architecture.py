@@ -216,3 +216,13 @@ def test_typed_marker_ships():
 @pytest.mark.parametrize("old", sorted(MOVED))
 def test_old_import_paths_reexport(old):
     assert importlib.import_module(old) is importlib.import_module(MOVED[old])
+
+
+def test_readme_is_read_in_five_minutes():
+    """The README is the newcomer's page (at most 300 lines); the rest lives in docs/."""
+    readme = PACKAGE.parent / "README.md"
+    lines = readme.read_text(encoding="utf-8").splitlines()
+    assert len(lines) <= 300, f"README.md has {len(lines)} lines; move detail into docs/"
+    for page in ("architecture", "robots", "nlp", "codegen", "runtime", "experiments", "performance"):
+        assert f"docs/{page}.md" in readme.read_text(encoding="utf-8"), f"the README links docs/{page}.md"
+        assert (PACKAGE.parent / "docs" / f"{page}.md").is_file()
