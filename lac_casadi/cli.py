@@ -225,6 +225,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         generated_dir=args.generated,
         use_generated=not args.no_generated,
         robot=args.robot,
+        laws=args.laws,
         workers=args.workers,
         scheduler=args.scheduler,
         say=lambda line: print(line, flush=True),
@@ -367,6 +368,12 @@ def _add_compare(sub: SubParsers) -> None:
     cmp.add_argument("--weights", metavar="FILE", help="TOML with a [weights] table overriding the scenarios' weights")
     cmp.add_argument(
         "--ablate", action="store_true", help="also run each planner with f2, f3, f4, f5 switched off in turn"
+    )
+    cmp.add_argument(
+        "--laws",
+        default="default",
+        help="comma-separated control laws: default (the scenario's controller) and method (the method's own: "
+        "kinematic projector, no compensation); default: default",
     )
     cmp.add_argument("--realtime", action="store_true", help="apply each plan only after its measured solve time")
     cmp.add_argument("--duration", type=_positive_float, default=None, help="simulated time per run [s]")

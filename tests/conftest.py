@@ -62,6 +62,7 @@ METRIC_KEYS = frozenset(
         "real_time_factor",
         "qd_velocity_ratio_max",
         "qd_rate_limited_steps",
+        "qd_velocity_jump_max",
     }
 )
 

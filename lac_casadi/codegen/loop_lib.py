@@ -2,7 +2,9 @@
 
 The library is the CasADi-generated control law (:func:`~lac_casadi.symbolic.control_law.controller_function`)
 plus ``templates/loop.c``, which runs a stretch of 1 kHz control steps (q_d from the plan and its rate
-limit, controller, clipping, metrics, log rows, distance samples, ``mj_step``) in one call.
+limit, dq_d as the finite difference of the applied q_d, controller with the precomputed target
+poses, twists and accelerations, clipping, metrics, log rows,
+distance samples, ``mj_step``) in one call.
 :func:`~lac_casadi.sim.simulate.simulate` uses it between planner events; the Python loop stays the
 reference it is tested against. Every :class:`GeneratedLoop` owns its C context, so several of
 one library may run at once, on several threads.
@@ -30,7 +32,7 @@ from numpy.typing import ArrayLike
 from ..errors import BuildError, DependencyError, InputError
 from ..paths import cache_dir, source_digest
 from ..robots.model import RobotModel
-from ..symbolic.control_law import GAIN_SCALARS, controller_function
+from ..symbolic.control_law import controller_function
 from .build import NATIVE_FLAGS, compile_library, find_compiler, reporter
 from .cache import (
     FORMAT,
@@ -46,6 +48,7 @@ from .cache import (
 
 __all__ = [
     "ACC_CLIP",
+    "ACC_DQDJUMP",
     "ACC_MARGIN",
     "ACC_NLOG",
     "ACC_NSAMPLE",
@@ -63,6 +66,8 @@ __all__ = [
 # The sources that shape the compiled loop: every file under them is hashed.
 SOURCE_PACKAGES = ("robots", "symbolic", "codegen/templates/loop.c", "codegen/loop_lib.py", "codegen/cache.py")
 LOOP_C = Path(__file__).parent / "templates" / "loop.c"
+# The inputs of the generated law, in the order loop.c's arg[] slots pass them.
+LAC_CONTROL_INPUTS = ("q", "dq", "q_d", "dq_d", "target", "target_v", "target_a", "gains")
 
 
 def _mujoco_paths() -> tuple[Path, Path]:
@@ -121,6 +126,11 @@ def _loop_source(robot: RobotModel, projector: str) -> str:
     fn = controller_function(robot, projector)
     if fn.sz_arg() > 16 or fn.sz_res() > 16:
         raise BuildError("lac_control needs more than 16 argument slots; raise the limit in loop.c")
+    if tuple(fn.name_in()) != LAC_CONTROL_INPUTS:
+        # loop.c fills the argument slots by position: a reordered law would be fed the wrong arrays
+        raise BuildError(
+            f"lac_control takes {fn.name_in()}; loop.c passes {list(LAC_CONTROL_INPUTS)}: update loop.c's arg[] too"
+        )
     cg = ca.CodeGenerator("lac_loop.c", {"with_header": False})
     cg.add(fn)
     code = cg.dump()
@@ -128,7 +138,7 @@ def _loop_source(robot: RobotModel, projector: str) -> str:
         code = "#include <math.h>\n" + code
     macros = (
         f"\n#define LAC_NQ {robot.nq}\n#define LAC_NA {len(robot.arms)}\n"
-        f"#define LAC_NG {len(GAIN_SCALARS) + 3 * robot.nq}\n"
+        f"#define LAC_NG {fn.numel_in(LAC_CONTROL_INPUTS.index('gains'))}\n"
         f"#define LAC_IW_SIZE {max(1, fn.sz_iw())}\n#define LAC_W_SIZE {max(1, fn.sz_w())}\n"
     )
     return code + macros + LOOP_C.read_text(encoding="utf-8")
@@ -188,15 +198,28 @@ def build_loop(
 _INT = ctypes.POINTER(ctypes.c_int)
 _DBL = ctypes.POINTER(ctypes.c_double)
 # Accumulator slots of loop.c (LAC_ACC_*): the fixed ones, then the per-arm ones from ACC_PEMAX.
-ACC_CLIP, ACC_VIOL, ACC_STEPS, ACC_MARGIN, ACC_ROT, ACC_NLOG, ACC_NSAMPLE, ACC_STOP, ACC_QDLIM, ACC_PEMAX = range(10)
+ACC_CLIP, ACC_VIOL, ACC_STEPS, ACC_MARGIN, ACC_ROT, ACC_NLOG, ACC_NSAMPLE, ACC_STOP, ACC_QDLIM = range(9)
+ACC_DQDJUMP, ACC_PEMAX = 9, 10
 _CREATE_ARGTYPES = [
     ctypes.c_void_p, ctypes.c_void_p, ctypes.c_double,
     _INT, _INT, _INT, _INT, ctypes.c_int,
-    _DBL, _DBL, _DBL, _DBL, _DBL, _DBL,
+    _DBL, _DBL, _DBL, _DBL, _DBL, _DBL, _DBL,
     ctypes.c_int, ctypes.c_int,
     _DBL, _DBL, _DBL, _DBL, _DBL, _DBL, _DBL, _DBL, _DBL, _DBL, _DBL,
     _DBL, _DBL,
 ]  # fmt: skip
+
+
+def _check_shapes(arrays: dict[str, np.ndarray], nq: int) -> None:
+    """Refuse a bound array of the wrong shape (InputError): the C loop reads them unchecked."""
+    for name in ("qadr", "vadr", "act", "tau_max", "lo", "hi", "q_d_step", "q_init"):
+        if arrays[name].shape != (nq,):
+            raise InputError(f"GeneratedLoop {name} has shape {arrays[name].shape}, expected ({nq},)")
+    if arrays["target_a"].shape != arrays["target_v"].shape:
+        raise InputError(
+            f"GeneratedLoop target_a has shape {arrays['target_a'].shape}; it needs target_v's "
+            f"{arrays['target_v'].shape} (one row of 6 n_arms per control step)"
+        )
 
 
 class GeneratedLoop:
@@ -221,6 +244,8 @@ class GeneratedLoop:
         q_init: (nq,) the q_d applied before the first step [rad]: where the rate limit starts.
         q_d_step: (nq,) the largest change of q_d in one control step [rad] (``inf``: no limit);
             see :func:`~lac_casadi.sim.simulate.rate_limit_q_d`.
+        target_a: Per control step, the flange target accelerations (steps, 6 n_arms)
+            [m/s^2, rad/s^2], the law's ``target_a``; ``None``: zero.
 
     Raises:
         BuildError: the folder fails its check, or the context cannot be allocated.
@@ -249,6 +274,7 @@ class GeneratedLoop:
         *,
         q_init: ArrayLike,
         q_d_step: ArrayLike,
+        target_a: ArrayLike | None = None,
     ) -> None:
         meta, why = validate_entry(Path(folder))
         if meta is None:
@@ -270,12 +296,11 @@ class GeneratedLoop:
             "hi": np.ascontiguousarray(robot.upper, dtype=float),
             "targets": np.ascontiguousarray(targets, dtype=float),
             "target_v": np.ascontiguousarray(target_v, dtype=float),
+            "target_a": np.ascontiguousarray(np.zeros_like(target_v) if target_a is None else target_a, dtype=float),
             "q_d_step": np.ascontiguousarray(q_d_step, dtype=float),
             "q_init": np.ascontiguousarray(q_init, dtype=float),
         }
-        for name in ("qadr", "vadr", "act", "tau_max", "lo", "hi", "q_d_step", "q_init"):
-            if self._keep[name].shape != (nq,):
-                raise InputError(f"GeneratedLoop {name} has shape {self._keep[name].shape}, expected ({nq},)")
+        _check_shapes(self._keep, nq)
         self.acc = np.zeros(lib.lac_loop_acc_size())
         self.acc[ACC_MARGIN] = np.inf  # smallest margin
         self.log = {
@@ -299,7 +324,7 @@ class GeneratedLoop:
             float(dt),
             *(k[n].ctypes.data_as(_INT) for n in ("qadr", "vadr", "act", "geoms")),
             len(k["geoms"]) // 2,
-            *(k[n].ctypes.data_as(_DBL) for n in ("gains", "tau_max", "lo", "hi", "targets", "target_v")),
+            *(k[n].ctypes.data_as(_DBL) for n in ("gains", "tau_max", "lo", "hi", "targets", "target_v", "target_a")),
             int(log_every),
             int(distance_every),
             self.acc.ctypes.data_as(_DBL),

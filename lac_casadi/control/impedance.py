@@ -3,18 +3,29 @@
 Per arm, with the world-aligned flange Jacobian J (6 x n), the pose error e
 and the twist error de:
 
-    F      = K_p e + D_p de + F_ext                                  (eq. 1)
+    F      = K_p e + D_p de + F_ext - c_bias Lambda (Jdot dq) + c_acc Lambda a_d   (eq. 1)
     tau    = J^T F                                                    (eq. 2)
            + P (tau_null + tau_limit)                                 (eq. 3)
            + g(q) + C(q, dq) dq          (gravity and Coriolis, from the controller's own Pinocchio model)
-    tau_null  = K_null (q_d - q) - D_null dq                          (eq. 4)
+           + c_damp b dq                 (the model's viscous joint damping b, cancelled)
+    tau_null  = K_null (q_d - q) + D_null (c_ff dq_d - dq)            (eq. 4)
     tau_limit = -K_adapt (q - q_mid) - D_adapt dq                      (eq. 11-13)
     K_adapt   = |K_m [tanh(b (q - c1)) + tanh(b (q - c2))]|,  D_adapt = 2 sqrt(K_adapt)
+    Lambda    = (J M_a^-1 J^T + lambda^2 I)^-1                         (task-space inertia, M_a the arm's block)
 
 The orientation error is the rotation vector log(R_d R^T) (SO(3), world
-frame), not a difference of Euler angles. P is the kinematic projector
-I - J^T (J^T)^+ with a damped pseudo-inverse, or, as an option, the
-dynamically consistent I - J^T (J M^-1 J^T)^-1 J M^-1. Torques are clipped to
+frame), not a difference of Euler angles. P is the dynamically consistent
+I - J^T Lambda J M^-1 (the default) or the method's kinematic projector
+I - J^T (J^T)^+ with a damped pseudo-inverse. The weights c_ff (``feedforward``),
+c_bias (``bias_compensation``), c_damp (``damping_compensation``) and c_acc
+(``acceleration_feedforward``) default to 0, 1, 1 and 1: with the dynamic projector
+that decouples the flanges from the nullspace motion. :meth:`ControllerGains.method`
+is the method's own law (kinematic projector, every weight 0).
+``Lambda Jdot dq`` is the operational-space velocity-product term: without it,
+nullspace motion accelerates the flange by Jdot dq. ``Lambda a_d`` feeds the
+target acceleration a_d (world frame) forward: without it the flange lags an
+accelerating target by Lambda(q) a_d through the impedance, a lag that changes
+as nullspace motion changes Lambda(q). Torques are clipped to
 the actuator limits and each clipped step is counted.
 """
 
@@ -55,7 +66,15 @@ class ControllerGains:
         limit_steepness: b of eq. 11 [1/rad].
         limit_margin: c1 = q_min + margin and c2 = q_max - margin [rad].
         pinv_damping: Damping lambda of the pseudo-inverse (J J^T + lambda^2 I)^-1 [-].
-        projector: ``"kinematic"`` (the method's) or ``"dynamic"`` (dynamically consistent).
+        projector: ``"dynamic"`` (dynamically consistent, the default) or ``"kinematic"`` (the method's).
+        feedforward: Weight c_ff of the desired nullspace velocity in eq. 4,
+            D_null (c_ff dq_d - dq) [-]; 0 is the method's law, 1 full velocity feedforward.
+        bias_compensation: Weight c_bias of the task-space velocity-product term
+            F -= c_bias Lambda (Jdot dq) [-]; 0 off, 1 operational-space compensation.
+        damping_compensation: Weight c_damp of tau += c_damp b dq, b the model's viscous
+            joint damping (:attr:`RobotModel.joint_damping`) [-]; 0 off, 1 cancels it.
+        acceleration_feedforward: Weight c_acc of the target-acceleration feed-forward
+            F += c_acc Lambda a_d [-]; 0 off, 1 operational-space feed-forward.
     """
 
     k_pos: float = 1500.0
@@ -68,10 +87,16 @@ class ControllerGains:
     limit_steepness: float = 20.0
     limit_margin: float = math.radians(12.0)
     pinv_damping: float = 0.02
-    projector: str = "kinematic"
+    projector: str = "dynamic"
+    feedforward: float = 0.0
+    bias_compensation: float = 1.0
+    damping_compensation: float = 1.0
+    acceleration_feedforward: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("k_pos", "k_rot", "k_null", "k_limit", "limit_steepness", "limit_margin", "pinv_damping"):
+        scalars = ("k_pos", "k_rot", "k_null", "k_limit", "limit_steepness", "limit_margin", "pinv_damping")
+        weights = ("feedforward", "bias_compensation", "damping_compensation", "acceleration_feedforward")
+        for name in scalars + weights:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise InputError(f"ControllerGains.{name} = {v!r}; it must be a finite number >= 0")
@@ -81,6 +106,23 @@ class ControllerGains:
                 raise InputError(f"ControllerGains.{name} = {v!r}; it must be None or a finite number >= 0")
         if self.projector not in ("kinematic", "dynamic"):
             raise InputError(f"ControllerGains.projector = {self.projector!r}; use 'kinematic' or 'dynamic'")
+
+    @classmethod
+    def method(cls, **overrides: float | str | None) -> ControllerGains:
+        """The method's own law: the kinematic projector and no compensation or feed-forward.
+
+        The defaults instead decouple the task from the nullspace (dynamically consistent
+        projector, the task-space bias, the joint damping and the target acceleration
+        compensated); docs/runtime.md gives the measurements behind that choice.
+        """
+        base = {
+            "projector": "kinematic",
+            "feedforward": 0.0,
+            "bias_compensation": 0.0,
+            "damping_compensation": 0.0,
+            "acceleration_feedforward": 0.0,
+        }
+        return cls(**{**base, **overrides})
 
     def damping(self) -> tuple[float, float, float]:
         """(d_pos, d_rot, d_null) with the critical-damping defaults filled in."""
@@ -162,10 +204,12 @@ class ImpedanceController:
         target_v: np.ndarray | None = None,
         f_ext: np.ndarray | None = None,
         *,
+        dq_d: np.ndarray | None = None,
+        target_a: np.ndarray | None = None,
         use_nullspace: bool = True,
         gravity_only: bool = False,
     ) -> ControlOutput:
-        """Torques for one control step.
+        """Torques for one control step (the module's law).
 
         Args:
             q, dq: Measured joint positions [rad] and velocities [rad/s] (nq,).
@@ -173,6 +217,11 @@ class ImpedanceController:
             q_d: Desired nullspace configuration (nq,) [rad].
             target_v: Desired flange twists (n_arms, 6): linear [m/s], angular [rad/s]; zero if ``None``.
             f_ext: Desired external wrenches (n_arms, 6) [N, N*m]; zero if ``None``.
+            dq_d: Desired nullspace velocity (nq,) [rad/s], weighted by ``gains.feedforward``;
+                zero if ``None``.
+            target_a: Desired flange accelerations (n_arms, 6), the time derivative of
+                ``target_v``: linear [m/s^2], angular [rad/s^2], world frame; weighted by
+                ``gains.acceleration_feedforward``; zero if ``None``.
             use_nullspace: Add the projected nullspace and joint-limit torques.
             gravity_only: Only gravity and Coriolis compensation (for checks).
         """
@@ -188,13 +237,15 @@ class ImpedanceController:
         tau_task = np.zeros(self.robot.nq)
         tau_ns = np.zeros(self.robot.nq)
         if not gravity_only:
-            K, D, d_null = self._K, self._D, self._d_null
             M = None
-            if g.projector == "dynamic" and use_nullspace:
+            feed_a = bool(g.acceleration_feedforward) and target_a is not None
+            if (g.projector == "dynamic" and use_nullspace) or g.bias_compensation or feed_a:
                 M = pin.crba(model, data, q_full)
                 M = np.triu(M) + np.triu(M, 1).T
                 M = M[np.ix_(self._v, self._v)]
-            null_des = g.k_null * (q_d - q) - d_null * dq + self.limit_torque(q, dq)
+            jdot_dq = self.flange_bias(q, dq) if g.bias_compensation else None
+            ff = np.zeros(self.robot.nq) if dq_d is None else g.feedforward * np.asarray(dq_d, dtype=float)
+            null_des = g.k_null * (q_d - q) + self._d_null * (ff - dq) + self.limit_torque(q, dq)
             for a, (fid, sl) in enumerate(zip(self._fids, self._slices)):
                 J = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)[:, self._v[sl]]
                 oMf = data.oMf[fid]
@@ -202,19 +253,17 @@ class ImpedanceController:
                 pos_err[a], rot_err[a] = np.linalg.norm(e[:3]), np.linalg.norm(e[3:])
                 twist = J @ dq[sl]
                 de = (np.zeros(6) if target_v is None else target_v[a]) - twist
-                F = K @ e + D @ de + (np.zeros(6) if f_ext is None else f_ext[a])
+                F = self._K @ e + self._D @ de + (np.zeros(6) if f_ext is None else f_ext[a])
+                Ma = None if M is None else M[sl, sl]
+                if jdot_dq is not None or feed_a:
+                    bias_a = None if jdot_dq is None else jdot_dq[a]
+                    F = self._inertial_terms(F, J, Ma, bias_a, target_a[a] if feed_a else None)
                 tau_task[sl] = J.T @ F
                 if use_nullspace:
-                    n = J.shape[1]
-                    if M is None:
-                        JJt = J @ J.T + g.pinv_damping**2 * np.eye(6)
-                        P = np.eye(n) - J.T @ np.linalg.solve(JJt, J)
-                    else:
-                        Minv = np.linalg.inv(M[sl, sl])
-                        Lam = np.linalg.inv(J @ Minv @ J.T + g.pinv_damping**2 * np.eye(6))
-                        P = np.eye(n) - J.T @ Lam @ J @ Minv
-                    tau_ns[sl] = P @ null_des[sl]
+                    tau_ns[sl] = self._projector(J, Ma) @ null_des[sl]
         tau = tau_task + tau_ns + comp
+        if g.damping_compensation:
+            tau = tau + g.damping_compensation * self.robot.joint_damping * dq
         clipped_tau = np.clip(tau, -self._tau_max, self._tau_max)
         return ControlOutput(
             tau=clipped_tau,
@@ -222,4 +271,43 @@ class ImpedanceController:
             clipped=bool(np.any(clipped_tau != tau)),
             position_error=pos_err,
             orientation_error=rot_err,
+        )
+
+    def _inertial_terms(
+        self, F: np.ndarray, J: np.ndarray, Ma: np.ndarray, jdot_dq: np.ndarray | None, a_d: np.ndarray | None
+    ) -> np.ndarray:
+        """F - c_bias Lambda (Jdot dq) + c_acc Lambda a_d of one arm, each term where it is given."""
+        Lam, g = self._task_inertia(J, Ma), self.gains
+        if jdot_dq is not None:
+            F = F - g.bias_compensation * Lam @ jdot_dq
+        if a_d is not None:
+            F = F + g.acceleration_feedforward * Lam @ np.asarray(a_d, dtype=float)
+        return F
+
+    def _task_inertia(self, J: np.ndarray, Ma: np.ndarray) -> np.ndarray:
+        """Lambda = (J M_a^-1 J^T + lambda^2 I)^-1, the damped task-space inertia of one arm."""
+        return np.linalg.inv(J @ np.linalg.solve(Ma, J.T) + self.gains.pinv_damping**2 * np.eye(6))
+
+    def _projector(self, J: np.ndarray, Ma: np.ndarray | None) -> np.ndarray:
+        """P of eq. 3: kinematic I - J^T (J J^T + lam^2 I)^-1 J, or dynamic I - J^T Lambda J M_a^-1."""
+        n, lam2 = J.shape[1], self.gains.pinv_damping**2
+        if self.gains.projector == "kinematic":
+            return np.eye(n) - J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(6), J)
+        Minv = np.linalg.inv(Ma)
+        return np.eye(n) - J.T @ np.linalg.inv(J @ Minv @ J.T + lam2 * np.eye(6)) @ J @ Minv
+
+    def flange_bias(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """Per arm Jdot dq (n_arms, 6): the flange's classical acceleration at zero joint acceleration.
+
+        Linear [m/s^2] then angular [rad/s^2], from Pinocchio. In LOCAL_WORLD_ALIGNED the classical
+        acceleration is d/dt (J dq) of the world-aligned Jacobian, so at ddq = 0 it is Jdot dq. The
+        pass recomputes the joint placements at the same q, so the Jacobians and frame placements
+        computed before stay valid.
+        """
+        model, data = self.model, self.data
+        v_full = np.zeros(model.nv)
+        v_full[self._v] = dq
+        pin.forwardKinematics(model, data, self.robot.full_q(q), v_full, np.zeros(model.nv))
+        return np.array(
+            [pin.getFrameClassicalAcceleration(model, data, f, pin.LOCAL_WORLD_ALIGNED).vector for f in self._fids]
         )

@@ -33,16 +33,17 @@ import platform
 import time
 import traceback
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..control.impedance import ControllerGains
 from ..errors import DependencyError, InputError, LacError
 from ..paths import cache_dir
-from .compare_jobs import ABLATIONS, HORIZONLESS, PLANNER_MODES, CompareJob, expand_jobs, parse_horizons
-from .compare_report import COLUMNS, format_table, write_outputs
+from .compare_jobs import ABLATIONS, HORIZONLESS, LAWS, PLANNER_MODES, CompareJob, expand_jobs, parse_horizons
+from .compare_report import COLUMNS, OVER_NONE, format_table, with_increase_over_none, write_outputs
 
 if TYPE_CHECKING:
     from ..nlp import LacProblem, Weights
@@ -52,14 +53,17 @@ if TYPE_CHECKING:
     from ..tasks.trajectory import PoseTrajectory
 
 __all__ = [
+    "LAWS",
     "ABLATIONS",
     "COLUMNS",
     "HORIZONLESS",
+    "OVER_NONE",
     "PLANNER_MODES",
     "CompareJob",
     "CompareOutcome",
     "closed_loop_cost",
     "compare",
+    "law_gains",
     "expand_jobs",
     "format_table",
     "machine_summary",
@@ -67,6 +71,7 @@ __all__ = [
     "prepare_solvers",
     "run_job",
     "run_sweep",
+    "with_increase_over_none",
     "write_outputs",
 ]
 
@@ -74,6 +79,23 @@ TIMING_KEYS = ("solve_ms_median", "solve_ms_p99", "real_time_factor", "wall_s")
 COST_TERMS = ("pose", "manipulability", "joint_limits", "collision", "jerk")
 Row = dict[str, Any]
 Say = Callable[[str], None]
+
+
+def law_gains(gains: ControllerGains, law: str) -> ControllerGains:
+    """The controller of a run under ``law`` (of :data:`~lac_casadi.experiments.compare_jobs.LAWS`).
+
+    ``"default"`` is the scenario's own controller; ``"method"`` the method's law
+    (:meth:`ControllerGains.method`) with the scenario's stiffnesses and damping.
+    """
+    if law == "default":
+        return gains
+    method = ControllerGains.method()
+    keep = {f.name: getattr(gains, f.name) for f in fields(ControllerGains) if f.name not in _LAW_FIELDS}
+    return replace(method, **keep)
+
+
+# the fields that make a control law (the rest, stiffness and damping, stay the scenario's)
+_LAW_FIELDS = ("projector", "feedforward", "bias_compensation", "damping_compensation", "acceleration_feedforward")
 
 
 def _settings(job: CompareJob, scenario: Scenario) -> RunSettings:
@@ -207,7 +229,7 @@ def _simulate_job(job: CompareJob, row: Row) -> None:
         scenario.q_init,
         settings,
         weights=weights,
-        gains=scenario.gains,
+        gains=law_gains(scenario.gains, job.law),
         attach_bar=scenario.bar,
     )
     row["metrics"] = dict(res.metrics)
@@ -390,6 +412,7 @@ def compare(
     generated_dir: str | Path | None = None,
     use_generated: bool = True,
     robot: str | None = None,
+    laws: str | Sequence[str] = ("default",),
     workers: int | None = None,
     scheduler: str | None = None,
     say: Say = print,
@@ -416,6 +439,7 @@ def compare(
         generated_dir=generated_dir,
         use_generated=use_generated,
         robot=robot,
+        laws=_split(laws),
     )
     where = f"Dask scheduler {scheduler}" if scheduler else f"{workers or os.cpu_count()} processes"
     say(f"compare: {len(jobs)} runs on {where}")

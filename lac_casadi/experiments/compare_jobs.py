@@ -16,6 +16,7 @@ from ..sim.simulate import MODES
 __all__ = [
     "ABLATIONS",
     "HORIZONLESS",
+    "LAWS",
     "PLANNER_MODES",
     "CompareJob",
     "expand_jobs",
@@ -31,6 +32,10 @@ ABLATIONS = (
     ("no f5 jerk", "jerk"),
 )
 PLANNER_MODES = ("sequential", "horizon", "rti")  # the modes that solve the look-ahead NLP
+# The control laws a sweep can run: the scenario's controller (the default, decoupled law unless
+# its [controller] table says otherwise) and the method's own law (ControllerGains.method: the
+# kinematic projector, no compensation or feed-forward; the scenario's stiffnesses kept).
+LAWS = ("default", "method")
 HORIZONLESS = ("none", "mink")
 
 
@@ -49,11 +54,13 @@ class CompareJob:
     generated_dir: str | None = None  # None: lac_casadi.paths.cache_dir()
     use_generated: bool = True
     robot: str | None = None  # a robot spec path or bundled name; None: the bundled dual iiwa 14
+    law: str = "default"  # one of LAWS
 
     @property
     def label(self) -> str:
         n = "-" if self.horizon is None else str(self.horizon)
-        return f"{self.scenario} / {self.mode} / N={n}" + ("" if self.ablation == "all" else f" / {self.ablation}")
+        text = f"{self.scenario} / {self.mode} / N={n}" + ("" if self.ablation == "all" else f" / {self.ablation}")
+        return text + ("" if self.law == "default" else f" / {self.law} law")
 
 
 def parse_horizons(text: str) -> list[int]:
@@ -130,6 +137,7 @@ def expand_jobs(
     generated_dir: str | Path | None = None,
     use_generated: bool = True,
     robot: str | None = None,
+    laws: Iterable[str] = ("default",),
 ) -> list[CompareJob]:
     """Every run of the sweep, validated.
 
@@ -144,9 +152,10 @@ def expand_jobs(
         generated_dir: Cache folder of generated solvers (default: :func:`~lac_casadi.paths.cache_dir`).
         use_generated: Use the generated solvers (else the in-process ones).
         robot: A robot spec path or bundled name (``None``: the bundled dual iiwa 14).
+        laws: The control laws to run each combination under (of :data:`LAWS`).
 
     Raises:
-        InputError: an unknown scenario or mode (listing the valid ones), a bad horizon or duration.
+        InputError: an unknown scenario, mode or law (listing the valid ones), a bad horizon or duration.
         SpecError: a weights file or robot spec that does not load.
     """
     from ..tasks.scenarios import load_weights
@@ -163,15 +172,21 @@ def expand_jobs(
         weights_file = str(Path(weights_file).resolve())
     gen = str(cache_dir(generated_dir).resolve())  # the workers may start in another folder
     robot = _robot_reference(robot)
+    laws = list(laws)
+    for law in laws:
+        if law not in LAWS:
+            raise InputError(f"unknown control law {law!r}; " + closest_names(law, LAWS))
     ablations = ABLATIONS if ablate else ABLATIONS[:1]
     jobs: list[CompareJob] = []
     for s in scenarios:
-        for m in modes:
-            for h in [None] if m in HORIZONLESS else hs:
-                for label, _ in ablations if m in PLANNER_MODES else ABLATIONS[:1]:
-                    jobs.append(
-                        CompareJob(
-                            len(jobs), s, m, h, label, weights_file, realtime, duration, gen, use_generated, robot
-                        )
-                    )
+        for law in laws:
+            for m in modes:
+                for h in [None] if m in HORIZONLESS else hs:
+                    for label, _ in ablations if m in PLANNER_MODES else ABLATIONS[:1]:
+                        jobs.append(
+                            CompareJob(
+                                len(jobs), s, m, h, label, weights_file, realtime, duration, gen, use_generated,
+                                robot, law,
+                            )
+                        )  # fmt: skip
     return jobs

@@ -1,4 +1,12 @@
-"""The outputs of a comparison sweep: the markdown table, CSV, JSON and PNG plots."""
+"""The outputs of a comparison sweep: the markdown table, CSV, JSON and PNG plots.
+
+Besides each run's metrics, every row gets the flange error's increase over the controller
+alone: ``position_max_over_none`` = position_max(row) / position_max(none) and
+``orientation_max_over_none`` likewise, the ``none`` row being that of the same scenario
+(same robot, weights file and duration; every ablation and realtime setting compares with
+it). 1.0 means the planner costs the flanges nothing; the target is at most
+max(1.2, 1 + 1 mm / position_max(none)).
+"""
 
 from __future__ import annotations
 
@@ -13,7 +21,7 @@ import numpy as np
 from ..sim.simulate import MODES
 from .compare_jobs import HORIZONLESS, PLANNER_MODES
 
-__all__ = ["COLUMNS", "format_table", "write_outputs"]
+__all__ = ["COLUMNS", "OVER_NONE", "format_table", "with_increase_over_none", "write_outputs"]
 
 Row = dict[str, Any]
 
@@ -22,6 +30,8 @@ COLUMNS = (
     ("position_max_m", "pos max [mm]", 1e3, ".2f"),
     ("position_rms_m", "pos rms [mm]", 1e3, ".2f"),
     ("orientation_max_rad", "ori max [mrad]", 1e3, ".2f"),
+    ("position_max_over_none", "pos / none", 1.0, ".2f"),
+    ("orientation_max_over_none", "ori / none", 1.0, ".2f"),
     ("min_mu", "min mu", 1.0, ".4f"),
     ("min_limit_margin_rad", "limit margin [deg]", 180 / math.pi, ".1f"),
     ("limit_violations", "limit viol.", 1, "d"),
@@ -33,6 +43,37 @@ COLUMNS = (
     ("best_effort_solves", "best effort", 1, "d"),
     ("real_time_factor", "RTF", 1.0, ".2f"),
 )
+
+
+# (ratio key, metric it divides): the flange error max of a run over that of `none` on its scenario.
+OVER_NONE = (("position_max_over_none", "position_max_m"), ("orientation_max_over_none", "orientation_max_rad"))
+
+
+def _baseline_key(row: Row) -> tuple[Any, ...]:
+    """What a run shares with the `none` run it is compared with."""
+    return (row["scenario"], row.get("robot"), row.get("weights_file"), row.get("duration"), row.get("law", "default"))
+
+
+def with_increase_over_none(rows: list[Row]) -> list[Row]:
+    """The rows, each with :data:`OVER_NONE` ratios in its ``extra`` (copies; ``rows`` is left as it is).
+
+    A ratio is NaN where the scenario has no finished `none` run, or its error is not > 0.
+    """
+    base: dict[tuple[Any, ...], Row] = {}
+    for r in rows:
+        if r["mode"] == "none" and r["status"] == "ok":
+            base.setdefault(_baseline_key(r), r)
+    out = []
+    for r in rows:
+        ref = base.get(_baseline_key(r))
+        extra = dict(r["extra"])
+        for ratio, metric in OVER_NONE:
+            num = r["metrics"].get(metric)
+            den = None if ref is None else ref["metrics"].get(metric)
+            ok = isinstance(num, (int, float)) and isinstance(den, (int, float)) and den > 0
+            extra[ratio] = float(num) / float(den) if ok and math.isfinite(num) else float("nan")
+        out.append({**r, "extra": extra})
+    return out
 
 
 def _value(row: Row, key: str) -> Any:
@@ -50,14 +91,16 @@ def _fmt(value: Any, scale: float, spec: str) -> str:
 
 
 def format_table(rows: list[Row]) -> str:
-    """The sweep as a markdown table: one row per run, the metrics as columns."""
-    head = ["scenario", "mode", "N", "weights"] + [c[1] for c in COLUMNS] + ["status"]
+    """The sweep as a markdown table: one row per run, the metrics (and the increase over `none`) as columns."""
+    rows = with_increase_over_none(rows)
+    head = ["scenario", "law", "mode", "N", "weights"] + [c[1] for c in COLUMNS] + ["status"]
     lines = [
         "| " + " | ".join(head) + " |",
-        "|" + "|".join([" --- "] * 4 + [" ---: "] * len(COLUMNS) + [" --- "]) + "|",
+        "|" + "|".join([" --- "] * 5 + [" ---: "] * len(COLUMNS) + [" --- "]) + "|",
     ]
     for r in rows:
-        cells = [r["scenario"], r["mode"], "-" if r["horizon"] is None else str(r["horizon"]), r["ablation"]]
+        n = "-" if r["horizon"] is None else str(r["horizon"])
+        cells = [r["scenario"], r.get("law", "default"), r["mode"], n, r["ablation"]]
         cells += [_fmt(_value(r, key), scale, spec) for key, _, scale, spec in COLUMNS]
         cells.append(r["status"].replace("|", "/"))
         lines.append("| " + " | ".join(cells) + " |")
@@ -66,6 +109,7 @@ def format_table(rows: list[Row]) -> str:
 
 def _flat(row: Row) -> Row:
     out = {k: row[k] for k in ("scenario", "mode", "horizon", "ablation", "realtime", "status")}
+    out["law"] = row.get("law", "default")
     out.update(row["metrics"])
     out.update(row["extra"])
     return out
@@ -75,6 +119,7 @@ def write_outputs(rows: list[Row], out: str | Path) -> list[Path]:
     """Write ``compare.md``, ``compare.csv``, ``compare.json`` and the PNG plots into ``out``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    rows = with_increase_over_none(rows)
     files = []
     (out / "compare.md").write_text(format_table(rows) + "\n", encoding="utf-8")
     files.append(out / "compare.md")

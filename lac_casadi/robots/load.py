@@ -81,10 +81,17 @@ def _check_arm_frames(spec: RobotSpec, pin_model: pin.Model) -> None:
 
 
 def _apply_dynamics(spec: RobotSpec, pin_model: pin.Model) -> np.ndarray:
-    """Set the spec's armature and torque limits on the model; return the reference configuration."""
+    """Set the spec's armature, damping and torque limits on the model; return the reference configuration.
+
+    The damping goes on the Pinocchio model too (it does not enter Pinocchio's dynamics), so that
+    :attr:`RobotModel.joint_damping` is what the spec gives the simulated robot.
+    """
     for j, v in spec.armature.items():
         if pin_model.existJointName(j):
             pin_model.armature[pin_model.joints[pin_model.getJointId(j)].idx_v] = v
+    for j, v in spec.damping.items():
+        if pin_model.existJointName(j):
+            pin_model.damping[pin_model.joints[pin_model.getJointId(j)].idx_v] = v
     for j, v in spec.effort.items():
         if not v > 0:
             raise SpecError(f"{spec.path}: [dynamics] effort of '{j}' is {v}; torque limits must be > 0 [N m]")
@@ -239,10 +246,12 @@ def load_robot(
     desc = load_description(spec)
     arms = desc.arm_specs()
     armature = {jn: a for arm in arms for jn, a in zip(arm.joints, desc.arm.armature)}
+    damping = {jn: b for arm in arms for jn, b in zip(arm.joints, desc.arm.damping)}
     return RobotModel.load(
         desc.mjcf if from_mjcf else desc.urdf,
         arms,
         armature=armature,
+        damping=damping,
         name=desc.name,
         mjcf_path=desc.mjcf,
         exclude=desc.exclude,

@@ -72,6 +72,9 @@ class RobotModel:
         default_gains: Default controller gains (``ControllerGains`` field -> value).
         capsule_report: How each candidate link's capsule came about (robot specs).
         spec: The parsed robot spec the model was loaded from, if any.
+        joint_damping: Viscous damping of the arm joints (nq,) [N*m*s/rad], the b of tau = -b dq
+            that the simulated robot has; ``None`` for the Pinocchio model's ``damping`` (read from
+            the URDF's ``<dynamics damping>`` or the MJCF's ``damping``, zero where the file gives none).
 
     Raises:
         InputError: for an unknown joint, frame or capsule link (listing the
@@ -93,6 +96,7 @@ class RobotModel:
         default_gains: Mapping[str, Any] | None = None,
         capsule_report: Sequence[CapsuleFit] = (),
         spec: RobotSpec | None = None,
+        joint_damping: ArrayLike | None = None,
     ) -> None:
         self.pin_model = pin_model
         self.arms = tuple(arms)
@@ -112,6 +116,7 @@ class RobotModel:
         self.velocity_limit = np.asarray(pin_model.velocityLimit)[self.v_index].copy()
         self.effort_limit = np.asarray(pin_model.effortLimit)[self.v_index].copy()
         self._check_limits()
+        self.joint_damping = self._checked_damping(joint_damping)
         self.q_reference = self._checked_reference(q_reference)
         self.capsules, self.capsule_arm = self._checked_capsules()
         self.pairs, self.excluded = self._collision_pairs(exclude)
@@ -156,6 +161,24 @@ class RobotModel:
                     f"joint '{jn}' has position limits [{lo}, {hi}]; arm joints need finite "
                     "limits with lower < upper: set <limit lower= upper=> in the model file"
                 )
+
+    def _checked_damping(self, joint_damping: ArrayLike | None) -> np.ndarray:
+        """The arm joints' viscous damping (nq,) [N*m*s/rad], finite and >= 0."""
+        if joint_damping is None:
+            b = np.asarray(self.pin_model.damping, dtype=float)[self.v_index].copy()
+        else:
+            b = np.array(joint_damping, dtype=float)
+            if b.shape != (self.nq,):
+                raise InputError(
+                    f"joint_damping has shape {b.shape}, expected ({self.nq},): one value per arm joint [N*m*s/rad]"
+                )
+        bad = np.flatnonzero(~np.isfinite(b) | (b < 0))
+        if bad.size:
+            raise InputError(
+                "joint damping must be finite and >= 0 [N*m*s/rad]; bad at "
+                + ", ".join(f"{self.joint_names[i]} ({b[i]})" for i in bad)
+            )
+        return b
 
     def _checked_reference(self, q_reference: np.ndarray | None) -> np.ndarray:
         if q_reference is None:
@@ -312,6 +335,7 @@ class RobotModel:
         arms: tuple[ArmSpec, ...] | list[ArmSpec],
         *,
         armature: Mapping[str, float] | None = None,
+        damping: Mapping[str, float] | None = None,
         name: str | None = None,
         source: Path | None = None,
         mjcf_path: Path | None = None,
@@ -325,6 +349,8 @@ class RobotModel:
             arms: The arm specs.
             armature: Reflected rotor inertia per joint name [kg*m^2], added to
                 the model's mass matrix (URDF cannot carry it).
+            damping: Viscous damping per joint name [N*m*s/rad], replacing the file's
+                (:attr:`joint_damping`).
             name: The display name (default: the file's stem).
             source: The file the model came from (default: ``model_path``).
             mjcf_path: The MuJoCo scene of the same robot, if there is one.
@@ -332,8 +358,8 @@ class RobotModel:
             q_reference: The full configuration of the joints that belong to no arm.
 
         Raises:
-            SpecError: if the file is missing, Pinocchio cannot parse it, or an armature names an
-                unknown joint.
+            SpecError: if the file is missing, Pinocchio cannot parse it, or an armature or damping
+                names an unknown joint.
         """
         path = Path(model_path)
         if not path.is_file():
@@ -345,6 +371,12 @@ class RobotModel:
                     f"armature given for unknown joint '{jn}'; " + closest_names(jn, list(pin_model.names)[1:])
                 )
             pin_model.armature[pin_model.joints[pin_model.getJointId(jn)].idx_v] = float(value)
+        for jn, value in (damping or {}).items():
+            if jn not in pin_model.names:
+                raise SpecError(
+                    f"damping given for unknown joint '{jn}'; " + closest_names(jn, list(pin_model.names)[1:])
+                )
+            pin_model.damping[pin_model.joints[pin_model.getJointId(jn)].idx_v] = float(value)
         return cls(
             pin_model,
             arms,

@@ -8,7 +8,7 @@ One idea per module, in the order a run uses them:
 * :mod:`.planners`: the :class:`~.planners.Planner` interface: the LAC planner, fault injection;
   :mod:`.peers`: the mink peer.
 * :mod:`.choice`: what runs: the planner and its solver (via :mod:`lac_casadi.codegen.registry`), the loop.
-* :mod:`.plan`: q_d(t) between knots and its safety rate limit.
+* :mod:`.plan`: q_d(t) between knots, its safety rate limit, and the velocity-continuous plan switch.
 * :mod:`.schedule`: when the planner runs, when its plan takes effect, and its fallback.
 * :mod:`.loops`: the Python and the compiled control loop behind one interface.
 * :mod:`.metrics`: one accumulator of metrics.json's keys for both loops.

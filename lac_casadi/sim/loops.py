@@ -1,8 +1,11 @@
 """The 1 kHz control steps: the Python loop (the reference) and the compiled loop, behind one interface.
 
 A :class:`ControlLoop` runs the control steps i0 .. i1-1 between two planner events: q_d from
-the plan through the rate limit (:func:`~lac_casadi.sim.plan.rate_limit_q_d`), the impedance
-controller, torque clipping, the metrics, the log rows, the distance samples and ``mj_step``.
+the plan through the rate limit (:func:`~lac_casadi.sim.plan.rate_limit_q_d`), the desired
+nullspace velocity dq_d = (q_d_i - q_d_(i-1)) / dt of the applied q_d (zero at the first step,
+where the applied q_d before is q_init), the impedance controller (with the step's target pose,
+twist and acceleration), torque clipping, the metrics,
+the log rows, the distance samples and ``mj_step``.
 :class:`PythonLoop` does it step by step in Python; :class:`CompiledLoop` in one call of the
 generated loop of :mod:`lac_casadi.codegen.loop_lib` (the same law, tested against it). Both feed
 one :class:`~lac_casadi.sim.metrics.MetricsAccumulator` and return the same log columns.
@@ -130,6 +133,7 @@ class PythonLoop:
         self.robot, self.scene, self.ctrl, self.targets, self.metrics = robot, scene, ctrl, targets, metrics
         self.log_every, self.distance_every = settings.log_every, settings.distance_every
         self.q_d_step, self._q_d_prev = q_d_step, q_init.copy()
+        self._dq_d_prev = np.zeros_like(self._q_d_prev)  # [rad/s]: at rest before the first step
         self.external_force, self.on_sample = external_force, on_sample
         self._jac_arms = [(robot.frame_id(a.flange_frame), robot.v_index[robot.arm_slice(a.name)]) for a in robot.arms]
         self._rows: dict[str, list] = {k: [] for k in LOG_COLUMNS}
@@ -151,10 +155,15 @@ class PythonLoop:
         if scene.diverged(q, dq):
             return unstable_message(t)
         q_d, limited = rate_limit_q_d(plan(t), self._q_d_prev, self.q_d_step)
+        # The operations of loop.c's lac_rate_limit and lac_velocity_jump, so both loops agree to the bit.
+        dq_d = (q_d - self._q_d_prev) / scene.dt
         self.metrics.rate_limited_steps += limited
-        self._q_d_prev = q_d
+        self.metrics.add_velocity_jump(float(np.max(np.abs(dq_d - self._dq_d_prev))))
+        self._q_d_prev, self._dq_d_prev = q_d, dq_d
         tg = self.targets
-        out = self.ctrl.compute(q, dq, tg.positions[i], tg.rotations[i], q_d, tg.twists[i])
+        out = self.ctrl.compute(
+            q, dq, tg.positions[i], tg.rotations[i], q_d, tg.twists[i], dq_d=dq_d, target_a=tg.accelerations[i]
+        )
         if not np.all(np.isfinite(out.tau)):
             return nonfinite_torque_message(t)
         scene.d.ctrl[scene.act] = out.tau
@@ -250,6 +259,7 @@ class CompiledLoop:
             ctrl.gain_vector(), robot.effort_limit, scene.dt, poses, targets.twists.reshape(n, 6 * n_arms),
             -(-steps // settings.log_every), -(-steps // settings.distance_every),
             settings.log_every, settings.distance_every, q_init=q_init, q_d_step=q_d_step,
+            target_a=targets.accelerations.reshape(n, 6 * n_arms),
         )  # fmt: skip
         scene.d.xfrc_applied[:] = 0
         self._shown: Plan | None = None
@@ -271,6 +281,7 @@ class CompiledLoop:
         # The accumulator's slots, named once: loop.c's LAC_ACC_* (codegen.loop_lib.ACC_*).
         m.torque_clip_steps, m.limit_violations = int(acc[loop_lib.ACC_CLIP]), int(acc[loop_lib.ACC_VIOL])
         m.steps, m.rate_limited_steps = int(acc[loop_lib.ACC_STEPS]), int(acc[loop_lib.ACC_QDLIM])
+        m.velocity_jump_max = float(acc[loop_lib.ACC_DQDJUMP])
         m.min_limit_margin, m.orientation_max = float(acc[loop_lib.ACC_MARGIN]), float(acc[loop_lib.ACC_ROT])
         pe = loop_lib.ACC_PEMAX
         m.position_max, m.position_sq_sum = acc[pe : pe + n_arms].copy(), acc[pe + n_arms : pe + 2 * n_arms].copy()

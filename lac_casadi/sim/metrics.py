@@ -46,6 +46,8 @@ class MetricsAccumulator:
         failures: ``(t [s], status)`` of every discarded solve.
         best_effort_solves: Best-effort plans applied.
         velocity_ratio_max: Fastest planned joint speed over its limit, over every accepted plan [-].
+        velocity_jump_max: Largest change of the applied dq_d between two control steps, any
+            joint [rad/s] (dq_d: the applied q_d's finite difference; zero before the first step).
     """
 
     n_arms: int
@@ -63,6 +65,7 @@ class MetricsAccumulator:
     failures: list[tuple[float, str]] = field(default_factory=list)
     best_effort_solves: int = 0
     velocity_ratio_max: float = 0.0
+    velocity_jump_max: float = 0.0
 
     def __post_init__(self) -> None:
         self.position_max = np.zeros(self.n_arms)
@@ -86,6 +89,11 @@ class MetricsAccumulator:
         self.position_sq_sum += np.square(position_error)
         self.orientation_max = max(self.orientation_max, float(np.max(orientation_error)))
         self.steps += 1
+
+    def add_velocity_jump(self, jump: float) -> None:
+        """One control step's largest |dq_d_i - dq_d_(i-1)| over the joints [rad/s]."""
+        if jump > self.velocity_jump_max:
+            self.velocity_jump_max = jump
 
     def add_sample(self, distance: float, mus: list[float]) -> None:
         """One distance sample [m] and each arm's manipulability [-]."""
@@ -120,5 +128,8 @@ class MetricsAccumulator:
             "qd_velocity_ratio_max": float(self.velocity_ratio_max),
             # Control steps in which the rate limit changed q_d (a jump at a plan switch, say).
             "qd_rate_limited_steps": int(self.rate_limited_steps),
+            # The largest step of the applied dq_d between two control steps [rad/s]: with piecewise-
+            # linear plans, the kinks at plan switches (what D_null * feedforward turns into torque steps).
+            "qd_velocity_jump_max": float(self.velocity_jump_max),
             "real_time_factor": float(n * dt / wall) if wall > 0 else float("inf"),
         }

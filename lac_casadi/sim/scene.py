@@ -2,21 +2,28 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import mujoco
 import numpy as np
 
 from ..errors import InputError, SpecError
 from ..robots.model import RobotModel
 
-__all__ = ["Scene", "grasp_bar", "scene_model"]
+__all__ = ["Scene", "SceneEdit", "grasp_bar", "scene_model"]
+
+# f(model): changes the compiled MuJoCo model in place before a run reads it (a measurement's
+# edit: zero joint damping or armature, no actuator limits, another timestep, ...).
+SceneEdit = Callable[[mujoco.MjModel], None]
 
 
-def scene_model(robot: RobotModel, attach_bar: bool = False) -> mujoco.MjModel:
+def scene_model(robot: RobotModel, attach_bar: bool = False, edit: SceneEdit | None = None) -> mujoco.MjModel:
     """The MuJoCo model a run simulates: the robot's MJCF, with the bar parked unless it is attached.
 
     A parked bar keeps its place (gravity compensated, its contacts off) instead of resting on
     the floor through four contacts, which cost about 30 % of each ``mj_step``; it touches
-    nothing, so the arms move exactly as beside a resting bar.
+    nothing, so the arms move exactly as beside a resting bar. ``edit``, when given, then
+    changes the compiled model in place (before any ``MjData`` of it exists).
     """
     spec = mujoco.MjSpec.from_file(str(robot.mjcf_path))
     bar = spec.body("bar")
@@ -24,7 +31,10 @@ def scene_model(robot: RobotModel, attach_bar: bool = False) -> mujoco.MjModel:
         bar.gravcomp = 1.0
         for geom in bar.geoms:
             geom.contype = geom.conaffinity = 0
-    return spec.compile()
+    m = spec.compile()
+    if edit is not None:
+        edit(m)
+    return m
 
 
 def grasp_bar(m: mujoco.MjModel, d: mujoco.MjData, robot: RobotModel) -> None:
@@ -61,6 +71,8 @@ class Scene:
         robot: The robot (its ``mjcf_path`` is simulated).
         q_init: Initial configuration (nq,) [rad], already checked.
         attach_bar: Place the bar between the flanges and activate the grasp welds.
+        scene_edit: Changes the MuJoCo model in place before anything reads it (its
+            timestep becomes the run's control step), or ``None``.
 
     Attributes:
         m, d: MuJoCo model and data.
@@ -73,10 +85,12 @@ class Scene:
         SpecError: The MJCF lacks a motor for an arm joint, or the bar when ``attach_bar``.
     """
 
-    def __init__(self, robot: RobotModel, q_init: np.ndarray, attach_bar: bool = False) -> None:
+    def __init__(
+        self, robot: RobotModel, q_init: np.ndarray, attach_bar: bool = False, scene_edit: SceneEdit | None = None
+    ) -> None:
         if robot.mjcf_path is None:
             raise InputError("the robot has no MuJoCo scene (mjcf_path); give a robot loaded from a description")
-        m = self.m = scene_model(robot, attach_bar)
+        m = self.m = scene_model(robot, attach_bar, scene_edit)
         d = self.d = mujoco.MjData(m)
         jids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in robot.joint_names]
         self.qadr = np.array([m.jnt_qposadr[j] for j in jids])
@@ -87,6 +101,8 @@ class Scene:
         d.qpos[self.qadr] = q_init
         mujoco.mj_forward(m, d)
         self.dt = float(m.opt.timestep)
+        if not (np.isfinite(self.dt) and self.dt > 0):
+            raise InputError(f"the MuJoCo timestep is {self.dt!r} s (after scene_edit); it must be > 0")
         geom = {c.name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, c.name) for c in robot.capsules}
         self.pair_geoms = [
             (geom[p.names[0]], geom[p.names[1]]) for p in robot.pairs if min(geom[n] for n in p.names) >= 0

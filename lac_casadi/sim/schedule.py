@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 from .metrics import MetricsAccumulator
-from .plan import Plan, VelocityLimits
+from .plan import Plan, VelocityLimits, blend_switch
 from .planners import PlanInput, Planner, PlannerResult
 from .targets import Targets
 
@@ -39,6 +39,7 @@ class PlanSchedule:
         realtime: Apply each plan only after its solve time.
         budget_ms: Discard solves slower than this [ms]; ``None``: no budget.
         metrics: Where solves, failures and plan speeds are counted.
+        blend: Make each switch velocity-continuous (:func:`~lac_casadi.sim.plan.blend_switch`).
 
     Attributes:
         plan: The plan in effect.
@@ -56,9 +57,10 @@ class PlanSchedule:
         realtime: bool,
         budget_ms: float | None,
         metrics: MetricsAccumulator,
+        blend: bool = False,
     ) -> None:
         self.planner, self.every, self.dt, self.targets, self.limits = planner, every, dt, targets, limits
-        self.realtime, self.budget_ms, self.metrics = realtime, budget_ms, metrics
+        self.realtime, self.budget_ms, self.metrics, self.blend = realtime, budget_ms, metrics, blend
         self.plan = Plan([0.0], [q_init])
         self._pending: tuple[float, Plan] | None = None  # (when it takes effect [s], the plan)
         self._history = [q_init.copy(), q_init.copy(), q_init.copy()]
@@ -71,7 +73,8 @@ class PlanSchedule:
         takes effect, and the planner updates when its step has come."""
         t = i * self.dt
         if self._pending is not None and t >= self._pending[0]:
-            self.plan, self._pending = self._pending[1], None
+            self._switch(i, self._pending[1])
+            self._pending = None
         # With realtime, a planner still busy with the last solve skips this update (one planner thread).
         if self.planner is not None and i % self.every == 0 and self._pending is None:
             self._update(i, t, q)
@@ -100,11 +103,15 @@ class PlanSchedule:
             q.copy(), np.array(self._history), tg.positions[idx], tg.rotations[idx], tg.twists[idx], period
         )
         res = self.planner.plan(inputs, self._last_good)
-        self._judge(t, res)
+        self._judge(i, res)
 
-    def _judge(self, t: float, res: PlannerResult) -> None:
-        """Apply (or schedule) the plan of ``res``, or count why it is discarded."""
-        m = self.metrics
+    def _switch(self, i: int, new: Plan) -> None:
+        """``new`` takes effect at control step i (bent to carry on the old plan's velocity with ``blend``)."""
+        self.plan = blend_switch(self.plan, new, i, self.dt) if self.blend else new
+
+    def _judge(self, i: int, res: PlannerResult) -> None:
+        """Apply (or schedule) the plan of ``res``, solved at control step i, or count why it is discarded."""
+        m, t = self.metrics, i * self.dt
         m.add_solve(res.wall_time)
         over = self.budget_ms is not None and 1e3 * res.wall_time > self.budget_ms
         # A best-effort plan (converged, but the targets are out of reach) is still the best
@@ -120,7 +127,7 @@ class PlanSchedule:
             if self.realtime:
                 self._pending = (t + res.wall_time, new)
             else:
-                self.plan = new
+                self._switch(i, new)
         elif over:
             m.add_failure(t, f"over budget ({1e3 * res.wall_time:.2f} ms)")
         elif usable:

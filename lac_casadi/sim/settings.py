@@ -71,6 +71,9 @@ class RunSettings:
             ``"auto"``: compiled when ``use_generated`` and it is built (or
             ``build_generated``), else Python. Runs with an external force, the
             bar, or a viewer or video hook always use the Python loop. ``RunResult.loop`` says which ran.
+        blend_switches: Make q_d's velocity continuous at each plan switch: the new plan's
+            start is bent into a cubic Hermite segment from the applied q_d and dq_d
+            (:func:`~lac_casadi.sim.plan.blend_switch`); off: the plans are applied as they are.
     """
 
     duration: float = 5.0
@@ -87,6 +90,7 @@ class RunSettings:
     log_every: int = 1
     faults: FaultInjection | None = None
     loop: str = "auto"
+    blend_switches: bool = False
 
     def __post_init__(self) -> None:
         if self.generated_dir is None:  # resolved once, so every later reader sees one folder

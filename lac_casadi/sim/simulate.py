@@ -51,7 +51,7 @@ from .metrics import MetricsAccumulator
 from .notices import MissingBuild, Notices
 from .plan import Plan, VelocityLimits, rate_limit_q_d
 from .planners import FaultyPlanner, Planner, PlanSolver
-from .scene import Scene, scene_model
+from .scene import Scene, SceneEdit, scene_model
 from .schedule import PROGRESS_EVERY, PlanSchedule
 from .settings import GENERATED_KIND, LOOPS, MODES, FaultInjection, RunSettings
 from .targets import PoseSampler, Targets
@@ -64,6 +64,7 @@ __all__ = [
     "Plan",
     "RunResult",
     "RunSettings",
+    "SceneEdit",
     "planner_problem",
     "rate_limit_q_d",
     "scene_model",
@@ -179,6 +180,7 @@ def simulate(
     progress: Progress | None = None,
     on_sample: SampleHook | None = None,
     solver: PlanSolver | None = None,
+    scene_edit: SceneEdit | None = None,
 ) -> RunResult:
     """Run the closed loop.
 
@@ -202,9 +204,13 @@ def simulate(
         solver: The planner's :class:`~lac_casadi.nlp.Solver` for the modes ``horizon``,
             ``rti`` and ``sequential``, instead of the one the settings pick; its problem
             must have the run's horizon and time step (:func:`planner_problem`).
+        scene_edit: ``f(model)``, changing the simulated MuJoCo model in place before the run
+            reads it (for measurements: zero joint damping or armature, no actuator limits, a
+            smaller timestep). Both loops step the edited model, and its timestep is the
+            control step. The controller's own model (Pinocchio) is not edited.
     """
     q_init, notices = _start(robot, q_init, settings)
-    scene = Scene(robot, q_init, attach_bar)
+    scene = Scene(robot, q_init, attach_bar, scene_edit)
     ctrl = ImpedanceController(robot, gains)
     dt, every, steps = scene.dt, settings.planner_every(scene.dt), int(round(settings.duration / scene.dt))
     planner, config = make_planner(
@@ -218,7 +224,7 @@ def simulate(
     targets = Targets.sample(trajectory, steps + n_plan * every + 1, dt)
     schedule = PlanSchedule(
         planner, q_init, every, dt, targets, limits,
-        realtime=settings.realtime, budget_ms=settings.budget_ms, metrics=metrics,
+        realtime=settings.realtime, budget_ms=settings.budget_ms, metrics=metrics, blend=settings.blend_switches,
     )  # fmt: skip
     loop = make_loop(
         robot, scene, ctrl, targets, settings, q_init, limits.q_d_step, metrics, notices,

@@ -10,7 +10,7 @@
 No weights and no horizon live here.
 """
 
-from .control_law import GAIN_SCALARS, controller_function, log3_expr
+from .control_law import GAIN_SCALARS, controller_function, flange_bias_function, log3_expr
 from .dynamics import mass_matrix_function, nonlinear_effects_function, rnea_expr
 from .kinematics import SymbolicModel
 from .linalg import NORM_EPS, capsule_distance_function, cholesky_sx, segment_closest_parameters
@@ -22,6 +22,7 @@ __all__ = [
     "capsule_distance_function",
     "cholesky_sx",
     "controller_function",
+    "flange_bias_function",
     "log3_expr",
     "mass_matrix_function",
     "nonlinear_effects_function",

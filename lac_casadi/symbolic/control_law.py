@@ -8,16 +8,32 @@ and the function that codegen generates as C for the fast closed loop.
 from __future__ import annotations
 
 import casadi as ca
+import numpy as np
 
 from ..errors import InputError
 from ..robots.model import RobotModel
 from .kinematics import SymbolicModel, mass_matrix_function, nonlinear_effects_function
 
-__all__ = ["GAIN_SCALARS", "controller_function", "log3_expr"]
+__all__ = ["GAIN_SCALARS", "controller_function", "flange_bias_function", "log3_expr"]
 
 
-# Layout of the gain vector of controller_function: these 9 scalars, then c1, c2 and q_mid (nq each).
-GAIN_SCALARS = ("k_pos", "k_rot", "d_pos", "d_rot", "k_null", "d_null", "k_limit", "limit_steepness", "pinv_damping")
+# Layout of the gain vector of controller_function: these 13 scalars, then c1, c2 and q_mid (nq each).
+# The last four are 0/1-style weights of optional terms, so one compiled law serves every setting.
+GAIN_SCALARS = (
+    "k_pos",
+    "k_rot",
+    "d_pos",
+    "d_rot",
+    "k_null",
+    "d_null",
+    "k_limit",
+    "limit_steepness",
+    "pinv_damping",
+    "feedforward",
+    "bias_compensation",
+    "damping_compensation",
+    "acceleration_feedforward",
+)
 
 
 def _skew_vee(M: ca.SX) -> ca.SX:
@@ -72,16 +88,98 @@ def _spd_solve(A: ca.SX, b: ca.SX) -> ca.SX:
     return ca.vertcat(*x)
 
 
+def _jdot_dq(twist: ca.SX, q: ca.SX, dq: ca.SX) -> ca.SX:
+    """Jdot dq = d(J(q) dq)/dq . dq: the flange's classical acceleration at zero joint acceleration.
+
+    ``twist`` is J(q) dq with dq a symbol independent of q, so its directional derivative in q
+    along dq is sum_i (dJ/dq_i) dq_i dq (``jtimes``, forward mode).
+    """
+    return ca.jtimes(twist, q, dq)
+
+
+def flange_bias_function(robot: RobotModel) -> ca.Function:
+    """``flange_bias: (q, dq) -> jdot_dq``: per arm Jdot dq (6 each, linear then angular) [m/s^2, rad/s^2].
+
+    The velocity-product part of the flange acceleration x_dd = J ddq + Jdot dq, with J the
+    world-aligned flange Jacobian: the expression the control law's ``bias_compensation`` uses.
+    """
+    sym = SymbolicModel(robot)
+    dq = ca.SX.sym("dq", robot.nq)
+    parts = []
+    for arm in robot.arms:
+        J = sym.frame_jacobian_expr(arm.flange_frame, arm.joints)
+        parts.append(_jdot_dq(ca.mtimes(J, dq[robot.arm_slice(arm.name)]), sym.q, dq))
+    return ca.Function("flange_bias", [sym.q, dq], [ca.vertcat(*parts)], ["q", "dq"], ["jdot_dq"])
+
+
+def _arm_law(
+    sym: SymbolicModel,
+    arm_index: int,
+    sl: slice,
+    frame: str,
+    joints: tuple[str, ...],
+    ins: dict[str, ca.SX],
+    M: ca.SX,
+    projector: str,
+) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX, ca.SX]:
+    """One arm's (J^T F, projected nullspace torque, position error, rotation error, J).
+
+    F = K_p e + D_p de - c_bias Lambda (Jdot dq) + c_acc Lambda a_d with Lambda = (J M_a^-1 J^T +
+    lam^2 I)^-1, M_a the arm's block of M; Jdot dq is the derivative of J(q) dq along dq (``jtimes``),
+    the classical flange acceleration at zero joint acceleration; a_d the target acceleration.
+    """
+    a, q, dq, g = arm_index, ins["q"], ins["dq"], ins["g"]
+    p, R = sym.frame_pose_expr(frame)
+    J = sym.frame_jacobian_expr(frame, joints)
+    target, target_v = ins["target"], ins["target_v"]
+    p_d = target[12 * a : 12 * a + 3]
+    R_d = ca.reshape(target[12 * a + 3 : 12 * a + 12], 3, 3)
+    e_p, e_r = p_d - p, log3_expr(ca.mtimes(R_d, R.T))
+    twist = ca.mtimes(J, dq[sl])
+    de = target_v[6 * a : 6 * a + 6] - twist
+    F = ca.vertcat(g["k_pos"] * e_p + g["d_pos"] * de[:3], g["k_rot"] * e_r + g["d_rot"] * de[3:])
+    Ma = M[sl, sl]  # the arms are independent chains on a fixed base: M is block diagonal
+    A = ca.mtimes(J, _spd_solve(Ma, J.T)) + g["pinv_damping"] ** 2 * ca.SX.eye(6)  # Lambda^-1
+    jdot_dq = _jdot_dq(twist, q, dq)
+    F = F - g["bias_compensation"] * _spd_solve(A, jdot_dq)
+    # A separate term, switched off exactly at c_acc = 0 (if_else, C's ?:: a non-finite a_d does
+    # not reach F): the law without it to the last bit, for any c_bias.
+    c_acc = g["acceleration_feedforward"]
+    feed_a = c_acc * _spd_solve(A, ins["target_a"][6 * a : 6 * a + 6])
+    F = ca.if_else(c_acc != 0, F + feed_a, F)
+    nd = ins["null_des"][sl]
+    if projector == "kinematic":  # P = I - J^T (J J^T + lam^2 I)^-1 J
+        Ak = ca.mtimes(J, J.T) + g["pinv_damping"] ** 2 * ca.SX.eye(6)
+        ns = nd - ca.mtimes(J.T, _spd_solve(Ak, ca.mtimes(J, nd)))
+    else:  # P = I - J^T Lambda J M_a^-1
+        ns = nd - ca.mtimes(J.T, _spd_solve(A, ca.mtimes(J, _spd_solve(Ma, nd))))
+    return ca.mtimes(J.T, F), ns, ca.norm_2(e_p), ca.norm_2(e_r), J
+
+
 def controller_function(robot: RobotModel, projector: str = "kinematic") -> ca.Function:
     """The control law of the impedance controller with the given projector, as one SX function.
 
-    ``lac_control(q, dq, q_d, target, target_v, gains) -> (tau, tau_null, pos_err, rot_err, J)``:
-    ``target`` is, per arm, the flange position then its rotation column-major
-    (12 per arm); ``target_v`` the flange twists (6 per arm); ``gains`` the
+    ``lac_control(q, dq, q_d, dq_d, target, target_v, target_a, gains) -> (tau, tau_null, pos_err, rot_err, J)``:
+    ``dq_d`` is the desired nullspace velocity [rad/s] (the finite difference of the applied
+    q_d); ``target`` is, per arm, the flange position then its rotation column-major
+    (12 per arm); ``target_v`` the flange twists (6 per arm: [m/s], [rad/s], world frame);
+    ``target_a`` their time derivatives, the target accelerations (6 per arm: [m/s^2],
+    [rad/s^2], world frame); ``gains`` the
     :data:`GAIN_SCALARS` then c1, c2 and q_mid (see
     :meth:`~lac_casadi.control.impedance.ImpedanceController.gain_vector`).
-    ``tau`` is before clipping; ``J`` is 6 x nq, the arms' flange Jacobians side by
-    side. It is the generated controller of the fast closed loop, tested against
+
+    The law (the method's eq. 1-4, 11-13, with four switchable terms, each 0 by default)::
+
+        tau_null = K_null (q_d - q) + D_null (c_ff dq_d - dq) + tau_limit          (eq. 4)
+        F        = K_p e + D_p de - c_bias Lambda (Jdot dq) + c_acc Lambda a_d     (eq. 1)
+        tau      = J^T F + P tau_null + g + C dq + c_damp b dq                     (eq. 2-3)
+
+    with c_ff, c_bias, c_damp, c_acc the gains ``feedforward``, ``bias_compensation``,
+    ``damping_compensation`` and ``acceleration_feedforward``, Lambda = (J M_a^-1 J^T +
+    lam^2 I)^-1 per arm, a_d = ``target_a``, and b the model's viscous joint damping
+    (:attr:`~lac_casadi.robots.model.RobotModel.joint_damping`). ``tau`` is before clipping;
+    ``J`` is 6 x nq, the arms' flange Jacobians side by side. It is the generated controller
+    of the fast closed loop, tested against
     :meth:`~lac_casadi.control.impedance.ImpedanceController.compute`.
     """
     if projector not in ("kinematic", "dynamic"):
@@ -89,47 +187,40 @@ def controller_function(robot: RobotModel, projector: str = "kinematic") -> ca.F
     sym = SymbolicModel(robot)
     nq, na = robot.nq, len(robot.arms)
     q = sym.q
-    dq, q_d = ca.SX.sym("dq", nq), ca.SX.sym("q_d", nq)
+    dq, q_d, dq_d = ca.SX.sym("dq", nq), ca.SX.sym("q_d", nq), ca.SX.sym("dq_d", nq)
     target, target_v = ca.SX.sym("target", 12 * na), ca.SX.sym("target_v", 6 * na)
+    target_a = ca.SX.sym("target_a", 6 * na)
     gains = ca.SX.sym("gains", len(GAIN_SCALARS) + 3 * nq)
-    k_pos, k_rot, d_pos, d_rot, k_null, d_null, k_m, b, lam = (gains[i] for i in range(len(GAIN_SCALARS)))
+    g = {name: gains[i] for i, name in enumerate(GAIN_SCALARS)}
     g0 = len(GAIN_SCALARS)
     c1, c2, mid = gains[g0 : g0 + nq], gains[g0 + nq : g0 + 2 * nq], gains[g0 + 2 * nq :]
-    k_lim = ca.fabs(k_m * (ca.tanh(b * (q - c1)) + ca.tanh(b * (q - c2))))
-    null_des = k_null * (q_d - q) - d_null * dq - k_lim * (q - mid) - 2 * ca.sqrt(k_lim) * dq
+    k_lim = ca.fabs(
+        g["k_limit"] * (ca.tanh(g["limit_steepness"] * (q - c1)) + ca.tanh(g["limit_steepness"] * (q - c2)))
+    )
+    null_des = (
+        g["k_null"] * (q_d - q)
+        + g["d_null"] * (g["feedforward"] * dq_d - dq)
+        - k_lim * (q - mid)
+        - 2 * ca.sqrt(k_lim) * dq
+    )
     nle = nonlinear_effects_function(robot)(q, dq)
-    M = mass_matrix_function(robot)(q) if projector == "dynamic" else None
-    tau_task, tau_ns, pos_err, rot_err, jacs = [], [], [], [], []
-    for a, arm in enumerate(robot.arms):
-        sl = robot.arm_slice(arm.name)
-        p, R = sym.frame_pose_expr(arm.flange_frame)
-        J = sym.frame_jacobian_expr(arm.flange_frame, arm.joints)
-        p_d = target[12 * a : 12 * a + 3]
-        R_d = ca.reshape(target[12 * a + 3 : 12 * a + 12], 3, 3)
-        e_p, e_r = p_d - p, log3_expr(ca.mtimes(R_d, R.T))
-        twist = ca.mtimes(J, dq[sl])
-        de = target_v[6 * a : 6 * a + 6] - twist
-        F = ca.vertcat(k_pos * e_p + d_pos * de[:3], k_rot * e_r + d_rot * de[3:])
-        tau_task.append(ca.mtimes(J.T, F))
-        nd = null_des[sl]
-        if M is None:  # P = I - J^T (J J^T + lam^2 I)^-1 J
-            A = ca.mtimes(J, J.T) + lam**2 * ca.SX.eye(6)
-            tau_ns.append(nd - ca.mtimes(J.T, _spd_solve(A, ca.mtimes(J, nd))))
-        else:  # P = I - J^T (J M^-1 J^T + lam^2 I)^-1 J M^-1, with the arm's own block of M
-            Ma = M[sl, sl]
-            A = ca.mtimes(J, _spd_solve(Ma, J.T)) + lam**2 * ca.SX.eye(6)
-            tau_ns.append(nd - ca.mtimes(J.T, _spd_solve(A, ca.mtimes(J, _spd_solve(Ma, nd)))))
-        pos_err.append(ca.norm_2(e_p))
-        rot_err.append(ca.norm_2(e_r))
-        jacs.append(J)
-    tau_ns = ca.vertcat(*tau_ns)
-    tau = ca.vertcat(*tau_task) + tau_ns + nle
-    outs = [tau, tau_ns, ca.vertcat(*pos_err), ca.vertcat(*rot_err), ca.horzcat(*jacs)]
+    M = mass_matrix_function(robot)(q)
+    ins = {"q": q, "dq": dq, "g": g, "target": target, "target_v": target_v, "target_a": target_a}
+    ins["null_des"] = null_des
+    parts = [
+        _arm_law(sym, a, robot.arm_slice(arm.name), arm.flange_frame, arm.joints, ins, M, projector)
+        for a, arm in enumerate(robot.arms)
+    ]
+    tau_ns = ca.vertcat(*[pt[1] for pt in parts])
+    damping = ca.DM(np.asarray(robot.joint_damping, dtype=float))
+    tau = ca.vertcat(*[pt[0] for pt in parts]) + tau_ns + nle + g["damping_compensation"] * damping * dq
+    outs = [tau, tau_ns, ca.vertcat(*[pt[2] for pt in parts]), ca.vertcat(*[pt[3] for pt in parts])]
+    outs.append(ca.horzcat(*[pt[4] for pt in parts]))
     return ca.Function(
         "lac_control",
-        [q, dq, q_d, target, target_v, gains],
+        [q, dq, q_d, dq_d, target, target_v, target_a, gains],
         outs,
-        ["q", "dq", "q_d", "target", "target_v", "gains"],
+        ["q", "dq", "q_d", "dq_d", "target", "target_v", "target_a", "gains"],
         ["tau", "tau_null", "pos_err", "rot_err", "J"],
         {"cse": True},
     )

@@ -12,7 +12,10 @@ the default). A scenario file::
                  t, <arm> = [dx, dy, dz] [m]: world-frame offsets of each flange from
                  its start pose, orientation held (robot-agnostic), or type = "csv"
                  with file = "path"
-    [controller] overrides of ControllerGains fields (optional)
+    [controller] overrides of ControllerGains fields (optional), e.g. projector,
+                 k_null, and the task-decoupling weights feedforward (of dq_d in
+                 eq. 4), bias_compensation (F -= c Lambda Jdot dq) and
+                 damping_compensation (tau += c b dq), each in [0, 1] by intent
     [weights]    overrides of Weights fields (optional)
     [planner]    lac_rate [Hz], horizon (optional)
 """
@@ -28,7 +31,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 import numpy as np
 
 from ..control.impedance import ControllerGains
-from ..errors import InputError, SpecError, closest_names
+from ..errors import InputError, LacError, SpecError, closest_names
 from ..nlp import Weights
 from ..paths import data_dir
 from ..toml_io import read_toml
@@ -75,7 +78,10 @@ def _override(cls: type[_Options], defaults: _Options, table: dict[str, Any], wh
     for key in table:
         if key not in names:
             raise SpecError(f"{where}: unknown key '{key}'; " + closest_names(key, sorted(names)))
-    return dataclasses.replace(defaults, **table)
+    try:
+        return dataclasses.replace(defaults, **table)
+    except LacError as exc:  # the dataclass names the field and the rule; the file and table say where
+        raise SpecError(f"{where}: {exc}") from None
 
 
 def _waypoints(path: Path, wps: object, arm_names: list[str], width: int, what: str) -> tuple[list[float], np.ndarray]:

@@ -99,8 +99,9 @@ def _reach(robot):
     return q0, min_jerk([0.02, 0.25], [p0, p0 + [0.0, 0.08, -0.04]], rotations=[R0, R0])
 
 
-def _loop(robot, folder, n: int = STEPS):
-    """A loop of ``folder`` on its own MuJoCo model and data, at rest at HOME, with its first plan."""
+def _loop(robot, folder, n: int = STEPS, **options):
+    """A loop of ``folder`` on its own MuJoCo model and data, at rest at HOME, with its first plan;
+    ``options`` go to :class:`GeneratedLoop`."""
     q0, traj = _reach(robot)
     m = scene_model(robot)
     d = mujoco.MjData(m)
@@ -118,7 +119,7 @@ def _loop(robot, folder, n: int = STEPS):
     ctrl = ImpedanceController(robot)
     loop = GeneratedLoop(
         folder, robot, m, d, qa, va, act, pairs, ctrl.gain_vector(), robot.effort_limit, dt, target,
-        v.reshape(n, 12), n, n, 1, 5, q_init=q0, q_d_step=robot.velocity_limit * dt,
+        v.reshape(n, 12), n, n, 1, 5, q_init=q0, q_d_step=robot.velocity_limit * dt, **options,
     )  # fmt: skip
     return loop, d, qa, q0
 
@@ -249,3 +250,5 @@ def test_bad_shapes_are_refused(robot, folder):
         loop.set_plan(np.zeros(3), np.zeros((2, 14)))
     with pytest.raises(InputError, match=r"steps 0..11 asked for, targets given for 0..10"):
         loop.run(0, 11)
+    with pytest.raises(InputError, match=r"target_a has shape \(10, 6\); it needs target_v's \(10, 12\)"):
+        _loop(robot, folder, 10, target_a=np.zeros((10, 6)))

@@ -45,7 +45,8 @@ def test_tiny_sweep_writes_table_csv_json_and_plots(tiny_jobs, tiny_rows, tmp_pa
     table = format_table(tiny_rows)
     lines = table.splitlines()
     assert len(lines) == 2 + 3 and "min dist [mm]" in lines[0] and "closed-loop cost" in lines[0]
-    assert lines[2].startswith("| collision | none | - | all |") and lines[4].startswith("| collision | horizon | 3 |")
+    assert lines[2].startswith("| collision | default | none | - | all |")
+    assert lines[4].startswith("| collision | default | horizon | 3 |")
     files = write_outputs(tiny_rows, tmp_path)
     names = {f.name for f in files}
     assert {"compare.md", "compare.csv", "compare.json"} <= names
@@ -63,6 +64,19 @@ def test_tiny_sweep_writes_table_csv_json_and_plots(tiny_jobs, tiny_rows, tmp_pa
     assert len(data[0]["series"]["t"]) == len(data[0]["series"]["min_distance"]) == 30
     # the planner ran: solve times logged for horizon rows only
     assert data[0]["metrics"]["solve_ms_median"] == 0 and data[1]["metrics"]["solve_ms_median"] > 0
+    # the increase over none: 1 for none itself, the ratio of the error maxima for the planner rows
+    assert "pos / none" in lines[0] and "ori / none" in lines[0]
+    assert (
+        float(csv_rows[0]["position_max_over_none"]) == 1.0 and float(csv_rows[0]["orientation_max_over_none"]) == 1.0
+    )
+    for r, c in zip(tiny_rows[1:], csv_rows[1:]):
+        for ratio, metric in (
+            ("position_max_over_none", "position_max_m"),
+            ("orientation_max_over_none", "orientation_max_rad"),
+        ):
+            expected = r["metrics"][metric] / tiny_rows[0]["metrics"][metric]
+            assert float(c[ratio]) == pytest.approx(expected, rel=1e-12)
+    assert data[1]["extra"]["position_max_over_none"] == pytest.approx(float(csv_rows[1]["position_max_over_none"]))
 
 
 def test_closed_loop_cost_terms_add_up(tiny_rows):
@@ -128,7 +142,7 @@ def test_a_failing_run_is_reported_and_the_others_finish(tmp_path):
     assert rows[0]["status"].startswith("error: SpecError:") and "not valid TOML" in rows[0]["status"]
     assert rows[1]["status"] == "ok" and rows[1]["metrics"]["min_distance_m"] > 0
     table = format_table(rows)
-    assert "error: SpecError" in table and "| collision | none | - | all |" in table
+    assert "error: SpecError" in table and "| collision | default | none | - | all |" in table
 
 
 def test_ablation_switches_off_one_objective_per_row():
@@ -169,7 +183,7 @@ def test_generated_solvers_are_built_once_and_shared(tmp_path):
 def test_bad_input_lists_the_valid_values():
     with pytest.raises(LacError, match="unknown mode 'fast'; valid modes are: none, sequential, horizon, rti, mink"):
         expand_jobs(["collision"], ["fast"], [1])
-    with pytest.raises(LacError, match="unknown scenario 'colision'.*bar, collision, generic, reach.*'collision'"):
+    with pytest.raises(LacError, match="unknown scenario 'colision'.*bar, collision, .*generic, .*reach.*'collision'"):
         expand_jobs(["colision"], ["none"], [1])
     for bad in ("0", "-3", "1.5", "ten", "1,,2"):
         with pytest.raises(LacError, match="horizon"):
@@ -194,7 +208,7 @@ def test_cli_errors_and_mink_skip(capsys, monkeypatch, tmp_path):
     assert main([*args, "--out", str(tmp_path / "c")]) == 0
     out = capsys.readouterr().out
     assert "skipping mode mink: it needs the optional extra [peers]: pip install" in out
-    assert "| collision | none | - | all |" in out and "| collision | mink |" not in out
+    assert "| collision | default | none | - | all |" in out and "| collision | default | mink |" not in out
     assert (tmp_path / "c" / "compare.csv").is_file()
 
 
@@ -212,3 +226,57 @@ def test_a_crashing_run_is_recorded_as_a_crash_with_its_traceback(monkeypatch):
     assert "ZeroDivisionError" in rows[0]["traceback"] and "broken" in rows[0]["traceback"]
     assert rows[0]["metrics"] == {"wall_s": rows[0]["metrics"]["wall_s"]} and "failed_solves" not in rows[0]["metrics"]
     assert rows[1]["status"].startswith("crash:")  # the same broken function runs the second job
+
+
+def _row(scenario, mode, pos, ori, status="ok", **job):
+    return {
+        "scenario": scenario, "mode": mode, "horizon": None if mode == "none" else 10, "ablation": "all",
+        "robot": None, "weights_file": None, "duration": None, "realtime": False, "status": status,
+        "metrics": {"position_max_m": pos, "orientation_max_rad": ori}, "extra": {}, "series": {}, **job,
+    }  # fmt: skip
+
+
+def test_increase_over_none_pairs_each_run_with_the_none_of_its_scenario():
+    import math
+
+    from lac_casadi.experiments.compare import with_increase_over_none
+
+    rows = [
+        _row("collision", "none", 0.001, 0.002),
+        _row("collision", "horizon", 0.004, 0.001),
+        _row("reach", "rti", 0.003, 0.003),  # no none run of reach: no ratio
+        _row("collision", "rti", 0.0015, 0.002, duration=1.0),  # another duration: another baseline (none missing)
+        _row("bar", "none", 0.002, 0.002, status="stopped: unstable"),  # a none that did not finish is no baseline
+        _row("bar", "horizon", 0.002, 0.002),
+        _row("collision", "horizon", 0.003, 0.003, ablation="no f4 collision", realtime=True),
+        _row("collision", "none", 0.002, 0.004, law="method"),  # each law compares with its own none
+        _row("collision", "horizon", 0.006, 0.004, law="method"),
+    ]
+    out = with_increase_over_none(rows)
+    ratios = [(r["extra"]["position_max_over_none"], r["extra"]["orientation_max_over_none"]) for r in out]
+    assert ratios[0] == (1.0, 1.0)
+    assert ratios[1] == pytest.approx((4.0, 0.5), rel=1e-12)
+    assert all(math.isnan(x) for k in (2, 3, 4, 5) for x in ratios[k])
+    assert ratios[6] == pytest.approx((3.0, 1.5), rel=1e-12)  # ablations and realtime compare with the plain none
+    assert ratios[8] == pytest.approx((3.0, 1.0), rel=1e-12)
+    assert all(r["extra"] == {} for r in rows)  # the input rows are left as they were
+    table = format_table(rows)
+    assert "| collision | default | horizon | 10 | all |" in table and "| 4.00 | 0.50 |" in table
+    assert "| collision | method | horizon | 10 | all |" in table
+
+
+def test_the_method_law_keeps_the_scenario_stiffness_and_drops_the_decoupling():
+    from lac_casadi.control.impedance import ControllerGains
+    from lac_casadi.experiments.compare import expand_jobs, law_gains
+
+    scenario = ControllerGains(k_null=10.0, k_pos=1200.0)
+    assert law_gains(scenario, "default") is scenario
+    method = law_gains(scenario, "method")
+    assert method == ControllerGains.method(k_null=10.0, k_pos=1200.0)
+    assert (method.projector, method.bias_compensation, method.acceleration_feedforward) == ("kinematic", 0.0, 0.0)
+    jobs = expand_jobs(["collision"], ["none", "horizon"], [10], laws=["default", "method"])
+    assert [(j.law, j.mode) for j in jobs] == [
+        ("default", "none"), ("default", "horizon"), ("method", "none"), ("method", "horizon")
+    ]  # fmt: skip
+    with pytest.raises(LacError, match="unknown control law 'metod'.*Did you mean 'method'"):
+        expand_jobs(["collision"], ["none"], [10], laws=["metod"])

@@ -121,6 +121,19 @@ def test_mjcf_actuators_damping_armature_and_bar(robot, mj_model):
         assert weld >= 0 and not mj_model.eq_active0[weld]
 
 
+@pytest.mark.parametrize("source", ["spec", "urdf", "mjcf"])
+def test_joint_damping_is_the_simulated_robots(robot, mj_model, source):
+    """RobotModel.joint_damping (what the controller may compensate) is the MuJoCo scene's dof_damping."""
+    from lac_casadi import load_robot
+    from lac_casadi.paths import data_dir
+
+    description = data_dir("models") / "dual_iiwa14.toml"
+    model = robot if source == "spec" else load_robot(description, from_mjcf=source == "mjcf")
+    dofs = [mj_model.jnt_dofadr[mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_JOINT, n)] for n in model.joint_names]
+    assert np.array_equal(model.joint_damping, mj_model.dof_damping[dofs])
+    assert model.joint_damping.min() > 0
+
+
 def test_mjcf_capsules_are_the_symbolic_capsules(robot, sym, mj_model, rng):
     """Same capsules in both worlds: MuJoCo's geom segment ends equal the symbolic endpoints."""
     data = mujoco.MjData(mj_model)

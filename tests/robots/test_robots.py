@@ -135,6 +135,7 @@ def test_simulation_agrees_with_the_controller_model(third_party):
         Mp = (np.triu(Mp) + np.triu(Mp, 1).T)[np.ix_(robot.v_index, robot.v_index)]
         worst = max(worst, np.abs(M[np.ix_(dadr, dadr)] - Mp).max() / np.abs(Mp).max())
     assert worst < 1e-10
+    assert np.array_equal(robot.joint_damping, m.dof_damping[dadr])  # what the controller may compensate
     # the capsules are the scene's collision geometry, one geom per capsule
     for cap in robot.capsules:
         assert mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, cap.name) >= 0
@@ -262,8 +263,14 @@ def test_every_field_is_a_constructor_argument():
         default_gains=robot.default_gains,
         capsule_report=robot.capsule_report,
         spec=robot.spec,
+        joint_damping=robot.joint_damping,
     )
     assert np.array_equal(copy.home, robot.home) and copy.spec is robot.spec
+    assert np.array_equal(copy.joint_damping, robot.joint_damping)
+    with pytest.raises(InputError, match=r"joint_damping has shape \(3,\)"):
+        RobotModel(robot.pin_model, robot.arms, joint_damping=np.zeros(3))
+    with pytest.raises(InputError, match="left_joint_2 \\(-1.0\\)"):
+        RobotModel(robot.pin_model, robot.arms, joint_damping=np.r_[0.0, -1.0, np.zeros(robot.nq - 2)])
     assert copy.pairs == robot.pairs and copy.default_gains == robot.default_gains
     with pytest.raises(SpecError, match=r"dual_iiwa14.toml: \[home\] is outside the joint limits at left_joint_1"):
         RobotModel(robot.pin_model, robot.arms, home=np.full(robot.nq, 3.0), spec=robot.spec)

@@ -52,15 +52,18 @@ def test_log3_matches_pinocchio_from_zero_to_pi(theta, rng):
 
 @pytest.mark.parametrize("projector", ["kinematic", "dynamic"])
 def test_generated_controller_matches_the_python_controller(robot, rng, projector):
-    ctrl = ImpedanceController(robot, ControllerGains(projector=projector, k_limit=60.0, limit_margin=0.3))
+    # with the feed-forward of eq. 4 on, so that the dq_d input the loop passes is checked too
+    gains = ControllerGains(projector=projector, k_limit=60.0, limit_margin=0.3, feedforward=1.0)
+    ctrl = ImpedanceController(robot, gains)
     f = controller_function(robot, projector)
     for _ in range(6):
-        q, dq, qd = robot.random_q(rng), rng.normal(size=robot.nq), robot.random_q(rng)
+        q, dq, qd, dqd = robot.random_q(rng), rng.normal(size=robot.nq), robot.random_q(rng), rng.normal(size=robot.nq)
         P, R = ctrl.flange_poses(robot.random_q(rng))
         v = rng.normal(size=(2, 6))
-        ref = ctrl.compute(q, dq, P, R, qd, v)
+        ref = ctrl.compute(q, dq, P, R, qd, v, dq_d=dqd)
         target = np.concatenate([np.concatenate([P[a], R[a].T.ravel()]) for a in range(2)])
-        tau, tau_null, pe, re, J = (np.asarray(o) for o in f(q, dq, qd, target, v.ravel(), ctrl.gain_vector()))
+        args = (q, dq, qd, dqd, target, v.ravel(), np.zeros(12), ctrl.gain_vector())
+        tau, tau_null, pe, re, J = (np.asarray(o) for o in f(*args))
         scale = np.abs(ref.tau).max()
         assert np.allclose(np.clip(tau.ravel(), -ctrl._tau_max, ctrl._tau_max), ref.tau, rtol=0, atol=1e-11 * scale)
         assert np.allclose(tau_null.ravel(), ref.tau_null, rtol=0, atol=1e-11 * max(1, np.abs(ref.tau_null).max()))
@@ -224,6 +227,87 @@ def test_compiled_loop_applies_the_python_loops_q_d_bit_for_bit(robot, reach, ca
     for key in RATE_KEYS:
         assert a.metrics[key] == b.metrics[key], key
     _same_runs(a, b, tol=1e-8)
+
+
+@pytest.mark.parametrize("blend", [False, True])
+def test_compiled_loop_feeds_dq_d_like_the_python_loop(robot, reach, cache, blend):
+    """dq_d, the finite difference of the applied q_d, with the feed-forward of eq. 4 on: plans
+    independent of the state, applied late (realtime) and rate-limited, with and without the
+    velocity-continuous switch. Both loops apply the same q_d and dq_d to the bit (the jump
+    metric of dq_d included), and the compiled law gets dq_d: its torques follow the feed-forward."""
+    q0, traj = reach
+    fraction = 0.5
+    goal = jump_goal(robot, q0, fraction)
+
+    def run(loop, feedforward):
+        settings = RunSettings(
+            duration=0.06, mode="horizon", loop=loop, realtime=True, generated_dir=str(cache), blend_switches=blend
+        )
+        return simulate(
+            robot, traj, q0, settings, problem_config=ProblemConfig(velocity_fraction=fraction),
+            solver=JumpPlanner(goal, velocity_fraction=fraction, delay=0.0035),
+            gains=ControllerGains(feedforward=feedforward),
+        )  # fmt: skip
+
+    a, b = run("python", 1.0), run("compiled", 1.0)
+    assert b.loop == "compiled" and b.metrics["qd_velocity_jump_max"] > 0
+    assert np.array_equal(a.log["q_d"], b.log["q_d"])
+    for key in RATE_KEYS | {"qd_velocity_jump_max"}:
+        assert a.metrics[key] == b.metrics[key], key
+    _same_runs(a, b, tol=1e-8)
+    without = run("compiled", 0.0)
+    assert np.array_equal(without.log["tau"][0], b.log["tau"][0]), "dq_d is zero at the first step"
+    assert np.abs(without.log["tau"] - b.log["tau"]).max() > 1e-2, "the compiled law follows dq_d"
+
+
+@pytest.mark.parametrize("projector", ["kinematic", "dynamic"])
+def test_compiled_loop_matches_the_python_loop_with_every_term_on(robot, reach, cache, projector):
+    """All four optional terms on (dq_d feed-forward, bias and damping compensation, the target
+    acceleration feed-forward), plans that move the nullspace while the targets accelerate: both
+    loops agree, and the compiled law gets target_a (its torques follow the feed-forward)."""
+    q0, traj = reach
+    fraction = 0.5
+    goal = jump_goal(robot, q0, fraction)
+    on = {"feedforward": 1.0, "bias_compensation": 1.0, "damping_compensation": 1.0}
+
+    def run(loop, acceleration):
+        settings = RunSettings(duration=0.1, mode="horizon", loop=loop, realtime=True, generated_dir=str(cache))
+        return simulate(
+            robot, traj, q0, settings, problem_config=ProblemConfig(velocity_fraction=fraction),
+            solver=JumpPlanner(goal, velocity_fraction=fraction, delay=0.0035),
+            gains=ControllerGains(projector=projector, acceleration_feedforward=acceleration, **on),
+        )  # fmt: skip
+
+    a, b = run("python", 1.0), run("compiled", 1.0)
+    assert b.loop == "compiled" and b.metrics["qd_rate_limited_steps"] > 0
+    assert np.array_equal(a.log["q_d"], b.log["q_d"])
+    _same_runs(a, b, tol=1e-8)
+    without = run("compiled", 0.0)
+    assert np.array_equal(without.log["tau"][0], b.log["tau"][0]), "the targets are at rest at the first step"
+    assert np.abs(without.log["tau"] - b.log["tau"]).max() > 1.0, "the compiled law follows target_a"
+
+
+def test_compiled_loop_steps_an_edited_scene_like_the_python_loop(robot, reach, cache):
+    """A scene edit (half the timestep, no joint damping) reaches the compiled loop too: the
+    control step is the edited one and the two loops still agree."""
+
+    def edit(m):
+        m.opt.timestep = 5e-4
+        m.dof_damping[:] = 0.0
+
+    q0, traj = reach
+    runs = [
+        simulate(
+            robot,
+            traj,
+            q0,
+            RunSettings(duration=0.05, mode="none", loop=loop, generated_dir=str(cache)),
+            scene_edit=edit,
+        )
+        for loop in ("python", "compiled")
+    ]
+    assert len(runs[1].log["t"]) == 100 and runs[1].log["t"][1] == 5e-4
+    _same_runs(*runs, tol=1e-9)
 
 
 def test_compiled_loop_stops_on_non_finite_torques_like_the_python_loop(robot, reach, cache):

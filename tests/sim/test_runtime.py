@@ -214,3 +214,95 @@ def test_a_missing_build_is_a_record_and_a_notice(robot, reach, tmp_path):
     (missing,) = res.missing_builds
     assert (missing.kind, missing.horizon, missing.robot_spec) == ("gn-rti", 3, None)
     assert missing.notice() in res.notices and res.loop == "python"
+
+
+def test_scene_edit_changes_the_simulated_model(robot, reach):
+    """The edit reaches the MuJoCo model the run steps: zero joint damping changes the motion, an
+    edit that changes nothing leaves it bit for bit, and the edited timestep is the control step."""
+    q0, traj = reach
+    settings = RunSettings(duration=0.1, mode="none", loop="python")
+    seen = []
+
+    def no_damping(m):
+        seen.append(float(np.abs(m.dof_damping).max()))
+        m.dof_damping[:] = 0.0
+
+    plain = simulate(robot, traj, q0, settings)
+    same = simulate(robot, traj, q0, settings, scene_edit=lambda m: None)
+    undamped = simulate(robot, traj, q0, settings, scene_edit=no_damping)
+    assert seen and seen[0] > 0, "the bundled MJCF has joint damping to remove"
+    assert np.array_equal(plain.log["q"], same.log["q"])
+    # the runs are deterministic (the no-op edit repeats one to the bit): any difference is the edit's
+    assert np.abs(undamped.log["q"] - plain.log["q"]).max() > 1e-8
+
+    def half_step(m):
+        m.opt.timestep = 5e-4
+
+    fine = simulate(robot, traj, q0, RunSettings(duration=0.05, mode="none", loop="python"), scene_edit=half_step)
+    assert len(fine.log["t"]) == 100 and np.allclose(np.diff(fine.log["t"]), 5e-4, rtol=0, atol=1e-15)
+    with pytest.raises(LacError, match=r"MuJoCo timestep is 0.0 s \(after scene_edit\); it must be > 0"):
+        simulate(robot, traj, q0, settings, scene_edit=lambda m: setattr(m.opt, "timestep", 0.0))
+
+
+def test_dq_d_is_the_finite_difference_of_the_applied_q_d(robot, reach):
+    """The loop's dq_d, seen through the feed-forward of eq. 4 and the jump metric: zero at the
+    first step (the torques match the run without feed-forward there), then (q_d_i - q_d_(i-1)) / dt;
+    the largest step of it between two control steps is the metric, recomputed from the log."""
+    from lac_casadi.control.impedance import ControllerGains
+
+    q0, traj = reach
+    fraction = 0.5
+    goal = jump_goal(robot, q0, fraction)
+    runs = [
+        simulate(
+            robot,
+            traj,
+            q0,
+            RunSettings(duration=0.04, mode="horizon", loop="python"),
+            problem_config=ProblemConfig(velocity_fraction=fraction),
+            solver=JumpPlanner(goal, velocity_fraction=fraction),
+            gains=ControllerGains(feedforward=ff),
+        )  # fmt: skip
+        for ff in (0.0, 1.0)
+    ]
+    plain, fed = runs
+    assert np.array_equal(plain.log["tau"][0], fed.log["tau"][0]), "dq_d is zero at the first step"
+    assert np.abs(plain.log["tau"][1] - fed.log["tau"][1]).max() > 1e-3, "then the feed-forward acts"
+    dt = 1e-3
+    dq_d = np.diff(np.vstack([q0, fed.log["q_d"]]), axis=0) / dt  # [rad/s], independently of the loop
+    jump = np.abs(np.diff(np.vstack([np.zeros(robot.nq), dq_d]), axis=0)).max()
+    assert fed.metrics["qd_velocity_jump_max"] == jump > 0
+    assert plain.metrics["qd_velocity_jump_max"] == jump  # a metric of q_d, not of the feed-forward
+
+
+def test_blend_switch_carries_on_the_old_velocity():
+    """The bent start of a new plan against scipy's cubic Hermite spline, the new plan unchanged
+    from the blend's end on, and a velocity step at the switch down from the slope change to the
+    discretisation of a C1 curve."""
+    from scipy.interpolate import CubicHermiteSpline
+
+    from lac_casadi.sim.plan import blend_switch
+
+    dt, period = 1e-3, 0.01  # [s]
+    v_old, p = np.array([0.5, -1.0, 0.0, 0.2]), np.array([0.1, 0.2, -0.3, 0.0])  # [rad/s], [rad]
+    slopes = np.array([[2.0, 0.5, 1.0, -0.2], [1.5, 0.0, 1.2, -0.4], [1.0, -0.5, 0.0, 0.0]])  # [rad/s]
+    for i, delay in ((50, 0), (53, 3)):  # a switch at the new plan's first knot, and one 3 steps late
+        t = i * dt
+        t0 = t - delay * dt  # the new plan's first knot time
+        old = Plan([t0 - period, t0 + period], [p - v_old * period, p + v_old * period])
+        new_values = np.vstack([old(t0), old(t0) + np.cumsum(slopes, axis=0) * period])
+        new = Plan(t0 + period * np.arange(4), new_values)
+        bent = blend_switch(old, new, i, dt)
+        t_a = t0 + period
+        ref = CubicHermiteSpline([t, t_a], [old(t), new(t_a)], [v_old, slopes[1]])
+        ts = (i + np.arange(int(round((t_a - t) / dt)))) * dt
+        assert np.allclose(np.array([bent(s) for s in ts]), ref(ts), rtol=0, atol=1e-13)
+        assert np.array_equal(bent(t), old(t)), "q_d carries on from the old plan"
+        for s in (t_a, t_a + 0.4 * period, t0 + 2.5 * period, t0 + 5 * period):
+            assert np.array_equal(bent(s), new(s))
+        step = np.abs((bent(t + dt) - bent(t)) / dt - v_old).max()  # dq_d's jump at the switch [rad/s]
+        c1_bound = np.abs(ref.derivative(2)(t)).max() * dt  # what a C1 curve's finite difference gives
+        unblended = np.abs((new(t + dt) - new(t)) / dt - v_old).max()  # the slope change of the plans
+        assert step <= c1_bound and step < unblended
+    single = Plan([0.0], [p])
+    assert blend_switch(old, single, 5, dt) is single

@@ -1,7 +1,7 @@
 /* The closed loop's control steps in C (lac_casadi): impedance controller, MuJoCo step, metrics, log.
  *
- * Appended to the CasADi-generated lac_control (the control law of lac_casadi.controller,
- * kinematic projector, before clipping). The macros LAC_NQ, LAC_NA, LAC_NG (gain vector
+ * Appended to the CasADi-generated lac_control(q, dq, q_d, dq_d, target, target_v, target_a, gains) (the
+ * control law of lac_casadi.symbolic.control_law, either projector, before clipping). The macros LAC_NQ, LAC_NA, LAC_NG (gain vector
  * length), LAC_IW_SIZE and LAC_W_SIZE are defined before this file.
  *
  * Per-instance state, as acados' capsule: lac_loop_create allocates a context holding the
@@ -11,12 +11,13 @@
  * at once (ctypes releases the GIL during the calls).
  *
  * lac_loop_run runs control steps i0 .. i1-1 of a run exactly as the Python loop of
- * lac_casadi.runtime.simulate does between two planner events: read q, dq; stop on a
+ * lac_casadi.sim.loops does between two planner events: read q, dq; stop on a
  * non-finite or diverging state; q_d from the piecewise-linear plan, rate-limited to
- * q_d_step per step from the last applied q_d; the torques; stop on non-finite torques; clip
+ * q_d_step per step from the last applied q_d; dq_d, the finite difference of the applied q_d
+ * over dt (zero at a run's first step, where the last applied q_d is q_init); the torques; stop on non-finite torques; clip
  * them to the actuator limits; apply them; update the metrics; write a log row every
  * log_every steps and a distance sample every distance_every steps; mj_step. The targets of
- * every step are precomputed by the caller.
+ * every step (poses, twists and their accelerations) are precomputed by the caller.
  *
  * Returns 0 when all steps ran, 1 when the state became non-finite or MuJoCo flagged bad
  * accelerations at step acc[LAC_ACC_STOP], 2 when the torques were non-finite there, 3 when
@@ -35,20 +36,22 @@
 #define LAC_ACC_NSAMPLE 6    /* distance samples written */
 #define LAC_ACC_STOP 7       /* the step a run stopped at */
 #define LAC_ACC_QDLIM 8      /* steps in which the rate limit changed q_d */
-#define LAC_ACC_PEMAX 9      /* LAC_NA: largest position error per arm [m] */
-#define LAC_ACC_PESQ (9 + LAC_NA) /* LAC_NA: sum of squared position errors per arm [m^2] */
-#define LAC_ACC_SIZE (9 + 2 * LAC_NA)
+#define LAC_ACC_DQDJUMP 9    /* largest change of dq_d between two steps, any joint [rad/s] */
+#define LAC_ACC_PEMAX 10     /* LAC_NA: largest position error per arm [m] */
+#define LAC_ACC_PESQ (10 + LAC_NA) /* LAC_NA: sum of squared position errors per arm [m^2] */
+#define LAC_ACC_SIZE (10 + 2 * LAC_NA)
 
 /* One run's context: the caller keeps the bound arrays alive while it exists. */
 typedef struct lac_loop_ctx {
   const mjModel* m; mjData* d; double dt;
   const int *qadr, *vadr, *act, *geoms; int n_pairs;
-  const double *gains, *tau_max, *lo, *hi, *targets, *target_v;
+  const double *gains, *tau_max, *lo, *hi, *targets, *target_v, *target_a;
   int log_every, distance_every; double* acc;
   double *log_t, *log_q, *log_qd, *log_tau, *log_taun, *log_pe, *log_re, *sample_t, *sample_d, *sample_J;
   const double *plan_t, *plan_v; int plan_n;
   double q_d_step[LAC_NQ];  /* the largest change of q_d in one control step [rad] (inf: none) */
   double q_d_prev[LAC_NQ];  /* q_d applied at the last control step run [rad] */
+  double dq_d_prev[LAC_NQ]; /* dq_d applied at the last control step run [rad/s] (0 before the first) */
   const casadi_real* arg[16];
   casadi_real* res[16];
   casadi_int iw[LAC_IW_SIZE];
@@ -62,7 +65,8 @@ int lac_loop_acc_size(void) { return LAC_ACC_SIZE; }
 lac_loop_ctx* lac_loop_create(const mjModel* m, mjData* d, double dt,
                               const int* qadr, const int* vadr, const int* act, const int* geoms, int n_pairs,
                               const double* gains, const double* tau_max, const double* lo, const double* hi,
-                              const double* targets, const double* target_v, int log_every, int distance_every,
+                              const double* targets, const double* target_v, const double* target_a,
+                              int log_every, int distance_every,
                               double* acc, double* log_t, double* log_q, double* log_qd, double* log_tau,
                               double* log_taun, double* log_pe, double* log_re, double* sample_t, double* sample_d,
                               double* sample_J, const double* q_d_step, const double* q_init) {
@@ -71,7 +75,7 @@ lac_loop_ctx* lac_loop_create(const mjModel* m, mjData* d, double dt,
   c->m = m; c->d = d; c->dt = dt;
   c->qadr = qadr; c->vadr = vadr; c->act = act; c->geoms = geoms; c->n_pairs = n_pairs;
   c->gains = gains; c->tau_max = tau_max; c->lo = lo; c->hi = hi;
-  c->targets = targets; c->target_v = target_v;
+  c->targets = targets; c->target_v = target_v; c->target_a = target_a;
   c->log_every = log_every; c->distance_every = distance_every; c->acc = acc;
   c->log_t = log_t; c->log_q = log_q; c->log_qd = log_qd; c->log_tau = log_tau;
   c->log_taun = log_taun; c->log_pe = log_pe; c->log_re = log_re;
@@ -79,6 +83,7 @@ lac_loop_ctx* lac_loop_create(const mjModel* m, mjData* d, double dt,
   for (int j = 0; j < LAC_NQ; ++j) {
     c->q_d_step[j] = q_d_step[j];
     c->q_d_prev[j] = q_init[j];
+    c->dq_d_prev[j] = 0.0;
   }
   c->plan_n = 0;
   return c;
@@ -120,14 +125,15 @@ static void lac_plan_at(const double* plan_t, const double* plan_v, int plan_n, 
   }
 }
 
-/* The safety rate limit of runtime.rate_limit_q_d: q_d moves at most q_d_step[j] from the last
- * applied q_d; a joint the limit leaves alone keeps the plan's value exactly. Returns whether it
- * changed q_d. */
+/* The safety rate limit of sim.plan.rate_limit_q_d: q_d moves at most q_d_step[j] from the last
+ * applied q_d; a joint the limit leaves alone keeps the plan's value exactly. dqd gets the
+ * applied q_d's finite difference (qd - prev) / dt [rad/s], the operations of the Python loop.
+ * Returns whether the limit changed q_d. */
 /* A plan that runs exactly at the limit reaches it up to rounding; only a step beyond the limit by
  * more than this factor is clamped (and counted), so the count means real jumps, not last bits. */
 #define LAC_QD_RATE_SLACK (1.0 + 1e-9)
 
-static int lac_rate_limit(const double* step, double* prev, double* qd) {
+static int lac_rate_limit(const double* step, double dt, double* prev, double* qd, double* dqd) {
   int limited = 0;
   for (int j = 0; j < LAC_NQ; ++j) {
     const double delta = qd[j] - prev[j], lim = step[j] * LAC_QD_RATE_SLACK;
@@ -135,9 +141,21 @@ static int lac_rate_limit(const double* step, double* prev, double* qd) {
       qd[j] = prev[j] + (delta > lim ? step[j] : -step[j]);
       limited = 1;
     }
+    dqd[j] = (qd[j] - prev[j]) / dt;
     prev[j] = qd[j];
   }
   return limited;
+}
+
+/* The largest |dqd[j] - prev[j]| [rad/s]; prev becomes dqd. */
+static double lac_velocity_jump(double* prev, const double* dqd) {
+  double jump = 0.0;
+  for (int j = 0; j < LAC_NQ; ++j) {
+    const double dj = fabs(dqd[j] - prev[j]);
+    if (dj > jump) jump = dj;
+    prev[j] = dqd[j];
+  }
+  return jump;
 }
 
 int lac_loop_run(lac_loop_ctx* c, int i0, int i1) {
@@ -147,12 +165,12 @@ int lac_loop_run(lac_loop_ctx* c, int i0, int i1) {
   const int *qadr = c->qadr, *vadr = c->vadr, *act = c->act, *geoms = c->geoms;
   const int n_pairs = c->n_pairs, log_every = c->log_every, distance_every = c->distance_every;
   const double *gains = c->gains, *tau_max = c->tau_max, *lo = c->lo, *hi = c->hi;
-  const double *targets = c->targets, *target_v = c->target_v;
+  const double *targets = c->targets, *target_v = c->target_v, *target_a = c->target_a;
   double* acc = c->acc;
   double *log_t = c->log_t, *log_q = c->log_q, *log_qd = c->log_qd, *log_tau = c->log_tau;
   double *log_taun = c->log_taun, *log_pe = c->log_pe, *log_re = c->log_re;
   double *sample_t = c->sample_t, *sample_d = c->sample_d, *sample_J = c->sample_J;
-  double q[LAC_NQ], dq[LAC_NQ], qd[LAC_NQ], tau[LAC_NQ], taun[LAC_NQ], pe[LAC_NA], re[LAC_NA];
+  double q[LAC_NQ], dq[LAC_NQ], qd[LAC_NQ], dqd[LAC_NQ], tau[LAC_NQ], taun[LAC_NQ], pe[LAC_NA], re[LAC_NA];
   double J[6 * LAC_NQ], fromto[6];
   for (int i = i0; i < i1; ++i) {
     double t = i * dt;
@@ -167,13 +185,17 @@ int lac_loop_run(lac_loop_ctx* c, int i0, int i1) {
       return 1;
     }
     lac_plan_at(c->plan_t, c->plan_v, c->plan_n, t, qd);
-    acc[LAC_ACC_QDLIM] += lac_rate_limit(c->q_d_step, c->q_d_prev, qd);
+    acc[LAC_ACC_QDLIM] += lac_rate_limit(c->q_d_step, dt, c->q_d_prev, qd, dqd);
+    const double jump = lac_velocity_jump(c->dq_d_prev, dqd);
+    if (jump > acc[LAC_ACC_DQDJUMP]) acc[LAC_ACC_DQDJUMP] = jump;
     c->arg[0] = q;
     c->arg[1] = dq;
     c->arg[2] = qd;
-    c->arg[3] = targets + (long) i * 12 * LAC_NA;
-    c->arg[4] = target_v + (long) i * 6 * LAC_NA;
-    c->arg[5] = gains;
+    c->arg[3] = dqd;
+    c->arg[4] = targets + (long) i * 12 * LAC_NA;
+    c->arg[5] = target_v + (long) i * 6 * LAC_NA;
+    c->arg[6] = target_a + (long) i * 6 * LAC_NA;
+    c->arg[7] = gains;
     c->res[0] = tau;
     c->res[1] = taun;
     c->res[2] = pe;
