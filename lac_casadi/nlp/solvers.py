@@ -212,6 +212,8 @@ class Solver:
 
         Raises:
             InputError: for an invalid request or weights, before any solve.
+            Exception: any exception of the backend other than ``RuntimeError`` (a programming
+                error), unchanged.
         """
         request, weights = self._checked(request, weights, skip_checks)
         q_last = request.q_commanded[-1]
@@ -224,7 +226,10 @@ class Solver:
         else:
             try:
                 plan = self._run(request, weights, guess, lam, lam_g)
-            except Exception as exc:  # a solver must never take the loop down
+            except RuntimeError as exc:
+                # CasADi reports a numerical failure inside a solve (an evaluation that fails, a
+                # factorisation) as RuntimeError: a failed solve, with its text. Any other
+                # exception is a programming error and propagates, never disguised as a failure.
                 plan = _Plan(guess, None, None, 0, f"solver error: {exc}", False)
         wall = time.perf_counter() - t0
         self._check_limits(plan, guess, q_last, check_steps=infeasible is None)

@@ -234,3 +234,29 @@ def test_horizon_is_stage_mapped(sym, tmp_path):
     print(f"generated C: N=5 {sizes[5]} chars, N=20 {sizes[20]} chars")
     assert stage_ops[5] == stage_ops[20]
     assert sizes[20] < 1.5 * sizes[5]
+
+
+def test_a_backend_bug_propagates_and_a_numerical_failure_is_a_failed_solve(problem):
+    """Solver.solve turns only a backend's RuntimeError (CasADi's numerical failures) into a failed
+    result with its text; any other exception is a programming error and reaches the caller."""
+    import numpy as np
+
+    from lac_casadi.nlp import Solver, SolverOptions
+    from lac_casadi.nlp.backend import BackendBase
+
+    class Raising(BackendBase):
+        def __init__(self, exc: Exception) -> None:
+            self.exc = exc
+
+        def solve(self, x0, p, warm=None):
+            raise self.exc
+
+    q = mirrored(HOME)
+    req = hold_request(problem, q)
+    numerical = Solver(problem, "sqp", "horizon", SolverOptions(), backend=Raising(RuntimeError("NaN detected")))
+    res = numerical.solve(req)
+    assert not res.success and res.status == "solver error: NaN detected"
+    assert np.all(np.isfinite(res.q_traj))  # the plan holds the initial guess, never a NaN
+    bug = Solver(problem, "sqp", "horizon", SolverOptions(), backend=Raising(TypeError("bad argument")))
+    with pytest.raises(TypeError, match="bad argument"):
+        bug.solve(req)
