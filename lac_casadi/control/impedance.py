@@ -25,7 +25,10 @@ is the method's own law (kinematic projector, every weight 0).
 nullspace motion accelerates the flange by Jdot dq. ``Lambda a_d`` feeds the
 target acceleration a_d (world frame) forward: without it the flange lags an
 accelerating target by Lambda(q) a_d through the impedance, a lag that changes
-as nullspace motion changes Lambda(q). Torques are clipped to
+as nullspace motion changes Lambda(q). Both feed-forward terms use Lambda with
+extra damping as the arm nears a singularity (``singular_mu``, ``singular_damping``):
+there Lambda grows without bound, and an undamped Lambda (Jdot dq) drives the
+arm through the singularity. Torques are clipped to
 the actuator limits and each clipped step is counted.
 """
 
@@ -75,6 +78,13 @@ class ControllerGains:
             joint damping (:attr:`RobotModel.joint_damping`) [-]; 0 off, 1 cancels it.
         acceleration_feedforward: Weight c_acc of the target-acceleration feed-forward
             F += c_acc Lambda a_d [-]; 0 off, 1 operational-space feed-forward.
+        singular_mu: mu_0, where the feed-forward terms' Lambda starts to be damped: the
+            estimate mu_est = 1 / sqrt(tr(J J^T) tr((J J^T + lambda^2 I)^-1)) (a lower bound
+            of sigma_min / sigma_max, about 0.6 of it on the iiwa) below it [-]; 0 off.
+        singular_damping: lam_s, the extra damping of that Lambda at a singularity: the
+            feed-forward terms use (J M_a^-1 J^T + (lambda^2 + lam_s^2 f^2) I)^-1 with
+            f = max(0, 1 - mu_est / mu_0), so that near a singularity, where Lambda grows
+            without bound, they stay bounded [-]. The projector keeps the undamped Lambda.
     """
 
     k_pos: float = 1500.0
@@ -92,9 +102,12 @@ class ControllerGains:
     bias_compensation: float = 1.0
     damping_compensation: float = 1.0
     acceleration_feedforward: float = 1.0
+    singular_mu: float = 0.02
+    singular_damping: float = 1.0
 
     def __post_init__(self) -> None:
         scalars = ("k_pos", "k_rot", "k_null", "k_limit", "limit_steepness", "limit_margin", "pinv_damping")
+        scalars += ("singular_mu", "singular_damping")
         weights = ("feedforward", "bias_compensation", "damping_compensation", "acceleration_feedforward")
         for name in scalars + weights:
             v = getattr(self, name)
@@ -285,8 +298,19 @@ class ImpedanceController:
         return F
 
     def _task_inertia(self, J: np.ndarray, Ma: np.ndarray) -> np.ndarray:
-        """Lambda = (J M_a^-1 J^T + lambda^2 I)^-1, the damped task-space inertia of one arm."""
-        return np.linalg.inv(J @ np.linalg.solve(Ma, J.T) + self.gains.pinv_damping**2 * np.eye(6))
+        """Lambda_s = (J M_a^-1 J^T + (lambda^2 + lam_s^2) I)^-1, the feed-forward terms' task inertia.
+
+        lam_s = ``singular_damping`` max(0, 1 - mu_est / ``singular_mu``) grows as the arm nears
+        a singularity (see :class:`ControllerGains`).
+        """
+        g = self.gains
+        lam2 = g.pinv_damping**2
+        extra = 0.0
+        if g.singular_mu > 0:
+            JJ = J @ J.T
+            mu_est = 1.0 / math.sqrt(np.trace(JJ) * np.trace(np.linalg.inv(JJ + lam2 * np.eye(6))))
+            extra = (g.singular_damping * max(0.0, 1.0 - mu_est / g.singular_mu)) ** 2
+        return np.linalg.inv(J @ np.linalg.solve(Ma, J.T) + (lam2 + extra) * np.eye(6))
 
     def _projector(self, J: np.ndarray, Ma: np.ndarray | None) -> np.ndarray:
         """P of eq. 3: kinematic I - J^T (J J^T + lam^2 I)^-1 J, or dynamic I - J^T Lambda J M_a^-1."""

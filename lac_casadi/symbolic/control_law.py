@@ -17,7 +17,7 @@ from .kinematics import SymbolicModel, mass_matrix_function, nonlinear_effects_f
 __all__ = ["GAIN_SCALARS", "controller_function", "flange_bias_function", "log3_expr"]
 
 
-# Layout of the gain vector of controller_function: these 13 scalars, then c1, c2 and q_mid (nq each).
+# Layout of the gain vector of controller_function: these 15 scalars, then c1, c2 and q_mid (nq each).
 # The last four are 0/1-style weights of optional terms, so one compiled law serves every setting.
 GAIN_SCALARS = (
     "k_pos",
@@ -33,6 +33,8 @@ GAIN_SCALARS = (
     "bias_compensation",
     "damping_compensation",
     "acceleration_feedforward",
+    "singular_mu",
+    "singular_damping",
 )
 
 
@@ -112,6 +114,21 @@ def flange_bias_function(robot: RobotModel) -> ca.Function:
     return ca.Function("flange_bias", [sym.q, dq], [ca.vertcat(*parts)], ["q", "dq"], ["jdot_dq"])
 
 
+def manipulability_estimate_expr(J: ca.SX, lam: ca.SX) -> ca.SX:
+    """1 / sqrt(tr(J J^T) tr((J J^T + lam^2 I)^-1)), a lower bound of sigma_min / sigma_max of J [-]."""
+    Ak = ca.mtimes(J, J.T) + lam**2 * ca.SX.eye(6)
+    inv = _spd_solve(Ak, ca.SX.eye(6))
+    return 1.0 / ca.sqrt(ca.trace(ca.mtimes(J, J.T)) * ca.trace(inv))
+
+
+def singular_damping_expr(J: ca.SX, g: dict[str, ca.SX]) -> ca.SX:
+    """lam_s max(0, 1 - mu_est / mu_0): zero away from singularities, lam_s at one (0 for mu_0 = 0)."""
+    mu_0 = g["singular_mu"]
+    mu_est = manipulability_estimate_expr(J, g["pinv_damping"])
+    fade = ca.fmax(0.0, 1.0 - mu_est / ca.fmax(mu_0, 1e-12))
+    return ca.if_else(mu_0 > 0, g["singular_damping"] * fade, 0.0)
+
+
 def _arm_law(
     sym: SymbolicModel,
     arm_index: int,
@@ -124,8 +141,9 @@ def _arm_law(
 ) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX, ca.SX]:
     """One arm's (J^T F, projected nullspace torque, position error, rotation error, J).
 
-    F = K_p e + D_p de - c_bias Lambda (Jdot dq) + c_acc Lambda a_d with Lambda = (J M_a^-1 J^T +
-    lam^2 I)^-1, M_a the arm's block of M; Jdot dq is the derivative of J(q) dq along dq (``jtimes``),
+    F = K_p e + D_p de - c_bias Lambda_s (Jdot dq) + c_acc Lambda_s a_d with Lambda_s = (J M_a^-1 J^T +
+    (lam^2 + lam_s^2) I)^-1, M_a the arm's block of M, lam_s from :func:`singular_damping_expr`;
+    Jdot dq is the derivative of J(q) dq along dq (``jtimes``),
     the classical flange acceleration at zero joint acceleration; a_d the target acceleration.
     """
     a, q, dq, g = arm_index, ins["q"], ins["dq"], ins["g"]
@@ -140,12 +158,14 @@ def _arm_law(
     F = ca.vertcat(g["k_pos"] * e_p + g["d_pos"] * de[:3], g["k_rot"] * e_r + g["d_rot"] * de[3:])
     Ma = M[sl, sl]  # the arms are independent chains on a fixed base: M is block diagonal
     A = ca.mtimes(J, _spd_solve(Ma, J.T)) + g["pinv_damping"] ** 2 * ca.SX.eye(6)  # Lambda^-1
+    # The feed-forward terms use Lambda with the extra damping of the arm's nearness to a singularity
+    A_ff = A + singular_damping_expr(J, g) ** 2 * ca.SX.eye(6)
     jdot_dq = _jdot_dq(twist, q, dq)
-    F = F - g["bias_compensation"] * _spd_solve(A, jdot_dq)
+    F = F - g["bias_compensation"] * _spd_solve(A_ff, jdot_dq)
     # A separate term, switched off exactly at c_acc = 0 (if_else, C's ?:: a non-finite a_d does
     # not reach F): the law without it to the last bit, for any c_bias.
     c_acc = g["acceleration_feedforward"]
-    feed_a = c_acc * _spd_solve(A, ins["target_a"][6 * a : 6 * a + 6])
+    feed_a = c_acc * _spd_solve(A_ff, ins["target_a"][6 * a : 6 * a + 6])
     F = ca.if_else(c_acc != 0, F + feed_a, F)
     nd = ins["null_des"][sl]
     if projector == "kinematic":  # P = I - J^T (J J^T + lam^2 I)^-1 J

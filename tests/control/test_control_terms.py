@@ -220,8 +220,68 @@ def test_feedforward_adds_the_projected_velocity_term(robot, rng):
 
 
 def test_weight_validation():
-    for name in ("feedforward", "bias_compensation", "damping_compensation", "acceleration_feedforward"):
+    for name in (
+        "feedforward",
+        "bias_compensation",
+        "damping_compensation",
+        "acceleration_feedforward",
+        "singular_mu",
+        "singular_damping",
+    ):
         with pytest.raises(LacError, match=name):
             ControllerGains(**{name: float("nan")})
         with pytest.raises(LacError, match=name):
             ControllerGains(**{name: -1.0})
+
+
+def _near_singular_state(robot, rng):
+    """Both elbows almost straight (joint 4 within 3 deg of 0) with joint 2 bent: mu_est well below 0.02."""
+    q = mirrored(HOME).copy()
+    for arm in robot.arms:
+        sl = robot.arm_slice(arm.name)
+        q[sl.start + 1], q[sl.start + 3] = 0.6, rng.uniform(-0.05, 0.05)
+        q[sl.start + 5] = rng.uniform(-0.05, 0.05)  # the wrist straight as well
+    return q, rng.normal(scale=1.0, size=robot.nq)
+
+
+def _mu_estimate(J):
+    JJ = J @ J.T
+    return 1.0 / np.sqrt(np.trace(JJ) * np.trace(np.linalg.inv(JJ + 0.02**2 * np.eye(6))))
+
+
+def test_singular_damping_bounds_the_feedforward_terms_and_matches_the_sx_law(robot, rng):
+    """Near a singularity the damped Lambda_s keeps the bias torque J^T Lambda_s (Jdot dq) bounded where
+    the undamped Lambda amplifies it, the SX law (the compiled loop's) agrees with the numeric one there,
+    and away from singularities the damping changes nothing, bit for bit."""
+    laws = {
+        "damped": ControllerGains(limit_margin=0.3),
+        "undamped": ControllerGains(limit_margin=0.3, singular_mu=0.0),
+        "no bias": ControllerGains(limit_margin=0.3, bias_compensation=0.0),
+    }
+    f = controller_function(robot, "dynamic")
+    for _ in range(3):
+        q, dq = _near_singular_state(robot, rng)
+        ctrl = ImpedanceController(robot, laws["damped"])
+        for arm in robot.arms:
+            assert _mu_estimate(_jacobian(robot, ctrl, q, arm)) < 0.5 * laws["damped"].singular_mu
+        P, R = ctrl.flange_poses(q)
+        twists = np.array([_jacobian(robot, ctrl, q, a) @ dq[robot.arm_slice(a.name)] for a in robot.arms])
+        args = (q, dq, q, np.zeros(robot.nq), _target(P, R), twists.ravel(), np.zeros(12))  # e = de = 0, q_d = q
+        tau = {
+            k: np.asarray(f(*args, ImpedanceController(robot, g).gain_vector())[0]).ravel() for k, g in laws.items()
+        }  # fmt: skip (unclipped)
+        bias_damped, bias_undamped = tau["damped"] - tau["no bias"], tau["undamped"] - tau["no bias"]
+        largest = (np.abs(bias_undamped).max(), np.abs(bias_damped).max())
+        assert largest[0] > 2 * largest[1], largest
+        ref = ctrl.compute(q, dq, P, R, q, twists)
+        sx = np.clip(tau["damped"], -robot.effort_limit, robot.effort_limit)
+        lim = _limit_rounding(laws["damped"], dq)
+        assert np.allclose(sx, ref.tau, rtol=0, atol=1e-9 * np.abs(ref.tau).max() + lim)
+    q, dq = mirrored(HOME), rng.normal(size=robot.nq)
+    ctrl = ImpedanceController(robot, laws["damped"])
+    assert all(_mu_estimate(_jacobian(robot, ctrl, q, arm)) > laws["damped"].singular_mu for arm in robot.arms)
+    P, R = ctrl.flange_poses(q)
+    a_d = rng.normal(size=(2, 6))
+    a = ctrl.compute(q, dq, P, R, q, target_a=a_d)
+    b = ImpedanceController(robot, laws["undamped"]).compute(q, dq, P, R, q, target_a=a_d)
+    assert np.array_equal(a.tau, b.tau)

@@ -315,3 +315,21 @@ def test_compliance_while_the_nullspace_moves(robot, build_cache):
     assert moving.metrics["failed_solves"] == 0 and moving.stopped_early is None
     assert np.abs(with_lac - expected).max() <= 0.10 * expected
     assert np.abs(with_lac - without).max() <= 0.05 * without.min()
+
+
+def test_singular_damping_keeps_reach_off_the_singularity(robot, build_cache):
+    """reach pulls the left flange past the workspace: with the feed-forward terms' Lambda undamped
+    (singular_mu = 0) the bias term drives the elbow through the stretched singularity; the default
+    damping keeps the smallest manipulability at least ten times higher, with no larger flange error."""
+    import dataclasses
+
+    sc = load_scenario("reach", robot=robot)
+    settings = RunSettings(
+        duration=sc.duration, mode="horizon", horizon=sc.horizon, lac_rate=sc.lac_rate,
+        generated_dir=build_cache, build_generated=True,
+    )  # fmt: skip
+    runs = {}
+    for name, gains in (("damped", sc.gains), ("undamped", dataclasses.replace(sc.gains, singular_mu=0.0))):
+        runs[name] = simulate(robot, sc.trajectory, sc.q_init, settings, weights=sc.weights, gains=gains).metrics
+    assert runs["damped"]["min_mu"] >= 10 * runs["undamped"]["min_mu"], runs
+    assert runs["damped"]["position_max_m"] <= runs["undamped"]["position_max_m"] + 1e-3, runs
