@@ -188,6 +188,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         out=args.out,
         video=args.video,
         viewer=args.viewer,
+        mcap=args.mcap,
         progress=_progress_bar,
         say=lambda line: print(line, flush=True),
     )
@@ -203,11 +204,17 @@ def cmd_run(args: argparse.Namespace) -> int:
     width = max(len(k) for k in table)
     for k, v in table.items():
         print(f"  {k:<{width}}  {v:.4g}" if isinstance(v, float) else f"  {k:<{width}}  {v}")
-    print(f"wrote {run.out / 'metrics.json'} and {run.out / 'log.npz'}")
+    print(f"wrote {run.out / 'metrics.json'} and {run.out / 'log.npz'}" + (f" and {args.mcap}" if args.mcap else ""))
     if run.result.stopped_early:
         print(f"lac-casadi: error: {run.result.stopped_early}", file=sys.stderr)
         return 1
     return 0
+
+
+def cmd_ros(args: argparse.Namespace) -> int:
+    from .ros import run_node
+
+    return run_node(args.node, vars(args))
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
@@ -356,6 +363,7 @@ def _add_run(sub: SubParsers) -> None:
     )
     run.add_argument("--viewer", action="store_true", help="show MuJoCo's viewer with the closest capsule segments")
     run.add_argument("--video", metavar="FILE.gif", help="render offscreen into an animated GIF (MUJOCO_GL)")
+    run.add_argument("--mcap", metavar="FILE", help="also record the run as ROS 2 messages in an MCAP file ([ros])")
     run.set_defaults(func=cmd_run)
 
 
@@ -387,11 +395,36 @@ def _add_compare(sub: SubParsers) -> None:
     cmp.set_defaults(func=cmd_compare)
 
 
+def _add_ros(sub: SubParsers) -> None:
+    ros = sub.add_parser("ros", help="the ROS 2 nodes over Cyclone DDS, no ROS install needed ([ros] extra)")
+    nodes = ros.add_subparsers(dest="node", required=True, metavar="NODE")
+    helps = {
+        "sim": "MuJoCo at 1 kHz with the impedance controller; publishes /joint_states",
+        "trajectory": "publishes /lac/<arm>/target_path from a scenario or a CSV",
+        "planner": "the look-ahead optimiser; publishes /lac/nullspace_plan and /lac/diagnostics",
+        "launch": "the three nodes as processes for a duration; writes metrics.json, log.npz, ros.json",
+    }
+    for name, text in helps.items():
+        node = nodes.add_parser(name, help=text)
+        node.add_argument("--scenario", default="collision", help="bundled scenario name or a scenario .toml path")
+        node.add_argument("--domain", type=int, default=None, help="DDS domain (default: $ROS_DOMAIN_ID or 0)")
+        if name in ("trajectory", "launch"):
+            node.add_argument("--trajectory", metavar="CSV", help="a trajectory CSV instead of the scenario's")
+        if name in ("sim", "launch"):
+            node.add_argument("--duration", type=_positive_float, default=None, help="run time [s] (scenario's)")
+            node.add_argument("--out", default=None, help="output folder (launch: default runs/ros-<scenario>)")
+        if name == "launch":
+            node.add_argument("--mcap", metavar="FILE", help="record every topic to an MCAP file")
+        else:
+            node.add_argument("--wait-start", action="store_true", help="say ready, then read start/stop on stdin")
+    ros.set_defaults(func=cmd_ros)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``lac-casadi``."""
     parser = argparse.ArgumentParser(prog="lac-casadi", description="Look-ahead nullspace control of dual-arm robots.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for add in (_add_info, _add_build_model, _add_generate, _add_bench, _add_run, _add_compare):
+    for add in (_add_info, _add_build_model, _add_generate, _add_bench, _add_run, _add_compare, _add_ros):
         add(sub)
     return parser
 

@@ -106,6 +106,7 @@ def run_scenario(
     out: str | Path | None = None,
     video: str | Path | None = None,
     viewer: bool = False,
+    mcap: str | Path | None = None,
     progress: Callable[[float], None] | None = None,
     say: Callable[[str], None] = print,
 ) -> ScenarioRun:
@@ -126,6 +127,8 @@ def run_scenario(
         out: Output folder (default: :func:`default_out`).
         video: An animated GIF to render offscreen (``MUJOCO_GL``, default ``egl``).
         viewer: Show MuJoCo's viewer.
+        mcap: Also write the run as ROS 2 messages to this MCAP file
+            (:func:`~lac_casadi.ros.recording.write_run_mcap`; the ``[ros]`` extra).
         progress: ``f(fraction)`` while the simulation runs.
         say: ``f(line)`` for the run's header line.
 
@@ -177,4 +180,9 @@ def run_scenario(
     )
     videos = [written for written in (hook.close() for hook in hooks) if written]
     plots = _write(folder, sc, mode, res, robot_model.joint_names)
+    if mcap:
+        from ..ros import write_run_mcap
+
+        arms = [a.name for a in robot_model.arms]
+        write_run_mcap(mcap, res, robot_model.joint_names, arms, path, 1.0 / settings.lac_rate, settings.horizon)
     return ScenarioRun(sc, mode, res, folder, videos, plots)

@@ -1,0 +1,261 @@
+"""Messages to arrays and back, with every check a received message passes before it is used.
+
+A received message that is malformed (joint names that do not match the model, missing, extra
+or repeated joints, wrong array lengths, NaN or inf, a path too short or with quaternions that
+are not unit) raises :class:`BadMessage` (reported as ERROR); one that is well formed but stale,
+out of order or from the future raises :class:`LateMessage` (reported as WARN). Either way the
+message is not used. Joints are matched by name, never by position.
+
+Quaternions are (w, x, y, z) in the arrays here and x, y, z, w on the wire (geometry_msgs).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from ..errors import InputError
+from ..geometry import matrix_to_quat, quat_to_matrix
+from .dds import duration_msg, duration_seconds, stamp_ns, time_msg
+from .messages import (
+    DiagnosticArray,
+    DiagnosticStatus,
+    Header,
+    JointState,
+    JointTrajectory,
+    JointTrajectoryPoint,
+    KeyValue,
+    Path,
+    Point,
+    Pose,
+    PoseStamped,
+    Quaternion,
+)
+
+__all__ = [
+    "ERROR",
+    "OK",
+    "QUATERNION_TOLERANCE",
+    "STALE",
+    "WARN",
+    "WORLD_FRAME",
+    "BadMessage",
+    "LateMessage",
+    "StampGuard",
+    "diagnostic_array",
+    "joint_state_msg",
+    "path_msg",
+    "plan_msg",
+    "quats_of",
+    "read_joint_state",
+    "read_path",
+    "read_plan",
+    "status",
+]
+
+# diagnostic_msgs/DiagnosticStatus levels.
+OK, WARN, ERROR, STALE = 0, 1, 2, 3
+# How far a received quaternion's norm may be from 1 [-].
+QUATERNION_TOLERANCE = 1e-3
+WORLD_FRAME = "world"
+
+
+class BadMessage(InputError):
+    """A malformed message: not used, reported as ERROR."""
+
+
+class LateMessage(InputError):
+    """A stale, out-of-order or future-stamped message: not used, reported as WARN."""
+
+
+def _joint_index(received: Sequence[str], names: Sequence[str], field: str) -> np.ndarray:
+    """For each model joint, its position in ``received`` (matched by name)."""
+    received = list(received)
+    if len(set(received)) != len(received):
+        dup = sorted({n for n in received if received.count(n) > 1})
+        raise BadMessage(f"{field} repeats joints {dup}; name each joint once")
+    at = {n: k for k, n in enumerate(received)}
+    missing = [n for n in names if n not in at]
+    extra = [n for n in received if n not in set(names)]
+    if missing or extra:
+        parts = ([f"missing joints {missing}"] if missing else []) + ([f"unknown joints {extra}"] if extra else [])
+        raise BadMessage(f"{field}: {'; '.join(parts)}; the model's joints are {list(names)}")
+    return np.array([at[n] for n in names], dtype=int)
+
+
+def _finite(values: np.ndarray, what: str, labels: Sequence[str] | None = None) -> None:
+    bad = ~np.isfinite(values)
+    if bad.any():
+        k = int(np.flatnonzero(bad.reshape(-1))[0])
+        where = f" ({labels[k % len(labels)]})" if labels else ""
+        raise BadMessage(f"{what} has a non-finite value {float(values.reshape(-1)[k])} at index {k}{where}")
+
+
+def joint_state_msg(
+    names: Sequence[str], t_ns: int, q: np.ndarray, dq: np.ndarray | None = None, tau: np.ndarray | None = None
+) -> JointState:
+    """A sensor_msgs/JointState: positions [rad], velocities [rad/s], efforts [N m] at ``t_ns``."""
+    return JointState(
+        header=Header(stamp=time_msg(t_ns), frame_id=""),
+        name=list(names),
+        position=[float(v) for v in q],
+        velocity=[] if dq is None else [float(v) for v in dq],
+        effort=[] if tau is None else [float(v) for v in tau],
+    )
+
+
+def read_joint_state(msg: JointState, names: Sequence[str]) -> tuple[int, np.ndarray, np.ndarray | None]:
+    """``(stamp [ns], q (nq,) [rad], dq (nq,) [rad/s] or None)`` in the model's joint order.
+
+    Raises:
+        BadMessage: Names that do not match the model, lengths that differ from ``name``, NaN or inf.
+    """
+    idx = _joint_index(msg.name, names, "joint_states.name")
+    n = len(msg.name)
+    if len(msg.position) != n:
+        raise BadMessage(f"joint_states has {n} names but {len(msg.position)} positions; give one per name")
+    if len(msg.velocity) not in (0, n):
+        raise BadMessage(f"joint_states has {n} names but {len(msg.velocity)} velocities; give one per name or none")
+    q = np.asarray(msg.position, dtype=float)[idx]
+    _finite(q, "joint_states.position", list(names))
+    dq = None
+    if len(msg.velocity):
+        dq = np.asarray(msg.velocity, dtype=float)[idx]
+        _finite(dq, "joint_states.velocity", list(names))
+    return stamp_ns(msg.header.stamp), q, dq
+
+
+class StampGuard:
+    """Accepts a stream's stamps only when they are fresh and increasing.
+
+    Args:
+        what: The stream's name, for the messages.
+        max_age_s: The oldest a stamp may be on arrival [s].
+        max_ahead_s: How far a stamp may lie in the future [s] (clock offsets).
+    """
+
+    def __init__(self, what: str, max_age_s: float, max_ahead_s: float = 0.5) -> None:
+        self.what, self.max_age_ns, self.max_ahead_ns = what, int(max_age_s * 1e9), int(max_ahead_s * 1e9)
+        self.last_ns: int | None = None
+
+    def check(self, t_ns: int, now: int) -> None:
+        """Accept the stamp ``t_ns`` received at ``now`` [ns since the epoch].
+
+        Raises:
+            LateMessage: Older than ``max_age_s``, not after the last accepted stamp, or too far ahead.
+        """
+        if now - t_ns > self.max_age_ns:
+            raise LateMessage(
+                f"{self.what}: stale stamp, {(now - t_ns) / 1e6:.1f} ms old (at most "
+                f"{self.max_age_ns / 1e6:.0f} ms); check the publisher's clock"
+            )
+        if t_ns - now > self.max_ahead_ns:
+            raise LateMessage(f"{self.what}: stamp {(t_ns - now) / 1e6:.1f} ms in the future; check the clocks")
+        if self.last_ns is not None and t_ns <= self.last_ns:
+            raise LateMessage(
+                f"{self.what}: out-of-order stamp, {(self.last_ns - t_ns) / 1e6:.3f} ms before the last one accepted"
+            )
+        self.last_ns = t_ns
+
+
+def path_msg(times_ns: Sequence[int], positions: np.ndarray, quats_wxyz: np.ndarray, frame: str = WORLD_FRAME) -> Path:
+    """A nav_msgs/Path of K poses: stamps [ns], positions (K, 3) [m], quaternions (K, 4) (w, x, y, z)."""
+    poses = []
+    for t, p, qt in zip(times_ns, np.asarray(positions, float), np.asarray(quats_wxyz, float), strict=True):
+        pose = Pose(
+            position=Point(x=float(p[0]), y=float(p[1]), z=float(p[2])),
+            orientation=Quaternion(x=float(qt[1]), y=float(qt[2]), z=float(qt[3]), w=float(qt[0])),
+        )
+        poses.append(PoseStamped(header=Header(stamp=time_msg(t), frame_id=frame), pose=pose))
+    return Path(header=Header(stamp=time_msg(times_ns[0]), frame_id=frame), poses=poses)
+
+
+def read_path(msg: Path, min_poses: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(stamps (K,) [ns], positions (K, 3) [m], rotations (K, 3, 3))`` of a target path.
+
+    Raises:
+        BadMessage: Fewer than ``min_poses`` poses, a frame other than ``world``, stamps that do
+            not increase, NaN or inf, or a quaternion whose norm is off 1 by more than
+            :data:`QUATERNION_TOLERANCE`.
+    """
+    k = len(msg.poses)
+    if k < min_poses:
+        raise BadMessage(f"target path too short: {k} poses, the horizon needs at least {min_poses}")
+    frames = {msg.header.frame_id} | {ps.header.frame_id for ps in msg.poses}
+    if not frames <= {WORLD_FRAME, ""}:
+        raise BadMessage(f"target path in frame(s) {sorted(frames - {''})}; give the poses in '{WORLD_FRAME}'")
+    times = np.array([stamp_ns(ps.header.stamp) for ps in msg.poses], dtype=np.int64)
+    if np.any(np.diff(times) <= 0):
+        raise BadMessage("target path stamps do not increase; stamp each pose later than the one before")
+    p = np.array([[ps.pose.position.x, ps.pose.position.y, ps.pose.position.z] for ps in msg.poses], dtype=float)
+    o = [ps.pose.orientation for ps in msg.poses]
+    quats = np.array([[q.w, q.x, q.y, q.z] for q in o], dtype=float)
+    _finite(p, "target path positions")
+    _finite(quats, "target path orientations")
+    norms = np.linalg.norm(quats, axis=1)
+    off = np.abs(norms - 1.0) > QUATERNION_TOLERANCE
+    if off.any():
+        j = int(np.flatnonzero(off)[0])
+        raise BadMessage(f"target path pose {j}: quaternion norm {norms[j]:.6f}, not 1; give unit quaternions")
+    return times, p, quat_to_matrix(quats)
+
+
+def plan_msg(names: Sequence[str], t_ns: int, times_s: np.ndarray, values: np.ndarray) -> JointTrajectory:
+    """A trajectory_msgs/JointTrajectory: knots ``values`` (K, nq) [rad] at ``times_s`` (K,) after ``t_ns``.
+
+    The velocities are each segment's slope [rad/s] (zero at the last knot, where the plan holds).
+    """
+    values = np.asarray(values, dtype=float)
+    slopes = np.zeros_like(values)
+    slopes[:-1] = np.diff(values, axis=0) / np.diff(times_s)[:, None]
+    points = [
+        JointTrajectoryPoint(positions=[float(v) for v in q], velocities=[float(v) for v in s],
+                             time_from_start=duration_msg(float(ts)))
+        for q, s, ts in zip(values, slopes, times_s, strict=True)
+    ]  # fmt: skip
+    return JointTrajectory(header=Header(stamp=time_msg(t_ns), frame_id=""), joint_names=list(names), points=points)
+
+
+def read_plan(msg: JointTrajectory, names: Sequence[str]) -> tuple[int, np.ndarray, np.ndarray]:
+    """``(stamp [ns], times (K,) [s] after it, values (K, nq) [rad] in the model's joint order)``.
+
+    Raises:
+        BadMessage: Names that do not match the model, no points, a point whose positions (or
+            velocities) have another length than ``joint_names``, NaN or inf, or times that do not increase.
+    """
+    idx = _joint_index(msg.joint_names, names, "nullspace_plan.joint_names")
+    if not msg.points:
+        raise BadMessage("nullspace_plan has no points")
+    n = len(msg.joint_names)
+    for k, pt in enumerate(msg.points):
+        if len(pt.positions) != n or len(pt.velocities) not in (0, n):
+            raise BadMessage(
+                f"nullspace_plan point {k} has {len(pt.positions)} positions and {len(pt.velocities)} velocities "
+                f"for {n} joint names; give one per name"
+            )
+    values = np.array([pt.positions for pt in msg.points], dtype=float)[:, idx]
+    _finite(values, "nullspace_plan positions", list(names))
+    vel = [pt.velocities for pt in msg.points if len(pt.velocities)]
+    if vel:
+        _finite(np.array(vel, dtype=float), "nullspace_plan velocities", list(msg.joint_names))
+    times = np.array([duration_seconds(pt.time_from_start) for pt in msg.points])
+    if not np.all(np.isfinite(times)) or np.any(times < 0) or np.any(np.diff(times) <= 0):
+        raise BadMessage("nullspace_plan time_from_start must be valid, >= 0 and increasing")
+    return stamp_ns(msg.header.stamp), times, values
+
+
+def status(level: int, name: str, message: str, values: dict[str, object] | None = None) -> DiagnosticStatus:
+    """A diagnostic_msgs/DiagnosticStatus (``values`` as key/value strings)."""
+    kv = [KeyValue(key=str(k), value=f"{v:.6g}" if isinstance(v, float) else str(v)) for k, v in (values or {}).items()]
+    return DiagnosticStatus(level=int(level), name=name, message=message, hardware_id="lac_casadi", values=kv)
+
+
+def diagnostic_array(t_ns: int, statuses: Sequence[DiagnosticStatus]) -> DiagnosticArray:
+    """A diagnostic_msgs/DiagnosticArray of ``statuses`` at ``t_ns``."""
+    return DiagnosticArray(header=Header(stamp=time_msg(t_ns), frame_id=""), status=list(statuses))
+
+
+def quats_of(rotations: np.ndarray) -> np.ndarray:
+    """(K, 4) unit quaternions (w, x, y, z) of rotations (K, 3, 3)."""
+    return np.array([matrix_to_quat(R) for R in rotations])

@@ -1,0 +1,192 @@
+"""``lac-casadi ros planner``: the look-ahead optimiser, streaming the nullspace plan.
+
+Each time a ``/joint_states`` sample arrives whose stamp has reached the next update (one
+every ``1 / lac_rate`` seconds of stamps), the node solves the look-ahead NLP with the
+scenario's generated solver (the kind of the run mode ``horizon``, :func:`~lac_casadi.sim.choice.pick_solver`;
+built on first use) from that sample and the target paths at the N horizon steps after its
+stamp, and publishes
+
+* ``/lac/nullspace_plan``: N + 1 points, the q_d it started from at the sample's stamp
+  (``time_from_start`` 0) and the N planned knots, one update period apart, with each
+  segment's velocity; the header stamp is the sample's, so a receiver knows what it was computed from;
+* ``/lac/diagnostics``: the solve time, status, failed solves so far, the smallest capsule
+  distance at the measured q, and the time from the sample's stamp to the publication.
+
+A failed solve (or a non-finite plan) publishes no plan, only an ERROR diagnostic: the
+receiver keeps its last plan. Bad samples and paths are reported and skipped.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from cyclonedds.core import InstanceState, ReadCondition, SampleState, ViewState, WaitSet
+
+from ..robots import load_robot
+from ..sim.choice import pick_solver, planner_problem
+from ..sim.notices import Notices
+from ..sim.plan import Plan
+from ..sim.planners import LacPlanner, PlanInput, PlannerResult
+from ..sim.settings import RunSettings
+from ..tasks.scenarios import load_scenario
+from .convert import ERROR, OK, WARN, BadMessage, LateMessage, StampGuard, plan_msg, read_joint_state, read_path, status
+from .dds import JOINT_STATES_TOPIC, PLAN_TOPIC, Bus, now_ns, target_path_topic
+from .messages import JointState, JointTrajectory
+from .messages import Path as PathMsg
+from .node import Node
+from .targets import ArmPath, TargetPaths
+
+__all__ = ["PlannerOptions", "run_planner"]
+
+
+@dataclass(frozen=True)
+class PlannerOptions:
+    """The planner node's settings.
+
+    Attributes:
+        scenario: The scenario (robot, weights, update rate, horizon).
+        max_sample_age_s: A joint state older than this on arrival is skipped as stale [s].
+        domain: The DDS domain (``None``: ``$ROS_DOMAIN_ID`` or 0).
+        wait_start: Say ``ready`` and take the stop from stdin (``lac-casadi ros launch``).
+        quiet: No diagnostics on stderr.
+    """
+
+    scenario: str = "collision"
+    max_sample_age_s: float = 0.05
+    domain: int | None = None
+    wait_start: bool = False
+    quiet: bool = False
+
+
+class _Planner:
+    def __init__(self, opts: PlannerOptions, node: Node) -> None:
+        self.node = node
+        robot = self.robot = load_robot(None)
+        sc = load_scenario(opts.scenario, robot=robot)
+        self.names = list(robot.joint_names)
+        settings = RunSettings(mode="horizon", lac_rate=sc.lac_rate, horizon=sc.horizon, build_generated=True)
+        problem = planner_problem(robot, settings)
+        notices = Notices()
+        solver = pick_solver(problem, settings, notices)
+        for text in notices.texts:
+            node.report(WARN if "in-process" in text else OK, text)
+        self.planner = LacPlanner(solver, sc.weights)
+        self.horizon, self.period = sc.horizon, problem.config.dt
+        self.period_ns = int(round(self.period * 1e9))
+        self.distances = problem.sym.capsule_distances
+        self.paths = TargetPaths([a.name for a in robot.arms])
+        self.path_guards = {a: StampGuard(f"{a} target_path", 0.5) for a in self.paths.arms}
+        self.js_guard = StampGuard("joint_states", opts.max_sample_age_s)
+        bus: Bus = node.bus
+        self.js_reader = bus.reader(JOINT_STATES_TOPIC, JointState)
+        self.path_readers = {a: bus.reader(target_path_topic(a), PathMsg) for a in self.paths.arms}
+        self.plan_writer = bus.writer(PLAN_TOPIC, JointTrajectory)
+        self.waitset = WaitSet(bus.participant)
+        self.waitset.attach(ReadCondition(self.js_reader, SampleState.Any | ViewState.Any | InstanceState.Any))
+        self.next_update_ns: int | None = None
+        self.last_plan: Plan | None = None  # in seconds after `base_ns`
+        self.base_ns = 0
+        self.warm: PlannerResult | None = None
+        self.history: list[np.ndarray] = []
+        self.failed = 0
+        self.solves = 0
+
+    def poll_paths(self, now: int) -> None:
+        for arm, reader in self.path_readers.items():
+            for msg in Bus.take(reader):
+                try:
+                    times, positions, rotations = read_path(msg, self.horizon + 1)
+                    self.path_guards[arm].check(int(times[0]), now)
+                except (BadMessage, LateMessage) as exc:
+                    level = ERROR if isinstance(exc, BadMessage) else WARN
+                    self.node.report(level, f"{arm} target_path rejected: {exc}")
+                    continue
+                self.paths.update(arm, ArmPath(times, positions, rotations))
+
+    def latest_sample(self, now: int) -> tuple[int, np.ndarray] | None:
+        """The newest valid joint state waiting, or ``None``."""
+        latest = None
+        for msg in Bus.take(self.js_reader):
+            try:
+                stamp, q, _ = read_joint_state(msg, self.names)
+                self.js_guard.check(stamp, now)
+            except (BadMessage, LateMessage) as exc:
+                self.node.report(ERROR if isinstance(exc, BadMessage) else WARN, f"joint_states rejected: {exc}")
+                continue
+            latest = (stamp, q)
+        return latest
+
+    def update(self, stamp: int, q: np.ndarray) -> None:
+        """A look-ahead update from the sample ``(stamp, q)`` when its update is due."""
+        if self.next_update_ns is not None and stamp < self.next_update_ns - self.period_ns // 20:
+            return
+        horizon_ns = stamp + self.period_ns * np.arange(1, self.horizon + 1)
+        if not self.paths.covers(int(horizon_ns[-1])):
+            self.node.report(WARN, "no target path reaches the horizon yet; not planning")
+            return
+        if self.last_plan is None:
+            self.base_ns, self.history = stamp, [q.copy(), q.copy(), q.copy()]
+        t = (stamp - self.base_ns) * 1e-9
+        q_d_now = self.last_plan(t) if self.last_plan is not None else q.copy()
+        self.history = self.history[1:] + [q_d_now]
+        p, R, v = [], [], []
+        for t_ns in horizon_ns:
+            pk, Rk, vk, _ = self.paths.sample(int(t_ns))
+            p.append(pk), R.append(Rk), v.append(vk)
+        inputs = PlanInput(q, np.array(self.history), np.array(p), np.array(R), np.array(v), self.period)
+        res = self.planner.plan(inputs, self.warm)
+        self.solves += 1
+        self.next_update_ns = stamp + self.period_ns
+        usable = (res.success or res.best_effort) and bool(np.all(np.isfinite(res.q_traj)))
+        latency_ms = float("nan")
+        if usable:
+            times = self.period * np.arange(self.horizon + 1)
+            values = np.vstack([q_d_now[None], res.q_traj])
+            self.plan_writer.write(plan_msg(self.names, stamp, times, values))
+            latency_ms = (now_ns() - stamp) * 1e-6
+            self.last_plan, self.warm = Plan(t + times, values), res
+        else:
+            self.failed += 1
+        self._diagnose(res, usable, stamp, q, latency_ms)
+
+    def _diagnose(self, res: PlannerResult, usable: bool, stamp: int, q: np.ndarray, latency_ms: float) -> None:
+        distance = np.asarray(self.distances(q)).reshape(-1)
+        values = {
+            "solve_ms": 1e3 * res.wall_time,
+            "status": res.status,
+            "failed_solves": self.failed,
+            "min_distance_m": float(distance.min()) if distance.size else float("nan"),
+            "latency_ms": latency_ms,
+            "best_effort": bool(res.best_effort),
+            "stamp_ns": stamp,
+        }
+        if not usable:
+            level, message = ERROR, f"solve failed, no plan published: {res.status}"
+        elif res.best_effort:
+            level, message = WARN, f"best-effort plan (targets out of reach): {res.status}"
+        else:
+            level, message = OK, res.status
+        self.node.publish([status(level, self.node.status_name, message, values)])
+
+
+def run_planner(opts: PlannerOptions) -> int:
+    """Run the planner node until it is stopped; returns the number of solves.
+
+    Raises:
+        InputError, SpecError: An unknown scenario or a bad option.
+    """
+    from cyclonedds.util import duration
+
+    node = Node("planner", opts.domain, wait_start=opts.wait_start, quiet=opts.quiet)
+    planner = _Planner(opts, node)
+    node.ready()
+    while not node.stop.is_set():
+        planner.waitset.wait(duration(milliseconds=50))
+        now = now_ns()
+        planner.poll_paths(now)
+        sample = planner.latest_sample(now)
+        if sample is not None:
+            planner.update(*sample)
+    node.close()
+    return planner.solves

@@ -1,0 +1,317 @@
+"""``lac-casadi ros sim``: the robot driver and the Cartesian impedance controller.
+
+MuJoCo steps at the MJCF's 1 kHz, paced to the wall clock: control step i runs at the wall time
+``start + i dt``. A node starved of CPU that falls more than :data:`MAX_LAG_NS` behind lets that
+time pass unsimulated (a pause, reported with a WARN and counted in ros.json), so that its
+stamps stay current for the other nodes. Every step runs the Python loop of ``lac-casadi run``
+(:class:`~lac_casadi.sim.loops.PythonLoop`: the impedance law with the nullspace joint
+impedance, the q_d rate limit and the same metrics), with the flange targets of the received
+target paths (:mod:`~lac_casadi.ros.targets`) and q_d from the received nullspace plan.
+``/joint_states`` carries q, dq and the torques every ``publish_every`` steps, stamped with the
+step's time.
+
+A plan is applied from the step after it arrives, as a function of time (its knots are at its
+stamp plus ``time_from_start``), like a plan of ``run --realtime``. Without a plan q_d holds
+the start configuration; when the last plan has run out (a planner that died or stalls) q_d
+holds where it is, with a WARN. Without target paths, or after their end, the targets hold.
+A rejected message (see :mod:`~lac_casadi.ros.convert`) is reported and changes nothing.
+
+At the end the node writes ``metrics.json`` (the keys of ``lac-casadi run``, with the
+planner's solve times and failures from its diagnostics), ``log.npz`` and ``ros.json`` (the
+rates, the latencies and the messages rejected).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..control.impedance import ImpedanceController
+from ..nlp import ProblemConfig
+from ..robots import load_robot
+from ..sim.choice import pick_loop
+from ..sim.metrics import MetricsAccumulator
+from ..sim.notices import Notices
+from ..sim.plan import Plan, VelocityLimits
+from ..sim.scene import Scene
+from ..sim.settings import RunSettings
+from ..tasks.scenarios import load_scenario
+from .convert import ERROR, OK, WARN, BadMessage, LateMessage, StampGuard, joint_state_msg, read_path, read_plan
+from .dds import DIAGNOSTICS_TOPIC, JOINT_STATES_TOPIC, PLAN_TOPIC, Bus, now_ns, target_path_topic
+from .loop import LiveCompiledLoop, LiveLoop, LivePythonLoop
+from .messages import DiagnosticArray, JointState, JointTrajectory
+from .messages import Path as PathMsg
+from .node import Node
+from .targets import ArmPath, TargetPaths
+
+__all__ = ["MAX_LAG_NS", "SimOptions", "SimReport", "run_sim"]
+
+# The furthest the simulation may fall behind the wall clock before its clock skips ahead [ns].
+MAX_LAG_NS = 20_000_000
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """The sim node's settings.
+
+    Attributes:
+        scenario: The scenario (its robot, start configuration, gains, rate and horizon).
+        duration: Run time [s]; ``None``: the scenario's.
+        out: Where metrics.json, log.npz and ros.json go; ``None``: nowhere.
+        publish_every: Control steps between two ``/joint_states`` [-] (2: 500 Hz).
+        max_plan_age_s: A plan older than this on arrival is rejected as stale [s].
+        domain: The DDS domain (``None``: ``$ROS_DOMAIN_ID`` or 0).
+        wait_start: Take the start time from stdin (``lac-casadi ros launch``).
+        quiet: No diagnostics on stderr.
+        compiled: Step with the compiled loop when it is built or can be built (else the Python loop).
+    """
+
+    scenario: str = "collision"
+    duration: float | None = None
+    out: str | None = None
+    publish_every: int = 2
+    max_plan_age_s: float = 0.1
+    domain: int | None = None
+    wait_start: bool = False
+    quiet: bool = False
+    compiled: bool = True
+
+
+@dataclass(frozen=True)
+class SimReport:
+    """What the sim node did.
+
+    Attributes:
+        metrics: metrics.json's ``metrics``.
+        ros: ros.json: rates, latencies and counts.
+    """
+
+    metrics: dict[str, float | int]
+    ros: dict[str, float | int]
+
+
+def _percentiles(values: list[float]) -> dict[str, float]:
+    if not values:
+        return {"median": float("nan"), "p99": float("nan"), "count": 0}
+    return {"median": float(np.median(values)), "p99": float(np.percentile(values, 99)), "count": len(values)}
+
+
+class _Sim:
+    """The node's state: the scene, the loop, the plan and the received targets."""
+
+    def __init__(self, opts: SimOptions, node: Node) -> None:
+        self.opts, self.node = opts, node
+        robot = self.robot = load_robot(None)
+        sc = self.scenario = load_scenario(opts.scenario, robot=robot)
+        self.names = list(robot.joint_names)
+        self.scene = Scene(robot, sc.q_init)
+        self.dt = self.scene.dt
+        self.dt_ns = int(round(self.dt * 1e9))
+        self.steps = int(round((opts.duration or sc.duration) / self.dt))
+        self.metrics = MetricsAccumulator(len(robot.arms))
+        ctrl = ImpedanceController(robot, sc.gains)
+        # Until the first path arrives, the targets hold the start pose.
+        self.hold_p, self.hold_R = ctrl.flange_poses(sc.q_init)
+        duration, rate, n = self.steps * self.dt, sc.lac_rate, sc.horizon
+        settings = RunSettings(duration=duration, mode="horizon", lac_rate=rate, horizon=n, build_generated=True)
+        fraction = ProblemConfig().velocity_fraction  # the planner's, so the rate limit matches `run`
+        self.limits = VelocityLimits(np.asarray(robot.velocity_limit, dtype=float), fraction, self.dt)
+        notices = Notices()
+        folder = pick_loop(robot, settings, sc.gains.projector, None, notices) if opts.compiled else None
+        for text in notices.texts:
+            node.report(OK, text)
+        common = (robot, self.scene, ctrl, settings, sc.q_init, self.limits.q_d_step, self.metrics, self.steps)
+        self.loop: LiveLoop = LiveCompiledLoop(folder, *common) if folder is not None else LivePythonLoop(*common)
+        self.plan = Plan([0.0], [sc.q_init])
+        self.plan_end_s: float | None = None  # when the plan in effect runs out [s of the run]
+        self.paths = TargetPaths([a.name for a in robot.arms])
+        self.min_poses = sc.horizon + 1
+        self.plan_guard = StampGuard("nullspace_plan", opts.max_plan_age_s)
+        self.path_guards = {a: StampGuard(f"{a} target_path", 0.5) for a in self.paths.arms}
+        bus: Bus = node.bus
+        self.js_writer = bus.writer(JOINT_STATES_TOPIC, JointState)
+        self.plan_reader = bus.reader(PLAN_TOPIC, JointTrajectory)
+        self.path_readers = {a: bus.reader(target_path_topic(a), PathMsg) for a in self.paths.arms}
+        self.diag_reader = bus.reader(DIAGNOSTICS_TOPIC, DiagnosticArray, depth=100)
+        self.latency_ms: list[float] = []
+        self.planner_latency_ms: list[float] = []
+        self.plans_applied = self.plans_rejected = self.paths_rejected = self.holds = self.late_steps = 0
+        self.published = 0
+        self.held = False
+        self.slip_ns, self.slips = 0, 0
+
+    def clock_ns(self, i: int) -> int:
+        """The wall time of control step i [ns since the epoch]: the start, plus the time slipped."""
+        return self.node.start_ns + self.slip_ns + i * self.dt_ns
+
+    def slip(self, lag_ns: int) -> None:
+        """The node fell ``lag_ns`` behind the wall clock: its clock moves on by that much."""
+        self.slip_ns += lag_ns
+        self.slips += 1
+        self.node.report(
+            WARN, f"the simulation fell {lag_ns / 1e6:.1f} ms behind the wall clock (CPU starved); it paused"
+        )
+
+    # ---- receiving --------------------------------------------------------------------------
+    def poll(self, t_s: float) -> None:
+        """Take every message waiting: plans, paths and the planner's diagnostics."""
+        now = now_ns()
+        for msg in Bus.take(self.plan_reader):
+            self._plan(msg, now, t_s)
+        for arm, reader in self.path_readers.items():
+            for msg in Bus.take(reader):
+                self._path(arm, msg, now)
+        for msg in Bus.take(self.diag_reader, 200):
+            self._planner_diagnostics(msg, t_s)
+
+    def _plan(self, msg: JointTrajectory, now: int, t_s: float) -> None:
+        try:
+            stamp, times, values = read_plan(msg, self.names)
+            self.plan_guard.check(stamp, now)
+        except (BadMessage, LateMessage) as exc:
+            self.plans_rejected += 1
+            self.metrics.add_failure(t_s, f"plan rejected: {exc}")
+            self.node.report(ERROR if isinstance(exc, BadMessage) else WARN, f"nullspace_plan rejected: {exc}")
+            return
+        t0 = (stamp - self.clock_ns(0)) * 1e-9
+        plan = Plan(t0 + times, values)
+        ratio = self.limits.speed_ratio(plan)
+        if ratio is not None:
+            self.metrics.velocity_ratio_max = max(self.metrics.velocity_ratio_max, ratio)
+        self.plan, self.plan_end_s, self.held = plan, t0 + float(times[-1]), False
+        self.plans_applied += 1
+        self.latency_ms.append((now - stamp) * 1e-6)
+
+    def _path(self, arm: str, msg: PathMsg, now: int) -> None:
+        try:
+            times, positions, rotations = read_path(msg, self.min_poses)
+            self.path_guards[arm].check(int(times[0]), now)
+        except (BadMessage, LateMessage) as exc:
+            self.paths_rejected += 1
+            self.node.report(ERROR if isinstance(exc, BadMessage) else WARN, f"{arm} target_path rejected: {exc}")
+            return
+        self.paths.update(arm, ArmPath(times, positions, rotations))
+
+    def _planner_diagnostics(self, msg: DiagnosticArray, t_s: float) -> None:
+        """The planner's solve times, failures and latencies, into the run's metrics."""
+        for st in msg.status:
+            if st.name != "lac/planner":
+                continue
+            values = {kv.key: kv.value for kv in st.values}
+            if "solve_ms" in values:
+                self.metrics.add_solve(float(values["solve_ms"]) / 1e3)
+                self.metrics.best_effort_solves += values.get("best_effort") == "True"
+            if "latency_ms" in values:
+                self.planner_latency_ms.append(float(values["latency_ms"]))
+            if st.level == ERROR and "solve_ms" in values:
+                self.metrics.add_failure(t_s, st.message)
+
+    # ---- stepping ---------------------------------------------------------------------------
+    def targets_at(self, i: int) -> None:
+        """Row i of the targets: the received paths at step i's time, or the pose held."""
+        if self.paths.complete:
+            self.loop.set_targets(i, *self.paths.sample(self.clock_ns(i)))
+        else:
+            self.loop.set_targets(i, self.hold_p, self.hold_R, np.zeros(6), np.zeros(6))
+
+    def step(self, i: int) -> str | None:
+        """Control step i; ``None``, or why the run stopped."""
+        t = i * self.dt
+        if self.plan_end_s is not None and t > self.plan_end_s and not self.held:
+            # The planner is silent: keep q_d where the last plan left it.
+            self.plan, self.held = Plan([t], [self.plan(t)]), True
+            self.holds += 1
+            msg = f"no new nullspace_plan since the last ran out at t = {self.plan_end_s:.3f} s; holding q_d"
+            self.node.report(WARN, msg)
+        self.targets_at(i)
+        return self.loop.run(i, i + 1, self.plan)
+
+    def publish(self, i: int) -> None:
+        """``/joint_states`` of the state after step i - 1 (the state at step i)."""
+        q, dq = self.scene.state()
+        tau = self.scene.d.ctrl[self.scene.act]
+        self.js_writer.write(joint_state_msg(self.names, self.clock_ns(i), q, dq, tau))
+        self.published += 1
+
+    def ros_figures(self, wall: float) -> dict[str, float | int]:
+        """ros.json: the rates [Hz], the latencies [ms] and the counts."""
+        sim_lat, planner_lat = _percentiles(self.latency_ms), _percentiles(self.planner_latency_ms)
+        return {
+            "joint_states_rate_hz": self.published / wall if wall > 0 else 0.0,
+            "plan_rate_hz": self.plans_applied / wall if wall > 0 else 0.0,
+            # a /joint_states sample's stamp to the plan computed from it, in effect in this node
+            "latency_in_sim_ms_median": sim_lat["median"],
+            "latency_in_sim_ms_p99": sim_lat["p99"],
+            # the same sample to the plan's publication by the planner
+            "latency_planner_ms_median": planner_lat["median"],
+            "latency_planner_ms_p99": planner_lat["p99"],
+            "plans_applied": self.plans_applied,
+            "plans_rejected": self.plans_rejected,
+            "paths_rejected": self.paths_rejected,
+            "plan_holds": self.holds,
+            "late_steps": self.late_steps,
+            "clock_slips": self.slips,
+            "clock_slipped_ms": self.slip_ns / 1e6,
+            "warnings": self.node.counts[WARN],
+            "errors": self.node.counts[ERROR],
+        }
+
+    def write(self, out: Path, record_log: dict[str, np.ndarray], metrics: dict, ros: dict) -> None:
+        """metrics.json, log.npz and ros.json (the keys of ``lac-casadi run``'s files)."""
+        out.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(out / "log.npz", **record_log)
+        body = {"scenario": self.scenario.name, "mode": "horizon", "loop": self.loop.name, "metrics": metrics}
+        (out / "metrics.json").write_text(json.dumps(body, indent=2), encoding="utf-8")
+        (out / "ros.json").write_text(json.dumps(ros, indent=2), encoding="utf-8")
+
+
+def _drive(sim: _Sim, node: Node, publish_every: int) -> str | None:
+    """The paced control steps; ``None``, or why the run stopped early."""
+    sim.publish(0)
+    for i in range(sim.steps):
+        if node.stop.is_set():
+            return f"stopped at t = {i * sim.dt:.3f} s"
+        lag_ns = now_ns() - sim.clock_ns(i)
+        if lag_ns < 0:
+            time.sleep(-lag_ns * 1e-9)
+        elif lag_ns > sim.dt_ns:
+            sim.late_steps += 1
+            if lag_ns > MAX_LAG_NS:
+                # Starved of CPU: the simulated world pauses rather than fall behind the stamps
+                # every other node works with.
+                sim.slip(lag_ns)
+        sim.poll(i * sim.dt)
+        stopped = sim.step(i)
+        if stopped is not None:
+            return stopped
+        if (i + 1) % publish_every == 0:
+            sim.publish(i + 1)
+    return None
+
+
+def run_sim(opts: SimOptions) -> SimReport:
+    """Run the sim node until its duration has passed (or it is stopped); write its outputs.
+
+    Raises:
+        InputError, SpecError: An unknown scenario or a bad option.
+    """
+    node = Node("sim", opts.domain, wait_start=opts.wait_start, quiet=opts.quiet)
+    sim = _Sim(opts, node)
+    node.ready()
+    node.sleep_until(node.start_ns)
+    wall0 = time.perf_counter()
+    stopped = _drive(sim, node, max(1, opts.publish_every)) if not node.stop.is_set() else "stopped before start"
+    wall = time.perf_counter() - wall0
+    record = sim.loop.finish()
+    metrics = sim.metrics.metrics(sim.dt, wall)
+    ros = {**sim.ros_figures(wall), "stopped_early": stopped or ""}
+    if opts.out is not None:
+        log = {**record.log, **{f"sample_{k}": v for k, v in record.samples.items()}}
+        log["solve_ms"] = np.array(sim.metrics.solve_ms)
+        sim.write(Path(opts.out), log, metrics, ros)
+    node.close()
+    return SimReport(metrics, ros)

@@ -1,0 +1,186 @@
+"""Bad input sent to running nodes across processes: each gets a diagnostic (ERROR or WARN, with
+the reason), nothing unsafe is applied, and the node keeps running."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+
+import numpy as np
+import pytest
+
+pytest.importorskip("cyclonedds")
+pytest.importorskip("mcap_ros2")
+
+from ros_helpers import fresh_domain, node_process, wait_for  # noqa: E402
+
+from lac_casadi.ros.convert import ERROR, WARN, joint_state_msg, path_msg, plan_msg  # noqa: E402
+from lac_casadi.ros.dds import (  # noqa: E402
+    DIAGNOSTICS_TOPIC,
+    JOINT_STATES_TOPIC,
+    PLAN_TOPIC,
+    Bus,
+    now_ns,
+    target_path_topic,
+)
+from lac_casadi.ros.messages import DiagnosticArray, JointState, JointTrajectory, Path  # noqa: E402
+
+
+class Peer:
+    """The test's side of the bus: publishes to a node and collects its diagnostics and joint states."""
+
+    def __init__(self, domain: int) -> None:
+        self.bus = Bus(domain)
+        self.diag = self.bus.reader(DIAGNOSTICS_TOPIC, DiagnosticArray, depth=500)
+        self.states = self.bus.reader(JOINT_STATES_TOPIC, JointState, depth=50)
+        self.plans_in = self.bus.reader(PLAN_TOPIC, JointTrajectory, depth=50)
+        self.plans = self.bus.writer(PLAN_TOPIC, JointTrajectory)
+        self.js = self.bus.writer(JOINT_STATES_TOPIC, JointState)
+        self.paths = {a: self.bus.writer(target_path_topic(a), Path) for a in ("left", "right")}
+        self.seen: list[tuple[int, str, str]] = []
+
+    def collect(self) -> list[tuple[int, str, str]]:
+        for msg in Bus.take(self.diag, 500):
+            self.seen += [(int(s.level), s.name, s.message) for s in msg.status]
+        return self.seen
+
+    def expect(self, node: str, level: int, text: str, timeout: float = 10.0) -> str:
+        def found():
+            return next((m for lv, n, m in self.collect() if n == node and lv == level and text in m), None)
+
+        got = wait_for(found, timeout)
+        assert got, f"no {level} diagnostic from {node} containing {text!r}; saw {self.seen[-8:]}"
+        return got
+
+
+@pytest.fixture(scope="module")
+def sim(robot, tmp_path_factory):
+    out = tmp_path_factory.mktemp("sim")
+    domain = fresh_domain()
+    peer = Peer(domain)
+    args = ["ros", "sim", "--scenario", "collision", "--duration", "8", "--out", str(out), "--domain", str(domain)]
+    with node_process(args, domain, stderr=subprocess.PIPE, text=True) as proc:
+        assert wait_for(lambda: Bus.take(peer.states), 60), "the sim published no joint states"
+        yield peer, proc, out, robot
+
+
+def _plan(names, values_row, stamp=None, k=11):
+    times = 0.01 * np.arange(k)
+    return plan_msg(names, now_ns() if stamp is None else stamp, times, np.tile(values_row, (k, 1)))
+
+
+@pytest.mark.parametrize(
+    ("edit", "level", "reason"),
+    [
+        (lambda m: setattr(m, "joint_names", ["wrist"] + m.joint_names[1:]), ERROR, "unknown joints ['wrist']"),
+        (lambda m: m.points[2].positions.__setitem__(0, float("nan")), ERROR, "non-finite value nan"),
+        (lambda m: m.points[4].positions.pop(), ERROR, "point 4 has 13 positions"),
+        (lambda m: setattr(m.header, "stamp", type(m.header.stamp)(sec=1, nanosec=0)), WARN, "stale stamp"),
+    ],
+)
+def test_the_sim_refuses_bad_plans(sim, edit, level, reason):
+    peer, proc, _, robot = sim
+    msg = _plan(list(robot.joint_names), np.full(robot.nq, 5.0))  # 5 rad: outside every limit if applied
+    edit(msg)
+    peer.plans.write(msg)
+    peer.expect("lac/sim", level, reason)
+    assert proc.poll() is None
+
+
+def test_the_sim_refuses_bad_paths(sim):
+    peer, proc, _, _ = sim
+    times = now_ns() + 10_000_000 * np.arange(12)
+    p, quats = np.tile([0.5, 0.2, 1.0], (12, 1)), np.tile([1.0, 0.0, 0.0, 0.0], (12, 1))
+    peer.paths["left"].write(path_msg(times[:4], p[:4], quats[:4]))
+    peer.expect("lac/sim", ERROR, "left target_path rejected: target path too short: 4 poses")
+    peer.paths["right"].write(path_msg(times, p, 2 * quats))
+    peer.expect("lac/sim", ERROR, "right target_path rejected: target path pose 0: quaternion norm 2.000000")
+    assert proc.poll() is None
+
+
+def test_the_sim_holds_when_the_planner_goes_silent_and_never_applies_nan(sim):
+    peer, proc, out, robot = sim
+    states = wait_for(lambda: Bus.take(peer.states), 10)
+    q_now = np.array(states[-1].position)
+    peer.plans.write(_plan(list(robot.joint_names), q_now))  # a good plan, then nothing more
+    peer.expect("lac/sim", WARN, "holding q_d")
+    assert wait_for(lambda: Bus.take(peer.states), 5), "the sim stopped publishing"
+    proc.wait(timeout=60)
+    assert proc.returncode == 0
+    ros = json.loads((out / "ros.json").read_text())
+    assert ros["plans_applied"] >= 1 and ros["plans_rejected"] >= 4 and ros["plan_holds"] >= 1
+    log = np.load(out / "log.npz")
+    assert np.all(np.isfinite(log["q_d"]))
+    # None of the refused plans (5 rad everywhere) reached q_d.
+    assert np.all(np.abs(log["q_d"]) < 4.0)
+
+
+@pytest.fixture(scope="module")
+def planner(robot):
+    domain = fresh_domain()
+    peer = Peer(domain)
+    with node_process(["ros", "planner", "--scenario", "collision", "--domain", str(domain)], domain) as proc:
+        # The planner is up once it reports on the first sample it sees.
+        def probe():
+            peer.js.write(joint_state_msg(list(robot.joint_names), now_ns(), np.zeros(robot.nq)))
+            return any(n == "lac/planner" for _, n, _ in peer.collect())
+
+        assert wait_for(probe, 90, step=0.2), "the planner never reported"
+        yield peer, proc, robot
+
+
+@pytest.mark.parametrize(
+    ("edit", "level", "reason"),
+    [
+        (lambda m: setattr(m, "name", ["elbow"] + m.name[1:]), ERROR, "missing joints ['left_joint_1']"),
+        (lambda m: (m.name.pop(), m.position.pop()), ERROR, "missing joints ['right_joint_7']"),
+        (lambda m: (m.name.append("gripper"), m.position.append(0.0)), ERROR, "unknown joints ['gripper']"),
+        (lambda m: m.position.__setitem__(3, float("inf")), ERROR, "non-finite value inf at index 3"),
+        (lambda m: m.position.pop(), ERROR, "14 names but 13 positions"),
+        (lambda m: setattr(m.header, "stamp", type(m.header.stamp)(sec=2, nanosec=0)), WARN, "stale stamp"),
+    ],
+)
+def test_the_planner_refuses_bad_joint_states(planner, edit, level, reason):
+    peer, proc, robot = planner
+    msg = joint_state_msg(list(robot.joint_names), now_ns(), np.zeros(robot.nq))
+    edit(msg)
+    peer.js.write(msg)
+    peer.expect("lac/planner", level, reason)
+    assert proc.poll() is None
+
+
+def test_the_planner_refuses_out_of_order_stamps_and_short_paths(planner):
+    peer, proc, robot = planner
+    names, t = list(robot.joint_names), now_ns()
+    peer.js.write(joint_state_msg(names, t, np.zeros(robot.nq)))
+    peer.js.write(joint_state_msg(names, t - 5_000_000, np.zeros(robot.nq)))
+    peer.expect("lac/planner", WARN, "out-of-order stamp")
+    times = now_ns() + 10_000_000 * np.arange(6)
+    peer.paths["left"].write(path_msg(times, np.tile([0.5, 0.2, 1.0], (6, 1)), np.tile([1.0, 0, 0, 0], (6, 1))))
+    peer.expect("lac/planner", ERROR, "too short: 6 poses, the horizon needs at least 11")
+    assert proc.poll() is None
+
+
+def test_the_planner_still_plans_after_bad_input(planner, robot):
+    from lac_casadi.tasks.scenarios import load_scenario
+
+    peer, proc, _ = planner
+    sc = load_scenario("collision", robot=robot)
+    names = list(robot.joint_names)
+
+    def send_and_look():
+        start = now_ns()
+        stamps = start + 10_000_000 * np.arange(-1, 14)
+        p, R, _ = sc.trajectory.sample_many(np.zeros(len(stamps)))
+        from lac_casadi.ros.convert import quats_of
+
+        for a, arm in enumerate(("left", "right")):
+            peer.paths[arm].write(path_msg(stamps, p[:, a], quats_of(R[:, a])))
+        peer.js.write(joint_state_msg(names, now_ns(), sc.q_init))
+        return Bus.take(peer.plans_in)
+
+    plans = wait_for(send_and_look, 30, step=0.05)
+    assert plans, f"no plan after good input; diagnostics {peer.seen[-5:]}"
+    values = np.array([pt.positions for pt in plans[-1].points])
+    assert values.shape == (11, robot.nq) and np.all(np.isfinite(values))
+    assert proc.poll() is None

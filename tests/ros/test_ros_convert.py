@@ -1,0 +1,156 @@
+"""Every check a received message passes, in-process: malformed input raises BadMessage (ERROR),
+late input LateMessage (WARN), each naming what was wrong; and the target paths' interpolation
+against the trajectory they were sampled from."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("cyclonedds")
+
+from lac_casadi.ros.convert import (  # noqa: E402
+    BadMessage,
+    LateMessage,
+    StampGuard,
+    joint_state_msg,
+    path_msg,
+    plan_msg,
+    read_joint_state,
+    read_path,
+    read_plan,
+)
+from lac_casadi.ros.targets import ArmPath  # noqa: E402
+
+NAMES = [f"left_joint_{k}" for k in range(1, 8)] + [f"right_joint_{k}" for k in range(1, 8)]
+Q = np.linspace(-0.5, 0.5, 14)
+
+
+def test_joint_state_is_mapped_by_name_not_position():
+    order = np.random.default_rng(3).permutation(14)
+    msg = joint_state_msg([NAMES[k] for k in order], 123, Q[order], 2 * Q[order])
+    stamp, q, dq = read_joint_state(msg, NAMES)
+    assert stamp == 123
+    np.testing.assert_array_equal(q, Q)
+    np.testing.assert_array_equal(dq, 2 * Q)
+
+
+@pytest.mark.parametrize(
+    ("edit", "reason"),
+    [
+        (lambda m: setattr(m, "name", ["elbow"] + m.name[1:]), "missing joints ['left_joint_1']"),
+        (lambda m: (m.name.pop(), m.position.pop()), "missing joints ['right_joint_7']"),
+        (lambda m: (m.name.append("gripper"), m.position.append(0.0)), "unknown joints ['gripper']"),
+        (lambda m: setattr(m, "name", m.name[:13] + ["left_joint_1"]), "repeats joints ['left_joint_1']"),
+        (lambda m: m.position.pop(), "14 names but 13 positions"),
+        (lambda m: setattr(m, "velocity", [0.0] * 3), "14 names but 3 velocities"),
+        (lambda m: m.position.__setitem__(4, float("nan")), "non-finite value nan at index 4 (left_joint_5)"),
+        (lambda m: m.velocity.__setitem__(9, float("inf")), "non-finite value inf at index 9 (right_joint_3)"),
+    ],
+)
+def test_bad_joint_states_are_refused_with_the_reason(edit, reason):
+    msg = joint_state_msg(NAMES, 1, Q, Q)
+    edit(msg)
+    with pytest.raises(BadMessage, match=None) as info:
+        read_joint_state(msg, NAMES)
+    assert reason in str(info.value)
+
+
+def test_stamps_must_be_fresh_increasing_and_not_ahead():
+    guard = StampGuard("joint_states", max_age_s=0.05)
+    now = 10_000_000_000
+    guard.check(now - 1_000_000, now)
+    with pytest.raises(LateMessage, match="out-of-order"):
+        guard.check(now - 2_000_000, now)
+    with pytest.raises(LateMessage, match="out-of-order"):
+        guard.check(now - 1_000_000, now)  # the same stamp again
+    with pytest.raises(LateMessage, match="stale stamp, 60.0 ms old"):
+        guard.check(now - 60_000_000, now)
+    with pytest.raises(LateMessage, match="in the future"):
+        guard.check(now + 2_000_000_000, now)
+    guard.check(now, now)  # a good one is still taken after refusals
+
+
+def _path(k: int = 12):
+    times = 1_000_000_000 + 10_000_000 * np.arange(k)
+    p = np.column_stack([np.linspace(0.5, 0.6, k), np.zeros(k), np.ones(k)])
+    quats = np.tile([np.cos(0.2), 0.0, np.sin(0.2), 0.0], (k, 1))
+    return times, p, quats
+
+
+def test_a_good_path_reads_back_with_its_rotations():
+    times, p, quats = _path()
+    stamps, positions, rotations = read_path(path_msg(times, p, quats), 11)
+    np.testing.assert_array_equal(stamps, times)
+    np.testing.assert_array_equal(positions, p)
+    c, s = np.cos(0.4), np.sin(0.4)  # a rotation of 0.4 rad about y
+    np.testing.assert_allclose(rotations[3], [[c, 0, s], [0, 1, 0], [-s, 0, c]], atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("edit", "reason"),
+    [
+        (lambda t, p, q: (t[:5], p[:5], q[:5]), "too short: 5 poses, the horizon needs at least 11"),
+        (lambda t, p, q: (t, p, q * 1.01), "quaternion norm 1.010000, not 1"),
+        (lambda t, p, q: (t, np.where(np.arange(12)[:, None] == 2, np.nan, p), q), "non-finite"),
+        (lambda t, p, q: (t[::-1].copy(), p, q), "stamps do not increase"),
+    ],
+)
+def test_bad_paths_are_refused_with_the_reason(edit, reason):
+    msg = path_msg(*edit(*_path()))
+    with pytest.raises(BadMessage) as info:
+        read_path(msg, 11)
+    assert reason in str(info.value)
+
+
+def test_a_path_in_another_frame_is_refused():
+    times, p, quats = _path()
+    with pytest.raises(BadMessage, match="give the poses in 'world'"):
+        read_path(path_msg(times, p, quats, frame="base_link"), 11)
+
+
+def test_plan_round_trip_and_its_refusals():
+    times = 0.01 * np.arange(11)
+    values = Q[None] + np.outer(times, np.ones(14))
+    order = np.arange(14)[::-1]
+    msg = plan_msg([NAMES[k] for k in order], 55, times, values[:, order])
+    stamp, t, v = read_plan(msg, NAMES)
+    assert stamp == 55
+    np.testing.assert_allclose(t, times, atol=1e-9)
+    np.testing.assert_array_equal(v, values)
+    np.testing.assert_allclose(msg.points[0].velocities, np.ones(14))  # the segment's slope [rad/s]
+
+    bad = plan_msg(NAMES, 55, times, values)
+    bad.points[3].positions[2] = float("nan")
+    with pytest.raises(BadMessage, match="non-finite value nan"):
+        read_plan(bad, NAMES)
+    bad = plan_msg(NAMES, 55, times, values)
+    bad.points[1].positions.pop()
+    with pytest.raises(BadMessage, match="point 1 has 13 positions"):
+        read_plan(bad, NAMES)
+    bad = plan_msg(NAMES[:7] + ["wrist"] + NAMES[8:], 55, times, values)
+    with pytest.raises(BadMessage, match=r"missing joints \['right_joint_1'\]; unknown joints \['wrist'\]"):
+        read_plan(bad, NAMES)
+    bad = plan_msg(NAMES, 55, times[::-1].copy(), values)
+    with pytest.raises(BadMessage, match="increasing"):
+        read_plan(bad, NAMES)
+
+
+def test_path_interpolation_follows_the_trajectory_it_was_sampled_from():
+    from lac_casadi.tasks.scenarios import load_scenario
+
+    traj = load_scenario("collision").trajectory
+    ts = np.arange(0.0, 3.0, 0.01)  # the update period of the scenario
+    p, R, v = traj.sample_many(ts)
+    path = ArmPath((ts * 1e9).astype(np.int64), p[:, 0], R[:, 0])
+    worst_p = worst_v = 0.0
+    for t in np.arange(0.2, 2.8, 0.0007):
+        pi, Ri, vi, _ = path.sample(int(round(t * 1e9)))
+        pr, Rr, vr = traj.sample(t)
+        worst_p = max(worst_p, float(np.linalg.norm(pi - pr[0])))
+        worst_v = max(worst_v, float(np.linalg.norm(vi - vr[0])))
+        np.testing.assert_allclose(Ri, Rr[0], atol=1e-9)
+    # The flange errors of a run are ~2e-5 m: the interpolation must stay well below them,
+    # and the twist within 1 % of the path's top speed (~0.11 m/s).
+    assert worst_p < 1e-6
+    assert worst_v < 1e-3

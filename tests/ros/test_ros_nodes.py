@@ -1,0 +1,215 @@
+"""The nodes across processes on loopback: ``ros launch`` of the collision scenario with an
+MCAP recording, watched by a separate process that defines the ROS 2 types on its own; and
+``run --mcap`` read back with mcap_ros2's decoder."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+pytest.importorskip("cyclonedds")
+pytest.importorskip("mcap_ros2")
+
+from ros_helpers import fresh_domain, node_process  # noqa: E402
+
+from lac_casadi.sim.metrics import MetricsAccumulator  # noqa: E402
+
+# A receiver written from the ROS 2 .msg definitions alone, without lac_casadi.
+LISTENER = textwrap.dedent(
+    """
+    import json, sys, time
+    from dataclasses import dataclass, field
+    from cyclonedds.domain import DomainParticipant
+    from cyclonedds.topic import Topic
+    from cyclonedds.sub import DataReader
+    from cyclonedds.core import Qos, Policy
+    from cyclonedds.util import duration
+    from cyclonedds.idl import IdlStruct
+    from cyclonedds.idl.annotations import final
+    from cyclonedds.idl.types import int32, uint32, float64, sequence
+
+    @dataclass
+    @final
+    class Stamp(IdlStruct, typename="builtin_interfaces::msg::dds_::Time_"):
+        sec: int32 = 0
+        nanosec: uint32 = 0
+
+    @dataclass
+    @final
+    class Span(IdlStruct, typename="builtin_interfaces::msg::dds_::Duration_"):
+        sec: int32 = 0
+        nanosec: uint32 = 0
+
+    @dataclass
+    @final
+    class Hdr(IdlStruct, typename="std_msgs::msg::dds_::Header_"):
+        stamp: Stamp = field(default_factory=Stamp)
+        frame_id: str = ""
+
+    @dataclass
+    @final
+    class Js(IdlStruct, typename="sensor_msgs::msg::dds_::JointState_"):
+        header: Hdr = field(default_factory=Hdr)
+        name: sequence[str] = field(default_factory=list)
+        position: sequence[float64] = field(default_factory=list)
+        velocity: sequence[float64] = field(default_factory=list)
+        effort: sequence[float64] = field(default_factory=list)
+
+    @dataclass
+    @final
+    class Pt(IdlStruct, typename="trajectory_msgs::msg::dds_::JointTrajectoryPoint_"):
+        positions: sequence[float64] = field(default_factory=list)
+        velocities: sequence[float64] = field(default_factory=list)
+        accelerations: sequence[float64] = field(default_factory=list)
+        effort: sequence[float64] = field(default_factory=list)
+        time_from_start: Span = field(default_factory=Span)
+
+    @dataclass
+    @final
+    class Jt(IdlStruct, typename="trajectory_msgs::msg::dds_::JointTrajectory_"):
+        header: Hdr = field(default_factory=Hdr)
+        joint_names: sequence[str] = field(default_factory=list)
+        points: sequence[Pt] = field(default_factory=list)
+
+    dp = DomainParticipant(int(sys.argv[1]))
+    qos = Qos(Policy.Reliability.Reliable(duration(milliseconds=100)), Policy.History.KeepLast(10))
+    js = DataReader(dp, Topic(dp, "rt/joint_states", Js, qos=qos), qos=qos)
+    jt = DataReader(dp, Topic(dp, "rt/lac/nullspace_plan", Jt, qos=qos), qos=qos)
+    got = {"joint_states": [], "plans": []}
+    deadline = time.monotonic() + float(sys.argv[3])
+    print("listening", flush=True)
+    while time.monotonic() < deadline and (len(got["joint_states"]) < 20 or len(got["plans"]) < 5):
+        for m in js.take(N=50):
+            got["joint_states"].append({"name": list(m.name), "position": list(m.position), "sec": m.header.stamp.sec})
+        for m in jt.take(N=50):
+            got["plans"].append({"joint_names": list(m.joint_names), "points": [list(p.positions) for p in m.points],
+                                 "t": [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in m.points]})
+        time.sleep(0.005)
+    json.dump(got, open(sys.argv[2], "w"))
+    """
+)
+
+DURATION = 2.0
+
+
+@pytest.fixture(scope="module")
+def launched(tmp_path_factory):
+    """One ``ros launch`` of the collision scenario with ``--mcap``, and what the listener saw."""
+    out = tmp_path_factory.mktemp("launch")
+    domain = fresh_domain()
+    script = out / "listener.py"
+    script.write_text(LISTENER)
+    seen = out / "seen.json"
+    listener = subprocess.Popen(
+        [sys.executable, str(script), str(domain), str(seen), "120"], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert listener.stdout.readline().strip() == "listening"
+        args = ["ros", "launch", "--scenario", "collision", "--duration", str(DURATION), "--out", str(out)]
+        args += ["--mcap", str(out / "run.mcap"), "--domain", str(domain)]
+        with node_process(args, domain, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) as proc:
+            text, _ = proc.communicate(timeout=400)
+        listener.wait(timeout=30)
+    finally:
+        if listener.poll() is None:
+            listener.kill()
+            listener.wait()
+    return out, proc.returncode, text, json.loads(seen.read_text()) if seen.exists() else None
+
+
+def test_launch_exits_0_and_writes_the_run_files(launched):
+    out, code, text, _ = launched
+    assert code == 0, text
+    for name in ("metrics.json", "log.npz", "ros.json", "sim.log", "planner.log", "trajectory.log"):
+        assert (out / name).exists(), name
+
+
+def test_launch_metrics_have_the_keys_of_run(launched, robot):
+    out, _, _, _ = launched
+    body = json.loads((out / "metrics.json").read_text())
+    assert set(body) == {"scenario", "mode", "loop", "metrics"}
+    assert body["scenario"] == "collision" and body["mode"] == "horizon"
+    assert set(body["metrics"]) == set(MetricsAccumulator(len(robot.arms)).metrics(0.001, 1.0))
+    m = body["metrics"]
+    assert m["limit_violations"] == 0
+    assert np.isfinite(m["min_distance_m"]) and m["min_distance_m"] > 0
+    # The flanges track: targets that stopped arriving leave them up to 12 cm behind (the flanges move 12 cm);
+    # a CPU-starved sim that pauses (ros.json clock_slips) sees the targets jump by a few mm.
+    assert m["position_max_m"] < 0.03
+    log = np.load(out / "log.npz")
+    assert np.all(np.isfinite(log["q_d"])) and np.all(np.isfinite(log["q"]))
+    assert len(log["t"]) == pytest.approx(DURATION / 0.001, abs=2)
+
+
+def test_launch_streams_plans_and_joint_states(launched):
+    out, _, _, _ = launched
+    ros = json.loads((out / "ros.json").read_text())
+    assert ros["plans_applied"] > 0 and ros["plans_rejected"] == 0 and ros["paths_rejected"] == 0
+    # A generous sanity bound of the real-time behaviour the issue asks for (>= 250 Hz), robust to a loaded runner.
+    assert ros["joint_states_rate_hz"] > 125
+    assert np.isfinite(ros["latency_in_sim_ms_median"])
+
+
+def test_a_separate_process_with_its_own_types_receives_states_and_plans(launched, robot):
+    _, _, _, seen = launched
+    assert seen is not None
+    assert len(seen["joint_states"]) >= 1 and len(seen["plans"]) >= 1
+    js = seen["joint_states"][-1]
+    assert js["name"] == list(robot.joint_names)
+    assert len(js["position"]) == robot.nq and np.all(np.isfinite(js["position"]))
+    assert np.all(np.array(js["position"]) >= robot.lower) and np.all(np.array(js["position"]) <= robot.upper)
+    plan = seen["plans"][-1]
+    assert plan["joint_names"] == list(robot.joint_names)
+    assert len(plan["points"]) == 11  # the start knot and N = 10 planned knots
+    assert all(len(p) == robot.nq for p in plan["points"])
+    np.testing.assert_allclose(plan["t"], 0.01 * np.arange(11), atol=1e-9)
+
+
+def _read_mcap(path):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        schemas = {s.name: s.encoding for s in summary.schemas.values()}
+        channels = {c.topic: c.message_encoding for c in summary.channels.values()}
+        msgs: dict[str, list] = {}
+        for _, channel, _, decoded in reader.iter_decoded_messages():
+            msgs.setdefault(channel.topic, []).append(decoded)
+    return schemas, channels, msgs
+
+
+def test_launch_mcap_reads_back_with_the_ros2_decoder(launched, robot):
+    out, _, _, _ = launched
+    schemas, channels, msgs = _read_mcap(out / "run.mcap")
+    assert set(schemas.values()) == {"ros2msg"} and set(channels.values()) == {"cdr"}
+    assert schemas.keys() >= {"sensor_msgs/msg/JointState", "trajectory_msgs/msg/JointTrajectory", "nav_msgs/msg/Path"}
+    js = msgs["/joint_states"]
+    assert len(js) > 100 and list(js[-1].name) == list(robot.joint_names)
+    assert len(msgs["/lac/nullspace_plan"]) > 0 and len(msgs["/lac/nullspace_plan"][-1].points) == 11
+    path = msgs["/lac/left/target_path"][-1]
+    assert len(path.poses) >= 11
+    o = path.poses[0].pose.orientation
+    assert np.hypot(np.hypot(o.w, o.x), np.hypot(o.y, o.z)) == pytest.approx(1.0, abs=1e-9)
+    assert any(s.name == "lac/planner" for d in msgs["/lac/diagnostics"] for s in d.status)
+
+
+def test_run_mcap_reads_back_with_the_ros2_decoder(tmp_path, robot):
+    from lac_casadi.experiments.run import run_scenario
+
+    file = tmp_path / "run.mcap"
+    run = run_scenario("collision", mode="none", duration=0.05, out=tmp_path, mcap=file, say=lambda _: None)
+    _, channels, msgs = _read_mcap(file)
+    assert set(channels.values()) == {"cdr"}
+    js = msgs["/joint_states"]
+    assert len(js) == len(run.result.log["t"])
+    np.testing.assert_array_equal(np.array(js[7].position), run.result.log["q"][7])
+    assert list(js[0].name) == list(robot.joint_names)
+    assert len(msgs["/lac/right/target_path"]) == len(msgs["/lac/nullspace_plan"]) > 0
+    assert any(s.message == "metrics" for d in msgs["/lac/diagnostics"] for s in d.status)
