@@ -81,6 +81,11 @@ def _launch(common: dict[str, Any], args: dict[str, Any]) -> int:
         if key in m:
             print(f"  {key:<28} {m[key]:.4g}")
     for key, value in ros.items():
+        if isinstance(value, dict):  # the latency's breakdown by stage
+            print(f"  {key} (median / p99):")
+            for stage, row in value.items():
+                print(f"    {stage:<26} {row['median']:.3g} / {row['p99']:.3g}")
+            continue
         print(f"  {key:<28} {value:.4g}" if isinstance(value, float) else f"  {key:<28} {value}")
     print(f"wrote {res.out / 'metrics.json'}, log.npz, ros.json" + (f" and {opts.mcap}" if opts.mcap else ""))
     for problem in res.problems:

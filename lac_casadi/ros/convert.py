@@ -16,7 +16,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from ..errors import InputError
-from ..geometry import matrix_to_quat, quat_to_matrix
+from ..geometry import quat_to_matrix
 from .dds import duration_msg, duration_seconds, stamp_ns, time_msg
 from .messages import (
     DiagnosticArray,
@@ -99,9 +99,9 @@ def joint_state_msg(
     return JointState(
         header=Header(stamp=time_msg(t_ns), frame_id=""),
         name=list(names),
-        position=[float(v) for v in q],
-        velocity=[] if dq is None else [float(v) for v in dq],
-        effort=[] if tau is None else [float(v) for v in tau],
+        position=np.asarray(q, dtype=float).tolist(),
+        velocity=[] if dq is None else np.asarray(dq, dtype=float).tolist(),
+        effort=[] if tau is None else np.asarray(tau, dtype=float).tolist(),
     )
 
 
@@ -210,10 +210,9 @@ def plan_msg(names: Sequence[str], t_ns: int, times_s: np.ndarray, values: np.nd
     slopes = np.zeros_like(values)
     slopes[:-1] = np.diff(values, axis=0) / np.diff(times_s)[:, None]
     points = [
-        JointTrajectoryPoint(positions=[float(v) for v in q], velocities=[float(v) for v in s],
-                             time_from_start=duration_msg(float(ts)))
-        for q, s, ts in zip(values, slopes, times_s, strict=True)
-    ]  # fmt: skip
+        JointTrajectoryPoint(positions=q, velocities=s, time_from_start=duration_msg(ts))
+        for q, s, ts in zip(values.tolist(), slopes.tolist(), np.asarray(times_s, dtype=float).tolist(), strict=True)
+    ]
     return JointTrajectory(header=Header(stamp=time_msg(t_ns), frame_id=""), joint_names=list(names), points=points)
 
 
@@ -257,5 +256,26 @@ def diagnostic_array(t_ns: int, statuses: Sequence[DiagnosticStatus]) -> Diagnos
 
 
 def quats_of(rotations: np.ndarray) -> np.ndarray:
-    """(K, 4) unit quaternions (w, x, y, z) of rotations (K, 3, 3)."""
-    return np.array([matrix_to_quat(R) for R in rotations])
+    """(K, 4) unit quaternions (w, x, y, z), w >= 0, of rotations (K, 3, 3) (Shepperd's method, batched).
+
+    Each row takes the largest of 4w^2, 4x^2, 4y^2, 4z^2 as its pivot, as
+    :func:`~lac_casadi.geometry.matrix_to_quat` (its slow twin) does one rotation at a time.
+    """
+    m = np.asarray(rotations, dtype=float).reshape(-1, 3, 3)
+    m00, m11, m22 = m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]
+    squares = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], axis=1)
+    pivot = np.argmax(squares, axis=1)
+    s = 2.0 * np.sqrt(np.maximum(squares[np.arange(len(m)), pivot], 1e-300))  # 4 |pivot component|
+    a, b, c = m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]  # 4w (x, y, z)
+    d, e, f = m[:, 0, 1] + m[:, 1, 0], m[:, 0, 2] + m[:, 2, 0], m[:, 1, 2] + m[:, 2, 1]  # 4xy, 4xz, 4yz
+    by_pivot = np.stack(
+        [
+            np.stack([s * s / 4, a, b, c], axis=1),  # w: 4w * (w, x, y, z)
+            np.stack([a, s * s / 4, d, e], axis=1),  # x: 4x * (w, x, y, z)
+            np.stack([b, d, s * s / 4, f], axis=1),  # y
+            np.stack([c, e, f, s * s / 4], axis=1),  # z
+        ],
+        axis=1,
+    )
+    q = by_pivot[np.arange(len(m)), pivot] / s[:, None]
+    return q * np.where(q[:, :1] < 0, -1.0, 1.0)

@@ -38,7 +38,8 @@ class LiveLoop(Protocol):
     name: str
 
     def set_targets(self, i: int, p: np.ndarray, R: np.ndarray, v: np.ndarray, a: np.ndarray) -> None:
-        """Step i's targets: positions (n_arms, 3) [m], rotations (n_arms, 3, 3), twists, accelerations (n_arms, 6)."""
+        """Targets of steps i .. i + B - 1: positions (B, n_arms, 3) [m], rotations (B, n_arms, 3, 3), twists and
+        accelerations (B, n_arms, 6) [m/s, rad/s; m/s^2, rad/s^2]."""
         ...
 
     def run(self, i0: int, i1: int, plan: Plan) -> str | None:
@@ -70,9 +71,9 @@ class LivePythonLoop:
         self.loop = PythonLoop(robot, scene, ctrl, self.targets, settings, q_init, q_d_step, metrics)
 
     def set_targets(self, i: int, p: np.ndarray, R: np.ndarray, v: np.ndarray, a: np.ndarray) -> None:
-        """Row i of the targets."""
-        tg = self.targets
-        tg.positions[i], tg.rotations[i], tg.twists[i], tg.accelerations[i] = p, R, v, a
+        """Rows i .. i + B - 1 of the targets."""
+        tg, rows = self.targets, slice(i, i + len(p))
+        tg.positions[rows], tg.rotations[rows], tg.twists[rows], tg.accelerations[rows] = p, R, v, a
 
     def run(self, i0: int, i1: int, plan: Plan) -> str | None:
         """Steps i0 .. i1-1 in Python."""
@@ -120,15 +121,13 @@ class LiveCompiledLoop:
         self._shown: Plan | None = None
 
     def set_targets(self, i: int, p: np.ndarray, R: np.ndarray, v: np.ndarray, a: np.ndarray) -> None:
-        """Row i of the bound arrays."""
-        na = len(self.robot.arms)
-        rows = np.concatenate(
-            [np.broadcast_to(p, (na, 3)), np.transpose(np.broadcast_to(R, (na, 3, 3)), (0, 2, 1)).reshape(na, 9)],
-            axis=1,
-        )
-        self.poses[i] = rows.reshape(-1)
-        self.twists[i] = np.broadcast_to(v, (na, 6)).reshape(-1)
-        self.accelerations[i] = np.broadcast_to(a, (na, 6)).reshape(-1)
+        """Rows i .. i + B - 1 of the bound arrays (written in place: the C context holds their memory)."""
+        n, rows = len(p), slice(i, i + len(p))
+        poses = self.poses[rows].reshape(n, -1, 12)
+        poses[:, :, :3] = p
+        poses[:, :, 3:] = np.transpose(R, (0, 1, 3, 2)).reshape(n, -1, 9)  # R column by column
+        self.twists[rows] = v.reshape(n, -1)
+        self.accelerations[rows] = a.reshape(n, -1)
 
     def run(self, i0: int, i1: int, plan: Plan) -> str | None:
         """Steps i0 .. i1-1 in C."""

@@ -85,6 +85,8 @@ class _Planner:
         self.waitset = WaitSet(bus.participant)
         self.waitset.attach(ReadCondition(self.js_reader, SampleState.Any | ViewState.Any | InstanceState.Any))
         self.next_update_ns: int | None = None
+        # The targets sampled ahead for the next update: (stamp, paths version, (p, R, v)).
+        self.prepared: tuple[int, int, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
         self.last_plan: Plan | None = None  # in seconds after `base_ns`
         self.base_ns = 0
         self.warm: PlannerResult | None = None
@@ -104,10 +106,12 @@ class _Planner:
                     continue
                 self.paths.update(arm, ArmPath(times, positions, rotations))
 
-    def latest_sample(self, now: int) -> tuple[int, np.ndarray] | None:
-        """The newest valid joint state waiting, or ``None``."""
+    def latest_sample(self, marks: dict[str, int]) -> tuple[int, np.ndarray] | None:
+        """The newest valid joint state waiting, or ``None``; each one waiting is checked (and a bad one reported)."""
+        msgs = Bus.take(self.js_reader)
+        now = marks["taken"] = now_ns()
         latest = None
-        for msg in Bus.take(self.js_reader):
+        for msg in msgs:
             try:
                 stamp, q, _ = read_joint_state(msg, self.names)
                 self.js_guard.check(stamp, now)
@@ -115,12 +119,30 @@ class _Planner:
                 self.node.report(ERROR if isinstance(exc, BadMessage) else WARN, f"joint_states rejected: {exc}")
                 continue
             latest = (stamp, q)
+        marks["decoded"] = now_ns()
         return latest
 
-    def update(self, stamp: int, q: np.ndarray) -> None:
-        """A look-ahead update from the sample ``(stamp, q)`` when its update is due."""
-        if self.next_update_ns is not None and stamp < self.next_update_ns - self.period_ns // 20:
+    def horizon_targets(self, stamp: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The targets at the N horizon steps after ``stamp``: the ones prepared ahead if they are for it."""
+        if self.prepared is not None and self.prepared[:2] == (stamp, self.paths.version):
+            return self.prepared[2]
+        p, R, v, _ = self.paths.sample_many(stamp + self.period_ns * np.arange(1, self.horizon + 1))
+        return p, R, v
+
+    def prepare(self) -> None:
+        """Sample the targets of the next update ahead (its sample is expected at the stamp it is due)."""
+        stamp = self.next_update_ns
+        if stamp is None or not self.paths.covers(stamp + self.period_ns * self.horizon):
             return
+        if self.prepared is None or self.prepared[:2] != (stamp, self.paths.version):
+            self.prepared = (stamp, self.paths.version, self.horizon_targets(stamp))
+
+    def due(self, stamp: int) -> bool:
+        """The update period has passed since the last update's sample."""
+        return self.next_update_ns is None or stamp >= self.next_update_ns - self.period_ns // 20
+
+    def update(self, stamp: int, q: np.ndarray, marks: dict[str, int]) -> None:
+        """A look-ahead update from the sample ``(stamp, q)``; ``marks``: the wall times [ns] of its stages so far."""
         horizon_ns = stamp + self.period_ns * np.arange(1, self.horizon + 1)
         if not self.paths.covers(int(horizon_ns[-1])):
             self.node.report(WARN, "no target path reaches the horizon yet; not planning")
@@ -130,12 +152,11 @@ class _Planner:
         t = (stamp - self.base_ns) * 1e-9
         q_d_now = self.last_plan(t) if self.last_plan is not None else q.copy()
         self.history = self.history[1:] + [q_d_now]
-        p, R, v = [], [], []
-        for t_ns in horizon_ns:
-            pk, Rk, vk, _ = self.paths.sample(int(t_ns))
-            p.append(pk), R.append(Rk), v.append(vk)
-        inputs = PlanInput(q, np.array(self.history), np.array(p), np.array(R), np.array(v), self.period)
+        p, R, v = self.horizon_targets(stamp)
+        inputs = PlanInput(q, np.array(self.history), p, R, v, self.period)
+        marks["assembled"] = now_ns()
         res = self.planner.plan(inputs, self.warm)
+        marks["solved"] = now_ns()
         self.solves += 1
         self.next_update_ns = stamp + self.period_ns
         usable = (res.success or res.best_effort) and bool(np.all(np.isfinite(res.q_traj)))
@@ -143,14 +164,19 @@ class _Planner:
         if usable:
             times = self.period * np.arange(self.horizon + 1)
             values = np.vstack([q_d_now[None], res.q_traj])
-            self.plan_writer.write(plan_msg(self.names, stamp, times, values))
-            latency_ms = (now_ns() - stamp) * 1e-6
+            msg = plan_msg(self.names, stamp, times, values)
+            marks["encoded"] = now_ns()
+            self.plan_writer.write(msg)
+            marks["published"] = now_ns()
+            latency_ms = (marks["published"] - stamp) * 1e-6
             self.last_plan, self.warm = Plan(t + times, values), res
         else:
             self.failed += 1
-        self._diagnose(res, usable, stamp, q, latency_ms)
+        self._diagnose(res, usable, stamp, q, latency_ms, marks)
 
-    def _diagnose(self, res: PlannerResult, usable: bool, stamp: int, q: np.ndarray, latency_ms: float) -> None:
+    def _diagnose(
+        self, res: PlannerResult, usable: bool, stamp: int, q: np.ndarray, latency_ms: float, marks: dict[str, int]
+    ) -> None:
         distance = np.asarray(self.distances(q)).reshape(-1)
         values = {
             "solve_ms": 1e3 * res.wall_time,
@@ -160,6 +186,8 @@ class _Planner:
             "latency_ms": latency_ms,
             "best_effort": bool(res.best_effort),
             "stamp_ns": stamp,
+            # each stage's end, in ms after the sample's stamp: the latency's breakdown
+            **{f"{stage}_ms": (t - stamp) * 1e-6 for stage, t in marks.items() if stage != "published"},
         }
         if not usable:
             level, message = ERROR, f"solve failed, no plan published: {res.status}"
@@ -183,10 +211,12 @@ def run_planner(opts: PlannerOptions) -> int:
     node.ready()
     while not node.stop.is_set():
         planner.waitset.wait(duration(milliseconds=50))
-        now = now_ns()
-        planner.poll_paths(now)
-        sample = planner.latest_sample(now)
-        if sample is not None:
-            planner.update(*sample)
+        marks: dict[str, int] = {}
+        sample = planner.latest_sample(marks)
+        if sample is not None and planner.due(sample[0]):
+            planner.update(*sample, marks)
+        # After the solve: the path in hand reaches past the horizon (the trajectory node sends N + 2 periods).
+        planner.poll_paths(now_ns())
+        planner.prepare()
     node.close()
     return planner.solves

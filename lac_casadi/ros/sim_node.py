@@ -27,8 +27,10 @@ import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from cyclonedds.core import InstanceState, ReadCondition, SampleState, ViewState, WaitSet
 
 from ..control.impedance import ImpedanceController
 from ..nlp import ProblemConfig
@@ -50,6 +52,17 @@ from .targets import ArmPath, TargetPaths
 
 __all__ = ["MAX_LAG_NS", "SimOptions", "SimReport", "run_sim"]
 
+# The planner's stage ends it reports in its diagnostics (``<stage>_ms`` after the sample's stamp).
+PLANNER_STAGES = ("taken", "decoded", "assembled", "solved", "encoded")
+# The stages of the latency from a sample's stamp to the plan computed from it arriving here, each
+# named by what it is the time of: making the sample (negative when this node computed the state
+# ahead of its stamp, positive when it lags), its write and delivery until the planner has taken
+# (and decoded) it, checking it, assembling the request, the solve, encoding the plan, and its
+# write and delivery until this node has taken it. Each write is counted in the delivery after it:
+# a reader on another core may take a sample before its writer's call returns.
+LATENCY_STAGES = ("sim_sample", "to_planner", "planner_decode", "request", "solve", "encode", "to_sim")
+# Control steps whose targets are sampled from the paths at once [-].
+TARGET_BATCH = 10
 # The furthest the simulation may fall behind the wall clock before its clock skips ahead [ns].
 MAX_LAG_NS = 20_000_000
 
@@ -91,7 +104,7 @@ class SimReport:
     """
 
     metrics: dict[str, float | int]
-    ros: dict[str, float | int]
+    ros: dict[str, Any]
 
 
 def _percentiles(values: list[float]) -> dict[str, float]:
@@ -126,6 +139,12 @@ class _Sim:
             node.report(OK, text)
         common = (robot, self.scene, ctrl, settings, sc.q_init, self.limits.q_d_step, self.metrics, self.steps)
         self.loop: LiveLoop = LiveCompiledLoop(folder, *common) if folder is not None else LivePythonLoop(*common)
+        # Until the first paths arrive every step holds the start pose; then the rows are sampled from
+        # the paths in batches, again from the current step whenever a path arrives or the clock slips.
+        n_rows, n_arms = self.steps + 1, len(robot.arms)
+        hold = (np.broadcast_to(self.hold_p, (n_rows, n_arms, 3)), np.broadcast_to(self.hold_R, (n_rows, n_arms, 3, 3)))
+        self.loop.set_targets(0, *hold, np.zeros((n_rows, n_arms, 6)), np.zeros((n_rows, n_arms, 6)))
+        self.rows_until = 0  # the rows before this step are sampled from the paths in hand
         self.plan = Plan([0.0], [sc.q_init])
         self.plan_end_s: float | None = None  # when the plan in effect runs out [s of the run]
         self.paths = TargetPaths([a.name for a in robot.arms])
@@ -139,10 +158,18 @@ class _Sim:
         self.diag_reader = bus.reader(DIAGNOSTICS_TOPIC, DiagnosticArray, depth=100)
         self.latency_ms: list[float] = []
         self.planner_latency_ms: list[float] = []
+        # For the latency's breakdown, by sample stamp [ns]: when this node was about to write the sample, when the
+        # plan computed from it arrived, and the planner's stage ends [ms after the stamp].
+        self.written_ns: dict[int, int] = {}
+        self.arrived_ns: dict[int, int] = {}
+        self.planner_marks: dict[int, dict[str, float]] = {}
         self.plans_applied = self.plans_rejected = self.paths_rejected = self.holds = self.late_steps = 0
         self.published = 0
         self.held = False
         self.slip_ns, self.slips = 0, 0
+        self.waitset = WaitSet(bus.participant)
+        for reader in (self.plan_reader, *self.path_readers.values(), self.diag_reader):
+            self.waitset.attach(ReadCondition(reader, SampleState.Any | ViewState.Any | InstanceState.Any))
 
     def clock_ns(self, i: int) -> int:
         """The wall time of control step i [ns since the epoch]: the start, plus the time slipped."""
@@ -152,15 +179,26 @@ class _Sim:
         """The node fell ``lag_ns`` behind the wall clock: its clock moves on by that much."""
         self.slip_ns += lag_ns
         self.slips += 1
+        self.rows_until = 0
         self.node.report(
             WARN, f"the simulation fell {lag_ns / 1e6:.1f} ms behind the wall clock (CPU starved); it paused"
         )
 
     # ---- receiving --------------------------------------------------------------------------
+    def wait_until(self, t_ns: int, t_s: float) -> None:
+        """Until the wall clock reaches ``t_ns``, take each message as it arrives (step time ``t_s`` [s])."""
+        while True:
+            left = t_ns - now_ns()
+            if left <= 0 or self.node.stop.is_set():
+                return
+            if self.waitset.wait(left):
+                self.poll(t_s)
+
     def poll(self, t_s: float) -> None:
         """Take every message waiting: plans, paths and the planner's diagnostics."""
-        now = now_ns()
-        for msg in Bus.take(self.plan_reader):
+        plans = Bus.take(self.plan_reader)
+        now = now_ns()  # after the take: a plan's arrival is when this node has it
+        for msg in plans:
             self._plan(msg, now, t_s)
         for arm, reader in self.path_readers.items():
             for msg in Bus.take(reader):
@@ -185,6 +223,7 @@ class _Sim:
         self.plan, self.plan_end_s, self.held = plan, t0 + float(times[-1]), False
         self.plans_applied += 1
         self.latency_ms.append((now - stamp) * 1e-6)
+        self.arrived_ns[stamp] = now
 
     def _path(self, arm: str, msg: PathMsg, now: int) -> None:
         try:
@@ -195,6 +234,7 @@ class _Sim:
             self.node.report(ERROR if isinstance(exc, BadMessage) else WARN, f"{arm} target_path rejected: {exc}")
             return
         self.paths.update(arm, ArmPath(times, positions, rotations))
+        self.rows_until = 0
 
     def _planner_diagnostics(self, msg: DiagnosticArray, t_s: float) -> None:
         """The planner's solve times, failures and latencies, into the run's metrics."""
@@ -207,16 +247,21 @@ class _Sim:
                 self.metrics.best_effort_solves += values.get("best_effort") == "True"
             if "latency_ms" in values:
                 self.planner_latency_ms.append(float(values["latency_ms"]))
+                marks = {k[:-3]: float(v) for k, v in values.items() if k[:-3] in PLANNER_STAGES}
+                if "stamp_ns" in values and len(marks) == len(PLANNER_STAGES):
+                    self.planner_marks[int(values["stamp_ns"])] = marks
             if st.level == ERROR and "solve_ms" in values:
                 self.metrics.add_failure(t_s, st.message)
 
     # ---- stepping ---------------------------------------------------------------------------
     def targets_at(self, i: int) -> None:
-        """Row i of the targets: the received paths at step i's time, or the pose held."""
-        if self.paths.complete:
-            self.loop.set_targets(i, *self.paths.sample(self.clock_ns(i)))
-        else:
-            self.loop.set_targets(i, self.hold_p, self.hold_R, np.zeros(6), np.zeros(6))
+        """Row i of the targets: the received paths at step i's time (sampled ahead), or the pose held."""
+        if i < self.rows_until or not self.paths.complete:
+            return
+        end = min(i + TARGET_BATCH, self.steps + 1)
+        times = self.node.start_ns + self.slip_ns + np.arange(i, end, dtype=np.int64) * self.dt_ns
+        self.loop.set_targets(i, *self.paths.sample_many(times))
+        self.rows_until = end
 
     def step(self, i: int) -> str | None:
         """Control step i; ``None``, or why the run stopped."""
@@ -234,12 +279,30 @@ class _Sim:
         """``/joint_states`` of the state after step i - 1 (the state at step i)."""
         q, dq = self.scene.state()
         tau = self.scene.d.ctrl[self.scene.act]
-        self.js_writer.write(joint_state_msg(self.names, self.clock_ns(i), q, dq, tau))
+        stamp = self.clock_ns(i)
+        msg = joint_state_msg(self.names, stamp, q, dq, tau)
+        self.written_ns[stamp] = now_ns()  # ready to write
+        self.js_writer.write(msg)
         self.published += 1
 
-    def ros_figures(self, wall: float) -> dict[str, float | int]:
+    def breakdown(self) -> dict[str, dict[str, float]]:
+        """The latency by stage [ms]: median, p99 and count of each stage's duration, over the plans applied."""
+        stages: dict[str, list[float]] = {name: [] for name in LATENCY_STAGES}
+        for stamp, arrived in self.arrived_ns.items():
+            marks = self.planner_marks.get(stamp)
+            if marks is None or stamp not in self.written_ns:
+                continue
+            ends = [(self.written_ns[stamp] - stamp) * 1e-6] + [marks[m] for m in PLANNER_STAGES]
+            ends += [(arrived - stamp) * 1e-6]
+            for name, start, end in zip(LATENCY_STAGES, [0.0] + ends[:-1], ends, strict=True):
+                stages[name].append(end - start)
+        return {name: _percentiles(values) for name, values in stages.items()}
+
+    def ros_figures(self, wall: float) -> dict[str, Any]:
         """ros.json: the rates [Hz], the latencies [ms] and the counts."""
         sim_lat, planner_lat = _percentiles(self.latency_ms), _percentiles(self.planner_latency_ms)
+        written = [(t, self.written_ns.get(stamp)) for stamp, t in self.arrived_ns.items()]
+        from_write = _percentiles([(t - w) * 1e-6 for t, w in written if w is not None])
         return {
             "joint_states_rate_hz": self.published / wall if wall > 0 else 0.0,
             "plan_rate_hz": self.plans_applied / wall if wall > 0 else 0.0,
@@ -249,6 +312,10 @@ class _Sim:
             # the same sample to the plan's publication by the planner
             "latency_planner_ms_median": planner_lat["median"],
             "latency_planner_ms_p99": planner_lat["p99"],
+            # from this node's write of the sample (not its stamp) to the plan's arrival here
+            "latency_from_write_ms_median": from_write["median"],
+            "latency_from_write_ms_p99": from_write["p99"],
+            "latency_breakdown_ms": self.breakdown(),
             "plans_applied": self.plans_applied,
             "plans_rejected": self.plans_rejected,
             "paths_rejected": self.paths_rejected,
@@ -275,10 +342,9 @@ def _drive(sim: _Sim, node: Node, publish_every: int) -> str | None:
     for i in range(sim.steps):
         if node.stop.is_set():
             return f"stopped at t = {i * sim.dt:.3f} s"
+        sim.wait_until(sim.clock_ns(i), i * sim.dt)
         lag_ns = now_ns() - sim.clock_ns(i)
-        if lag_ns < 0:
-            time.sleep(-lag_ns * 1e-9)
-        elif lag_ns > sim.dt_ns:
+        if lag_ns > sim.dt_ns:
             sim.late_steps += 1
             if lag_ns > MAX_LAG_NS:
                 # Starved of CPU: the simulated world pauses rather than fall behind the stamps

@@ -11,6 +11,10 @@ ends), so that the twist is continuous across poses. R = exp(r) R_k; the twist i
 (dp/dt, dr/dt) and the acceleration (d^2p/dt^2, d^2r/dt^2) (world axes; dr/dt is the angular
 velocity up to second order in |r|, which stays below one pose interval's rotation). Before
 the first pose and after the last the target holds that pose at rest.
+
+:meth:`ArmPath.sample_many` evaluates many times at once from every segment's coefficients,
+computed once when the path arrives (batched rotation logarithms and exponentials); its slow
+twin :meth:`ArmPath.sample` evaluates one time with Pinocchio's ``log3`` / ``exp3``.
 """
 
 from __future__ import annotations
@@ -18,7 +22,40 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-__all__ = ["ArmPath", "TargetPaths"]
+__all__ = ["ArmPath", "TargetPaths", "exp_so3", "log_so3"]
+
+# Beyond this angle [rad] a rotation's logarithm is taken one by one with Pinocchio: the batched
+# formula divides by sin(angle), which vanishes at pi.
+NEAR_PI = np.pi - 1e-2
+
+
+def log_so3(rotations: np.ndarray) -> np.ndarray:
+    """The rotation vectors (n, 3) of rotations (n, 3, 3): r = angle / (2 sin angle) vee(R - R^T)."""
+    R = np.asarray(rotations, dtype=float)
+    cos = np.clip((np.trace(R, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    angle = np.arccos(cos)
+    vee = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1) / 2.0
+    sin = np.sin(angle)
+    small = angle < 1e-6
+    factor = np.where(small, 1.0 + angle * angle / 6.0, angle / np.where(small, 1.0, sin))
+    out = factor[:, None] * vee
+    for j in np.flatnonzero(angle > NEAR_PI):
+        out[j] = pin.log3(R[j])
+    return out
+
+
+def exp_so3(vectors: np.ndarray) -> np.ndarray:
+    """The rotations (n, 3, 3) of rotation vectors (n, 3) (Rodrigues' formula)."""
+    r = np.asarray(vectors, dtype=float)
+    angle = np.linalg.norm(r, axis=1)
+    small = angle < 1e-6
+    safe = np.where(small, 1.0, angle)
+    a = np.where(small, 1.0 - angle**2 / 6.0, np.sin(angle) / safe)
+    b = np.where(small, 0.5 - angle**2 / 24.0, (1.0 - np.cos(angle)) / (safe * safe))
+    K = np.zeros((len(r), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -r[:, 2], r[:, 1], -r[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = r[:, 2], -r[:, 1], r[:, 0]
+    return np.eye(3) + a[:, None, None] * K + b[:, None, None] * (K @ K)
 
 
 class ArmPath:
@@ -35,6 +72,7 @@ class ArmPath:
         self.times = (np.asarray(times_ns, dtype=np.int64) - self.t0_ns) * 1e-9  # [s] after t0_ns
         self.positions, self.rotations = np.asarray(positions, float), np.asarray(rotations, float)
         self._segment: tuple[int, np.ndarray] | None = None
+        self._all = self._all_coefficients() if len(self.times) > 1 else np.zeros((0, 4, 6))
 
     @property
     def end_ns(self) -> int:
@@ -57,6 +95,43 @@ class ArmPath:
         coef = np.stack([x[k], h * slope(k), x[k + 1], h * slope(k + 1)])
         self._segment = (k, coef)
         return coef
+
+    def _all_coefficients(self) -> np.ndarray:
+        """(K - 1, 4, 6): :meth:`_coefficients` of every segment, batched."""
+        ts, P, R = self.times, self.positions, self.rotations
+        last = len(ts) - 1
+        k = np.arange(last)
+
+        def x(j: np.ndarray) -> np.ndarray:  # pose j in segment k's coordinates: p_j, log(R_j R_k^T)
+            return np.concatenate([P[j], log_so3(R[j] @ np.transpose(R[k], (0, 2, 1)))], axis=1)
+
+        before, after, after2 = np.maximum(k - 1, 0), k + 1, np.minimum(k + 2, last)
+        x_k = np.concatenate([P, np.zeros_like(P)], axis=1)[k]  # log(R_k R_k^T) = 0
+        x_before, x_after, x_after2 = x(before), x(after), x(after2)
+        h = (ts[after] - ts[k])[:, None]
+        m_k = (x_after - x_before) / (ts[after] - ts[before])[:, None]
+        m_after = (x_after2 - x_k) / (ts[after2] - ts[k])[:, None]
+        return np.stack([x_k, h * m_k, x_after, h * m_after], axis=1)
+
+    def sample_many(self, t_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`sample` at each of ``t_ns`` (T,): p (T, 3), R (T, 3, 3), twists and accelerations (T, 6)."""
+        t, ts = (np.asarray(t_ns, dtype=np.int64) - self.t0_ns) * 1e-9, self.times
+        if len(ts) == 1:
+            n = len(t)
+            return np.tile(self.positions[0], (n, 1)), np.tile(self.rotations[0], (n, 1, 1)), *np.zeros((2, n, 6))
+        # Outside the path, segment 0 at s = 0 or the last one at s = 1 is the end pose; it holds at rest.
+        k = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, len(ts) - 2)
+        h = ts[k + 1] - ts[k]
+        s = np.clip((t - ts[k]) / h, 0.0, 1.0)
+        rate = ((t > ts[0]) & (t < ts[-1])) / h  # ds/dt, 0 where the target holds
+        s2, s3 = s * s, s * s * s
+        value = np.stack([2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, 3 * s2 - 2 * s3, s3 - s2], axis=1)
+        slope = np.stack([6 * s2 - 6 * s, 3 * s2 - 4 * s + 1, 6 * s - 6 * s2, 3 * s2 - 2 * s], axis=1)
+        curve = np.stack([12 * s - 6, 6 * s - 4, 6 - 12 * s, 6 * s - 2], axis=1)
+        # (T, 3, 4): the weights of the value, its first and its second derivative in t
+        weights = np.stack([value, slope * rate[:, None], curve * (rate * rate)[:, None]], axis=1)
+        x, v, a = np.einsum("tmj,tjc->mtc", weights, self._all[k])
+        return x[:, :3], exp_so3(x[:, 3:]) @ self.rotations[k], v, a
 
     def sample(self, t_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(p (3,) [m], R (3, 3), twist (6,) [m/s, rad/s], acceleration (6,) [m/s^2, rad/s^2])`` at ``t_ns``."""
@@ -86,10 +161,12 @@ class TargetPaths:
     def __init__(self, arms: list[str]) -> None:
         self.arms = list(arms)
         self.paths: dict[str, ArmPath] = {}
+        self.version = 0  # counts the updates, so that targets sampled ahead know when they are out of date
 
     def update(self, arm: str, path: ArmPath) -> None:
         """Replace ``arm``'s path."""
         self.paths[arm] = path
+        self.version += 1
 
     @property
     def complete(self) -> bool:
@@ -99,6 +176,14 @@ class TargetPaths:
     def covers(self, t_ns: int) -> bool:
         """Every arm has a path that reaches ``t_ns``."""
         return self.complete and all(self.paths[a].end_ns >= t_ns for a in self.arms)
+
+    def sample_many(self, t_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Every arm's targets at each of ``t_ns`` (T,): p (T, n_arms, 3), R (T, n_arms, 3, 3), twists, accelerations.
+
+        The batched twin of :meth:`sample`.
+        """
+        rows = [self.paths[a].sample_many(t_ns) for a in self.arms]
+        return tuple(np.stack([r[j] for r in rows], axis=1) for j in range(4))  # type: ignore[return-value]
 
     def sample(self, t_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Every arm's target at ``t_ns``: p (n_arms, 3), R (n_arms, 3, 3), twist and acceleration (n_arms, 6)."""

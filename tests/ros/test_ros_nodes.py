@@ -152,7 +152,23 @@ def test_launch_streams_plans_and_joint_states(launched):
     assert ros["plans_applied"] > 0 and ros["plans_rejected"] == 0 and ros["paths_rejected"] == 0
     # A generous sanity bound of the real-time behaviour the issue asks for (>= 250 Hz), robust to a loaded runner.
     assert ros["joint_states_rate_hz"] > 125
-    assert np.isfinite(ros["latency_in_sim_ms_median"])
+    assert np.isfinite(ros["latency_in_sim_ms_median"]) and np.isfinite(ros["latency_from_write_ms_median"])
+
+
+def test_launch_breaks_the_latency_down_by_stage(launched, robot):
+    from lac_casadi.ros.sim_node import LATENCY_STAGES
+
+    out, _, _, _ = launched
+    ros = json.loads((out / "ros.json").read_text())
+    stages = ros["latency_breakdown_ms"]
+    assert list(stages) == list(LATENCY_STAGES)
+    # Every applied plan whose diagnostics arrived has each stage; the diagnostics of the last few may not.
+    counts = {row["count"] for row in stages.values()}
+    assert len(counts) == 1 and ros["plans_applied"] - 5 <= counts.pop() <= ros["plans_applied"]
+    # Stages after the sample's write take time; only the first may be negative (a state computed
+    # ahead of its stamp is written before it).
+    assert all(row["median"] >= 0 for name, row in stages.items() if name != "sim_sample")
+    assert stages["solve"]["median"] > 0
 
 
 def test_a_separate_process_with_its_own_types_receives_states_and_plans(launched, robot):
