@@ -146,7 +146,7 @@ def _name_list(text: str) -> tuple[str, ...]:
 def cmd_bench(args: argparse.Namespace) -> int:
     from .experiments.bench import DEFAULT_ENTRIES, format_table, run_bench, write_json
 
-    print(f"bench: N = {args.horizon}, {args.updates} updates per solver", flush=True)
+    print(f"bench: N = {args.horizon}, {args.updates} recorded updates, solved by each entry", flush=True)
     report = run_bench(
         args.horizon,
         args.updates,
@@ -307,8 +307,16 @@ def _add_generate(sub: SubParsers) -> None:
     gen.set_defaults(func=cmd_generate)
 
 
+# the bench's default entries (lac_casadi.experiments.bench.DEFAULT_ENTRIES; not imported here, so that
+# parsing stays fast; tests/experiments/test_bench.py checks that the two agree)
+_BENCH_DEFAULTS = (
+    "gn-generated", "gn-rti-generated", "gn-portable", "sqp-generated", "rti-generated", "ipopt-horizon",
+    "sqpmethod-hpipm", "fatrop", "slsqp-sequential",
+)  # fmt: skip
+
+
 def _add_bench(sub: SubParsers) -> None:
-    bench = sub.add_parser("bench", help="time the solvers against the SLSQP baseline in one run")
+    bench = sub.add_parser("bench", help="time every solver on the same recorded updates, like for like")
     bench.add_argument("--horizon", type=_positive_int, default=10)
     bench.add_argument("--updates", type=_positive_int, default=200)
     bench.add_argument("--json", metavar="FILE", help="also write the table as JSON")
@@ -320,8 +328,8 @@ def _add_bench(sub: SubParsers) -> None:
         "--solvers",
         type=_name_list,
         default=None,
-        help="comma-separated entries, the SLSQP baseline first (default: slsqp-sequential, ipopt-horizon, "
-        "sqp-generated, rti-generated, gn-portable, gn-generated, gn-rti-generated)",
+        help="comma-separated entries (default: " + ", ".join(_BENCH_DEFAULTS) + "); gn-generated is the "
+        "reference of the speed-ups and always records the updates",
     )
     bench.add_argument(
         "--horizons",

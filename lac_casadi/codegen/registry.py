@@ -1,7 +1,8 @@
 """One factory for every solver kind, in-process or generated, and the run mode -> kind table.
 
 The vocabulary (DESIGN.md): a solver *kind* is how one update is solved (gn, gn-rti,
-sqp, rti, ipopt, slsqp, slsqp-fd; the library peers are the sim's); a run *mode* is
+sqp, rti, ipopt, slsqp, slsqp-fd, and the library peers fatrop and sqp-hpipm, which solve the
+horizon NLP in its state-lifted form, :mod:`lac_casadi.nlp.lifted`); a run *mode* is
 what the loop does (none, sequential, horizon, rti, mink). :data:`SOLVER_KINDS` says
 which kinds run in-process and which can be generated as C; :data:`MODE_KINDS` says
 which kind each mode plans with. :func:`make_solver` makes a
@@ -75,6 +76,8 @@ SOLVER_KINDS: dict[str, KindInfo] = {
         KindInfo("ipopt", True, True, FORMULATIONS, "Ipopt (generated: its evaluations in C)"),
         KindInfo("slsqp", True, False, FORMULATIONS, "SciPy SLSQP with CasADi gradients"),
         KindInfo("slsqp-fd", True, False, FORMULATIONS, "SciPy SLSQP with finite-difference gradients"),
+        KindInfo("fatrop", True, False, _HORIZON, "library peer: fatrop, state-lifted form, exact Hessian"),
+        KindInfo("sqp-hpipm", True, False, _HORIZON, "library peer: sqpmethod + HPIPM, state-lifted, Gauss-Newton"),
     )
 }
 

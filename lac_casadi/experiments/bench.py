@@ -1,15 +1,18 @@
-"""``lac-casadi bench``: solve times of the formulations and solvers, against SLSQP in the same run.
+"""``lac-casadi bench``: solve times of the formulations and solvers on the same updates, like for like.
 
-A kinematic closed-loop rollout (each plan's first step is executed exactly)
-of warm-started updates: the flange targets move from the home pose to a pose
-where, left alone, the upper arms end up 2 cm apart, so the collision term
-has work to do. Each entry reports the median, p95 and p99 wall time per
-update (measured in Python around the solver call, so it includes the call
-overhead), the mean iterations, the mean closed-loop cost (the weighted cost
-of the executed steps), the smallest executed inter-arm distance, and its
-speed-up over the SLSQP baseline (ratio of medians, same process). For the
-generated Gauss-Newton solvers it also splits each update into stage
-evaluations, QP and the rest, as measured inside the C call.
+The main table (:mod:`.bench_instances`): a kinematic closed-loop rollout of the converged
+``gn`` solver (each plan's first step executed exactly; the flange targets move from the home
+pose to a pose where, left alone, the upper arms end up 2 cm apart) records every update.
+Every entry then solves exactly those updates from exactly the same initial plans: ``gn`` and
+its real-time iteration, CasADi's sqpmethod (generated), Ipopt, the library peers that exploit
+the same stage structure (sqpmethod + HPIPM and fatrop, on the state-lifted form) and the
+method's Algorithm 1 (sequential SLSQP). Each update is timed around the whole ``solve()``
+call. Each entry reports the median, p95 and p99 time, the mean iterations, the share of
+successful solves, the share *matched* (at the converged optimum), the cost gap to the
+optimum, the evaluation time where the solver reports it, and ``gn``'s speed-up over it: the
+ratio of median times over the instances where both succeed with matched plans. For the
+generated Gauss-Newton solvers it also splits each update into QP time and evaluations, as
+measured inside the C call.
 
 Two further checks run on the same instances:
 
@@ -41,10 +44,11 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
-from ..nlp import LacProblem, ProblemConfig, RolloutResult, Solver, SolverOptions, rollout
+from ..nlp import LacProblem, ProblemConfig, Solver, SolverOptions, Weights, rollout
 from ..nlp.backend import BackendResult, WarmStart
 from ..paths import cache_dir
 from ..robots import load_robot
+from .bench_instances import MATCH_GAP, EntryRun, common_ratio, gaps, record_instances, solve_instances
 from .bench_motion import (
     ELBOWS_CLOSE,
     HOME,
@@ -52,7 +56,7 @@ from .bench_motion import (
     bench_start_and_targets,
     binding_start_and_targets,
 )
-from .bench_report import TARGETS, BenchEntry, BenchReport, check_targets, format_table, write_json
+from .bench_report import PEER_NAMES, TARGETS, BenchEntry, BenchReport, check_targets, format_table, write_json
 from .worst_case import (
     WORST_CASE_HORIZON,
     WORST_CASE_STATS,
@@ -66,6 +70,8 @@ from .worst_case import (
 
 __all__ = [
     "DEFAULT_ENTRIES",
+    "PEER_NAMES",
+    "MATCH_GAP",
     "ELBOWS_CLOSE",
     "HOME",
     "TARGETS",
@@ -90,13 +96,15 @@ __all__ = [
 ]
 
 DEFAULT_ENTRIES = (
-    "slsqp-sequential",
-    "ipopt-horizon",
-    "sqp-generated",
-    "rti-generated",
-    "gn-portable",
     "gn-generated",
     "gn-rti-generated",
+    "gn-portable",
+    "sqp-generated",
+    "rti-generated",
+    "ipopt-horizon",
+    "sqpmethod-hpipm",
+    "fatrop",
+    "slsqp-sequential",
 )
 Call = tuple[np.ndarray, np.ndarray, np.ndarray]  # (x0, p, x) of one backend solve
 
@@ -136,6 +144,9 @@ def _makers(problem: LacProblem, out: Path) -> dict[str, Callable[[], Solver]]:
 
     return {
         "slsqp-sequential": lambda: problem.solver("slsqp", "sequential"),
+        "sqp-sequential": lambda: problem.solver("sqp", "sequential"),
+        "sqpmethod-hpipm": lambda: problem.solver("sqp-hpipm", "horizon"),
+        "fatrop": lambda: problem.solver("fatrop", "horizon"),
         "ipopt-horizon": lambda: problem.solver("ipopt", "horizon"),
         "sqp-horizon": lambda: problem.solver("sqp", "horizon"),
         "rti-horizon": lambda: problem.solver("rti", "horizon"),
@@ -149,29 +160,35 @@ def _makers(problem: LacProblem, out: Path) -> dict[str, Callable[[], Solver]]:
     }
 
 
-def _entry(name: str, run: RolloutResult, baseline: float | None, rec: _Recorder | None) -> BenchEntry:
-    ms = 1e3 * run.wall_times
-    med = float(np.median(ms))
-    extra = {}
-    if rec is not None and rec.stats:
+def _entry(run: EntryRun, gap: dict[str, np.ndarray], gn: EntryRun | None, rec: _Recorder | None) -> BenchEntry:
+    """One table line from an entry's run on the instances; ``gn`` is the ratio's reference run."""
+    ms, g = run.wall_ms, gap[run.name]
+    extra: dict[str, float] = {}
+    if rec is not None and rec.stats and np.max(np.array(rec.stats)[:, 0]) > 0:  # the sqp kinds' C times nothing
         st = np.array(rec.stats)
         extra = {
             "c_total_ms": float(np.median(st[:, 0]) * 1e3),
-            "c_eval_ms": float(np.median(st[:, 1]) * 1e3),
             "c_qp_ms": float(np.median(st[:, 2]) * 1e3),
             "mean_qp_iterations": float(st[:, 3].mean()),
             "mean_evaluations": float(st[:, 4].mean()),
         }
+    ratio, common = common_ratio(run, gn, gap) if gn is not None else (float("nan"), 0)
+    failed = [st for st, ok in zip(run.statuses, run.success) if not ok]
     return BenchEntry(
-        name=name,
-        median_ms=med,
+        name=run.name,
+        formulation=run.formulation,
+        median_ms=float(np.median(ms)),
         p95_ms=float(np.percentile(ms, 95)),
         p99_ms=float(np.percentile(ms, 99)),
         mean_iterations=float(run.iterations.mean()),
-        mean_cost=float(run.closed_loop_costs.mean()),
-        min_distance=run.executed_min_distance,
-        success_rate=run.success_rate,
-        speedup_vs_slsqp=(baseline / med) if baseline else float("nan"),
+        success_rate=float(run.success.mean()),
+        matched_rate=float(np.mean(run.success & (g <= MATCH_GAP))) if run.formulation == "horizon" else float("nan"),
+        gap_median=float(np.median(g)),
+        gap_p95=float(np.percentile(g, 95)),
+        common=common,
+        gn_speedup=ratio,
+        eval_ms=float(np.nanmedian(run.eval_ms)) if np.isfinite(run.eval_ms).any() else float("nan"),
+        first_failure=failed[0][:160] if failed else "",
         **extra,
     )
 
@@ -312,21 +329,27 @@ def _time_table(
     entries: tuple[str, ...],
     say: Callable[[str], None],
 ) -> list[Call] | None:
-    """The main table: one rollout per entry, appended to ``report.entries``; returns the gn solver's calls."""
+    """The main table on recorded instances (:mod:`.bench_instances`), appended to ``report.entries``;
+    returns the reference gn solver's backend calls (for the Ipopt agreement)."""
     q0, targets = bench_start_and_targets(problem)
-    baseline, gn_calls = None, None
+    weights = Weights()
+    t0 = time.perf_counter()
+    reference = makers["gn-generated"]()
+    ref_rec = _recorder(reference)
+    instances = record_instances(problem, reference, q0, targets, report.updates, weights)
+    say(f"  recorded {len(instances)} updates of the gn rollout in {time.perf_counter() - t0:.1f} s")
+    runs, recs = [], {}
     for name in entries:
         solver = makers[name]()
-        rec = _recorder(solver)
+        recs[name] = _recorder(solver)
         t0 = time.perf_counter()
-        run = rollout(problem, solver, q0, targets, report.updates)
-        med = float(np.median(run.wall_times)) * 1e3
-        baseline = baseline if baseline is not None else med
-        report.entries.append(_entry(name, run, baseline, rec))
-        if name == "gn-generated" and rec is not None:
-            gn_calls = rec.calls
-        say(f"  {name}: {report.updates} updates in {time.perf_counter() - t0:.1f} s")
-    return gn_calls
+        runs.append(solve_instances(name, solver, instances, weights))
+        say(f"  {name}: {len(instances)} updates in {time.perf_counter() - t0:.1f} s")
+    gap = gaps(runs, instances)
+    gn = next((r for r in runs if r.name == "gn-generated"), None)
+    for run in runs:
+        report.entries.append(_entry(run, gap, gn, recs[run.name]))
+    return ref_rec.calls if ref_rec is not None else None
 
 
 def _scaling(

@@ -12,17 +12,33 @@ import numpy as np
 
 from .worst_case import worst_case_lines
 
-__all__ = ["TARGETS", "BenchEntry", "BenchReport", "check_targets", "format_table", "write_json"]
+__all__ = [
+    "LIBRARY_NAMES",
+    "PEER_NAMES",
+    "TARGETS",
+    "BenchEntry",
+    "BenchReport",
+    "check_targets",
+    "format_table",
+    "write_json",
+]
 
-# The speed targets: converged median/p99, RTI median [ms], speed-up over SLSQP, agreement with
-# Ipopt (relative cost), RTI closed-loop cost against converged, and N_max / N_min time growth.
+# The library peers that exploit the same stage structure as gn (state-lifted form), against which
+# gn's speed-up target is checked, and every library solver of the bench (its speed-up is reported too).
+PEER_NAMES = ("sqpmethod-hpipm", "fatrop")
+LIBRARY_NAMES = ("sqp-generated", "rti-generated", "ipopt-horizon", *PEER_NAMES)
+
+# The speed targets: converged median/p99 [ms], gn's like-for-like speed-up over the best library
+# peer, agreement with Ipopt (relative cost), the RTI median and its cost gap (the share of the
+# decrease to the optimum it leaves, median), sequential SLSQP's success rate, N_max / N_min growth.
 TARGETS = {
     "converged_median_ms": 1.0,
     "converged_p99_ms": 2.0,
-    "converged_speedup": 200.0,
+    "peer_speedup": 20.0,
     "ipopt_rel_cost": 1e-6,
     "rti_median_ms": 0.25,
-    "rti_cost_ratio": 1.10,
+    "rti_gap": 0.10,
+    "sequential_ok": 0.90,
     "scaling_ratio": 10.0,
     "realtime_change": 0.05,
     "rtf_horizon": 10.0,
@@ -37,19 +53,27 @@ TARGETS = {
 
 @dataclass(frozen=True)
 class BenchEntry:
-    """One line of the bench table. The ``c_*`` split is NaN for solvers that do not report it."""
+    """One line of the bench table (see :mod:`.bench_instances` for the gap and the matching).
+
+    The ``c_*`` split is NaN for solvers that do not report it, ``eval_ms`` for those that report
+    no evaluation time, ``gn_speedup`` for entries without a common matched instance with gn.
+    """
 
     name: str
-    median_ms: float
+    formulation: str
+    median_ms: float  # the whole solve() call, over every instance
     p95_ms: float
     p99_ms: float
     mean_iterations: float
-    mean_cost: float
-    min_distance: float
     success_rate: float
-    speedup_vs_slsqp: float
+    matched_rate: float  # successful and at the optimum (gap <= MATCH_GAP); NaN for another NLP
+    gap_median: float  # (f - f*) / (f0 - f*) on the horizon NLP's cost
+    gap_p95: float
+    common: int  # instances where it and gn both succeed with matched plans
+    gn_speedup: float  # its median time / gn's over the common instances
+    eval_ms: float = float("nan")  # median time in function evaluations, as the solver reports it
+    first_failure: str = ""
     c_total_ms: float = float("nan")  # median time inside the C call
-    c_eval_ms: float = float("nan")  # median time in stage evaluations
     c_qp_ms: float = float("nan")  # median time in the QPs
     mean_qp_iterations: float = float("nan")
     mean_evaluations: float = float("nan")  # full stage evaluations per update (+ cost-only ones)
@@ -87,8 +111,17 @@ def check_targets(report: BenchReport) -> list[dict[str, Any]]:
     if gn is not None:
         check("converged update median [ms]", gn.median_ms, TARGETS["converged_median_ms"])
         check("converged update p99 [ms]", gn.p99_ms, TARGETS["converged_p99_ms"])
-        if report.entries[0].name == "slsqp-sequential":
-            check("converged speed-up over SLSQP [x]", gn.speedup_vs_slsqp, TARGETS["converged_speedup"], le=False)
+        for label, names in (
+            ("structure-exploiting library peer (HPIPM, fatrop)", PEER_NAMES),
+            ("library solver of any kind", tuple(n for n in LIBRARY_NAMES if n != "rti-generated")),
+        ):
+            ratios = [by[n].gn_speedup for n in names if n in by and np.isfinite(by[n].gn_speedup)]
+            if ratios:
+                check(f"gn speed-up over the fastest {label}, like for like [x]", min(ratios),
+                      TARGETS["peer_speedup"], le=False)  # fmt: skip
+    seq = by.get("slsqp-sequential")
+    if seq is not None:
+        check("sequential SLSQP (Algorithm 1) successful updates", seq.success_rate, TARGETS["sequential_ok"], le=False)
     if report.agreement:
         check("relative cost difference to Ipopt", report.agreement["max_rel_cost_diff"], TARGETS["ipopt_rel_cost"])
     cl = report.closed_loop
@@ -100,8 +133,7 @@ def check_targets(report: BenchReport) -> list[dict[str, Any]]:
         )
     if rti is not None:
         check("RTI update median [ms]", rti.median_ms, TARGETS["rti_median_ms"])
-        if gn is not None:
-            check("RTI closed-loop cost / converged", rti.mean_cost / gn.mean_cost, TARGETS["rti_cost_ratio"])
+        check("RTI cost gap to the optimum, median (share of the decrease left)", rti.gap_median, TARGETS["rti_gap"])
     if cl:
         rt = cl["realtime"]
         change = max(abs(rt["min_distance_change"]), abs(rt["position_max_change"]))
@@ -151,23 +183,30 @@ def check_targets(report: BenchReport) -> list[dict[str, Any]]:
 def format_table(report: BenchReport) -> str:
     """The bench report as markdown."""
     lines = [
-        f"N = {report.horizon}, {report.updates} warm-started updates, single-threaded",
+        f"N = {report.horizon}, {report.updates} recorded updates of the gn rollout, each solved by every entry "
+        "from the same initial plan, single-threaded",
         "",
-        "| solver | median ms | p95 ms | p99 ms | mean iter | mean cost | min distance m | ok | x SLSQP "
-        "| C ms | eval ms | QP ms | QP it | evals |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| solver | NLP | median ms | p95 ms | p99 ms | mean iter | ok | matched | gap median | gap p95 "
+        "| common | gn x | eval ms | C ms | QP ms | QP it | evals |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: "
+        "| ---: | ---: |",
     ]
 
     def f(v: float, fmt: str = ".3f") -> str:
         return "-" if not np.isfinite(v) else format(v, fmt)
 
     for e in report.entries:
+        matched = "-" if not np.isfinite(e.matched_rate) else f"{e.matched_rate:.0%}"
         lines.append(
-            f"| {e.name} | {e.median_ms:.3f} | {e.p95_ms:.3f} | {e.p99_ms:.3f} | {e.mean_iterations:.2f} | "
-            f"{e.mean_cost:.4f} | {e.min_distance:.4f} | {e.success_rate:.0%} | {e.speedup_vs_slsqp:.1f} | "
-            f"{f(e.c_total_ms)} | {f(e.c_eval_ms)} | {f(e.c_qp_ms)} | {f(e.mean_qp_iterations, '.2f')} | "
-            f"{f(e.mean_evaluations, '.2f')} |"
+            f"| {e.name} | {e.formulation} | {e.median_ms:.3f} | {e.p95_ms:.3f} | {e.p99_ms:.3f} | "
+            f"{e.mean_iterations:.2f} | {e.success_rate:.0%} | {matched} | {f(e.gap_median, '.1e')} | "
+            f"{f(e.gap_p95, '.1e')} | {e.common} | {f(e.gn_speedup, '.1f')} | {f(e.eval_ms)} | {f(e.c_total_ms)} | "
+            f"{f(e.c_qp_ms)} | {f(e.mean_qp_iterations, '.2f')} | {f(e.mean_evaluations, '.2f')} |"
         )
+    failures = [(e.name, e.first_failure) for e in report.entries if e.first_failure]
+    if failures:
+        lines += ["", "First failure of each entry that failed:", ""]
+        lines += [f"- {name}: {text}" for name, text in failures]
     if report.agreement:
         a = report.agreement
         lines += [

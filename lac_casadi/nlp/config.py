@@ -83,6 +83,13 @@ class ProblemConfig:
             fraction of the robot model's velocity limits [-]: every kind
             enforces |q_k - q_{k-1}| <= velocity_fraction * v_max * dt for
             k = 1..N, q_0 being the last command, as hard constraints.
+        sequential_smoothing: The smoothing term of the sequential formulation's
+            one-step NLPs (Algorithm 1). ``"acceleration"`` (default):
+            w5 / dt^2 ||(q_k - 2 q_{k-1} + q_{k-2}) / dt^2||^2, stable when stepped greedily;
+            ``"jerk"``: the method's f5 as printed, w5 ||(q_k - 3 q_{k-1} + 3 q_{k-2} -
+            q_{k-3}) / dt^3||^2, whose greedy recursion has two roots outside the unit
+            circle and diverges (docs/nlp.md derives both). Both have the same Hessian
+            2 w5 / dt^6 I. The horizon formulation always uses f5.
     """
 
     horizon: int = 10
@@ -97,6 +104,7 @@ class ProblemConfig:
     jacobian_damping: float = 1e-6
     pose_tolerance: float = 0.01
     velocity_fraction: float = 1.0
+    sequential_smoothing: str = "acceleration"
 
     def __post_init__(self):
         if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) or self.horizon < 1:
@@ -115,6 +123,10 @@ class ProblemConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
                 raise LacError(f"ProblemConfig.{name} = {value!r}; it must be a finite number > 0")
+        if self.sequential_smoothing not in ("acceleration", "jerk"):
+            raise LacError(
+                f"ProblemConfig.sequential_smoothing = {self.sequential_smoothing!r}; use 'acceleration' or 'jerk'"
+            )
         if self.collision_form not in ("per-capsule", "paper"):
             raise LacError(f"ProblemConfig.collision_form = {self.collision_form!r}; use 'per-capsule' or 'paper'")
         if not (isinstance(self.collision_range, (int, float)) and self.collision_range > 0):

@@ -186,10 +186,11 @@ class LacProblem:
 
     # --- NLP construction ------------------------------------------------------
 
-    def _nlp_functions(self, n_steps: int, prefix: str) -> HorizonFunctions:
+    def _nlp_functions(self, n_steps: int, prefix: str, step_smoothing: str = "jerk") -> HorizonFunctions:
         """Cost, Hessians and joint steps of ``n_steps`` stages after a 3-step history, in MX.
 
-        x = vec(q_1..q_n); p = (vec(history 3 x nq), vec(targets), w, sqrt(w)).
+        x = vec(q_1..q_n); p = (vec(history 3 x nq), vec(targets), w, sqrt(w)). ``step_smoothing``
+        ``"acceleration"`` (one step only) replaces f5 by the sequential formulation's stable term.
         """
         nq, nt = self.nq, self.n_target
         x = ca.MX.sym("x", nq * n_steps)
@@ -207,7 +208,13 @@ class LacProblem:
         hess_map = st.hessian.map(n) if n > 1 else st.hessian
         exact_map = st.exact_hessian.map(n) if n > 1 else st.exact_hessian
         terms_map = st.terms.map(n) if n > 1 else st.terms
-        f = ca.sum2(cost_map(*args, w))
+        if step_smoothing == "acceleration":
+            # one greedy step: f5 replaced by the acceleration term of the same Hessian (see ProblemConfig)
+            dt = self.config.dt
+            acc = (Q[:, 3] - 2 * Q[:, 2] + Q[:, 1]) / dt**2
+            f = ca.sum2(cost_map(*args, ca.vertcat(w[:4], 0))) + w[4] / dt**2 * ca.sumsqr(acc)
+        else:
+            f = ca.sum2(cost_map(*args, w))
         # Gauss-Newton Hessian: a 14 x 14 block per stage, plus the jerk's
         # constant banded part 2 w5 D^T D (D: third differences of x / dt^3).
         jerk_h = w[4] * ca.DM(self._jerk_hessian(n))
@@ -259,9 +266,12 @@ class LacProblem:
         return self._fused
 
     def sequential_functions(self) -> HorizonFunctions:
-        """The one-step NLP of Algorithm 1: x = q_k, p = (3 previous q, target_k, w, sqrt(w))."""
+        """The one-step NLP of Algorithm 1: x = q_k, p = (3 previous q, target_k, w, sqrt(w)).
+
+        Its smoothing term is ``config.sequential_smoothing`` (the stable acceleration term by default).
+        """
         if self._sequential_fns is None:
-            self._sequential_fns = self._nlp_functions(1, "lac_step")
+            self._sequential_fns = self._nlp_functions(1, "lac_step", self.config.sequential_smoothing)
         return self._sequential_fns
 
     def solver(

@@ -40,8 +40,8 @@ class LacResult:
         best_effort: Converged, but the targets are out of reach: the plan is
             the closest the robot gets (position error above tolerance).
         iterations: Solver iterations (summed over steps for ``sequential``).
-        wall_time: Seconds spent in the solver call(s), measured with
-            ``time.perf_counter``; metrics are computed afterwards, untimed.
+        wall_time: Seconds of the whole ``solve()`` call (checks, warm start, backend, limit
+            checks and, with ``evaluate=True``, the exact evaluation), by ``time.perf_counter``.
         cost: The optimised objective J at the plan.
         terms: Weighted optimised value of each objective, summed over the horizon.
         paper_terms: Unweighted value of each objective as the method defines

@@ -30,6 +30,7 @@ import numpy as np
 from ..errors import InputError
 from .backend import Backend, WarmStart
 from .config import SolverOptions, Weights
+from .lifted import LIFTED_METHODS, LiftedBackend
 from .nlp_backend import (
     METHODS,
     NLPSOL_METHODS,
@@ -148,8 +149,10 @@ class Solver:
             raise InputError("a given backend solves the horizon formulation only; use formulation='horizon'")
         self._backend: Backend = backend if backend is not None else self._in_process_backend()
 
-    def _in_process_backend(self) -> NlpBackend:
+    def _in_process_backend(self) -> Backend:
         problem, lo, hi = self.problem, self._lo, self._hi
+        if self.method in LIFTED_METHODS:  # make_solver admits them for the horizon formulation only
+            return LiftedBackend(problem, self.method, self.options)
         if self.formulation == "horizon":
             lbg, ubg = problem.step_constraint_bounds()
             N = problem.horizon
@@ -215,12 +218,12 @@ class Solver:
             Exception: any exception of the backend other than ``RuntimeError`` (a programming
                 error), unchanged.
         """
+        t0 = time.perf_counter()  # wall_time is the whole call: checks, warm start, solve, limits, result
         request, weights = self._checked(request, weights, skip_checks)
         q_last = request.q_commanded[-1]
         guess, lam, lam_g = self._initial_guess(request, warm)
         # checked once here: no solver runs when no first step can reach the bounds
         infeasible = self.problem.start_infeasibility(q_last)
-        t0 = time.perf_counter()
         if infeasible is not None:
             plan = _Plan(guess, None, None, 0, infeasible, False)
         else:
@@ -231,9 +234,8 @@ class Solver:
                 # factorisation) as RuntimeError: a failed solve, with its text. Any other
                 # exception is a programming error and propagates, never disguised as a failure.
                 plan = _Plan(guess, None, None, 0, f"solver error: {exc}", False)
-        wall = time.perf_counter() - t0
         self._check_limits(plan, guess, q_last, check_steps=infeasible is None)
-        return self._result(plan, request, weights, wall, evaluate)
+        return self._result(plan, request, weights, t0, evaluate)
 
     def _checked(self, request: PlanRequest, weights: Weights | None, skip_checks: bool) -> tuple[PlanRequest, Weights]:
         """The request (re-validated unless ``skip_checks``) and the weights (the defaults for ``None``)."""
@@ -272,8 +274,9 @@ class Solver:
         fast = self._backend.position_errors(q_traj) if self.formulation == "horizon" else None
         return fast if fast is not None else self.problem.position_errors(q_traj, request.target_p)
 
-    def _result(self, plan: _Plan, request: PlanRequest, weights: Weights, wall: float, evaluate: bool) -> LacResult:
-        """The typed result: the exact evaluation (or only the position errors) and the best-effort check."""
+    def _result(self, plan: _Plan, request: PlanRequest, weights: Weights, t0: float, evaluate: bool) -> LacResult:
+        """The typed result: the exact evaluation (or only the position errors) and the best-effort check;
+        its wall time runs from ``t0`` (``time.perf_counter``) to just before the result is made."""
         prob = self.problem
         if evaluate:
             cost, terms, paper, metrics, stage_costs = prob.evaluate(plan.q_traj, request, weights)
@@ -294,7 +297,7 @@ class Solver:
             status=status,
             best_effort=best_effort,
             iterations=plan.iterations,
-            wall_time=wall,
+            wall_time=time.perf_counter() - t0,
             cost=cost,
             terms=terms,
             paper_terms=paper,
@@ -408,8 +411,11 @@ def make_solver(
     Raises:
         InputError: an unknown method or formulation (the message lists the valid ones).
     """
-    if method not in METHODS:
-        raise InputError(f"unknown solver method {method!r}; valid methods are: {', '.join(METHODS)}")
+    if method not in METHODS + LIFTED_METHODS:
+        valid = ", ".join(METHODS + LIFTED_METHODS)
+        raise InputError(f"unknown solver method {method!r}; valid methods are: {valid}")
+    if method in LIFTED_METHODS and formulation != "horizon":
+        raise InputError(f"solver method {method!r} solves the horizon formulation only (its state-lifted form)")
     if formulation not in FORMULATIONS:
         raise InputError(f"unknown formulation {formulation!r}; valid formulations are: {', '.join(FORMULATIONS)}")
     return Solver(problem, method, formulation, options or SolverOptions())

@@ -25,10 +25,12 @@ from lac_casadi.experiments.bench import (
     worst_case_summary,
     write_json,
 )
+from lac_casadi.experiments.bench_instances import EntryRun, Instance, common_ratio, gaps, record_instances
+from lac_casadi.robots import load_robot
 
 
-def _entry(name, median, p99=None, cost=1.0, speedup=1.0):
-    return BenchEntry(name, median, median, p99 or median, 1.0, cost, 0.05, 1.0, speedup)
+def _entry(name, median, p99=None, gap=0.0, speedup=1.0, formulation="horizon", ok=1.0):
+    return BenchEntry(name, formulation, median, median, p99 or median, 1.0, ok, ok, gap, gap, 10, speedup)
 
 
 def _scale(n, gn_ms, rti_ms):
@@ -47,9 +49,12 @@ def _report(rtf_horizon, rtf_rti, rel_cost):
         10,
         200,
         [
-            _entry("slsqp-sequential", 200.0),
-            _entry("gn-generated", 0.5, p99=1.5, speedup=400.0),
-            _entry("gn-rti-generated", 0.3, cost=1.05, speedup=700.0),
+            _entry("gn-generated", 0.5, p99=1.5, speedup=1.0),
+            _entry("gn-rti-generated", 0.3, gap=0.05, speedup=0.6),
+            _entry("sqp-generated", 10.0, speedup=30.0),
+            _entry("sqpmethod-hpipm", 15.0, speedup=25.0),
+            _entry("fatrop", 70.0, speedup=140.0),
+            _entry("slsqp-sequential", 200.0, speedup=float("nan"), formulation="sequential", ok=0.95),
         ],
         agreement={"instances": 100, "max_rel_cost_diff": 1e-8, "median_rel_cost_diff": 1e-11, "ipopt_failed": 0},
         scaling=[_scale(5, 0.3, 0.1), _scale(40, 6.0, 0.8)],
@@ -85,7 +90,11 @@ def _report(rtf_horizon, rtf_rti, rel_cost):
 def test_checks_compare_each_target_in_its_direction():
     met = {c["target"]: c["met"] for c in check_targets(_report(12.0, 2.0, 1e-8))}
     assert met["closed loop horizon real-time factor [x]"] and met["closed loop rti 1 kHz real-time factor [x]"]
-    assert met["relative cost difference to Ipopt, closed loop"] and met["converged speed-up over SLSQP [x]"]
+    assert met["relative cost difference to Ipopt, closed loop"]
+    assert met["gn speed-up over the fastest structure-exploiting library peer (HPIPM, fatrop), like for like [x]"]
+    assert met["gn speed-up over the fastest library solver of any kind, like for like [x]"]
+    assert met["RTI cost gap to the optimum, median (share of the decrease left)"]  # 0.05 <= 0.1
+    assert met["sequential SLSQP (Algorithm 1) successful updates"]  # 0.95 >= 0.9
     assert not met["RTI update median [ms]"]  # 0.3 > 0.25
     assert not met["gn time N = 40 / N = 5"]  # 20 > 10
     assert met["gn-rti time N = 40 / N = 5"]  # 8 <= 10
@@ -93,6 +102,16 @@ def test_checks_compare_each_target_in_its_direction():
     met = {c["target"]: c["met"] for c in check_targets(_report(8.0, 0.5, 2e-6))}
     assert not met["closed loop horizon real-time factor [x]"] and not met["closed loop rti 1 kHz real-time factor [x]"]
     assert not met["relative cost difference to Ipopt, closed loop"]
+    report = _report(12.0, 2.0, 1e-8)
+    by = {e.name: i for i, e in enumerate(report.entries)}
+    report.entries[by["sqp-generated"]] = _entry("sqp-generated", 5.0, speedup=9.6)
+    report.entries[by["gn-rti-generated"]] = _entry("gn-rti-generated", 0.3, gap=0.2, speedup=0.6)
+    report.entries[by["slsqp-sequential"]] = _entry("slsqp-sequential", 200.0, formulation="sequential", ok=0.5)
+    met = {c["target"]: c["met"] for c in check_targets(report)}
+    assert met["gn speed-up over the fastest structure-exploiting library peer (HPIPM, fatrop), like for like [x]"]
+    assert not met["gn speed-up over the fastest library solver of any kind, like for like [x]"]  # 9.6 < 20
+    assert not met["RTI cost gap to the optimum, median (share of the decrease left)"]
+    assert not met["sequential SLSQP (Algorithm 1) successful updates"]
     assert set(TARGETS) >= {"rtf_horizon", "rtf_rti", "realtime_change"}
 
 
@@ -301,3 +320,88 @@ def test_bench_cli_worst_case_updates_flag():
     for bad in ("-1", "1", "many"):
         with pytest.raises(SystemExit):
             parser.parse_args(["bench", "--worst-case-updates", bad])
+
+
+# --- the main table on recorded instances ---------------------------------------------------------
+
+
+def _run(name, wall_ms, cost, success=None, formulation="horizon"):
+    n = len(wall_ms)
+    return EntryRun(
+        name, formulation, np.asarray(wall_ms, float), np.ones(n, bool) if success is None else np.asarray(success),
+        np.ones(n), np.asarray(cost, float), np.full(n, np.nan), ["ok"] * n,
+    )  # fmt: skip
+
+
+def test_gaps_and_like_for_like_ratio_count_only_matched_successes():
+    """f* is the best converged horizon cost; the gap is (f - f*) / (f0 - f*); the ratio is of medians over
+    the instances where both entries succeed with matched plans, and a sequential entry gets none."""
+    instances = [Instance(None, None, np.zeros(1), f0) for f0 in (12.0, 12.0, 12.0, 12.0)]
+    gn = _run("gn-generated", [1.0, 1.0, 2.0, 1.0], [10.0, 10.0, 10.0, 10.0])
+    peer = _run("peer", [30.0, 50.0, 40.0, 1000.0], [10.0, 10.0 + 1e-6, 11.0, 10.0], success=[1, 1, 1, 0])
+    seq = _run("seq", [200.0] * 4, [11.0] * 4, formulation="sequential")
+    gap = gaps([gn, peer, seq], instances)
+    assert np.allclose(gap["gn-generated"], 0.0)
+    assert np.allclose(gap["peer"], [0.0, 5e-7, 0.5, 0.0])  # (f - 10) / (12 - 10)
+    assert np.allclose(gap["seq"], 0.5)
+    ratio, common = common_ratio(peer, gn, gap)  # instances 0 and 1: matched; 2: gap 0.5; 3: the peer failed
+    assert common == 2 and ratio == pytest.approx(np.median([30.0, 50.0]) / np.median([1.0, 1.0]))
+    assert common_ratio(seq, gn, gap) == (pytest.approx(np.nan, nan_ok=True), 0)
+
+
+@pytest.fixture(scope="module")
+def tiny_bench(tmp_path_factory):
+    from lac_casadi.experiments.bench import run_bench
+
+    return run_bench(
+        horizon=3, updates=4, out=tmp_path_factory.mktemp("bench"), closed_loop=False, worst_case_updates=0,
+        entries=("gn-generated", "gn-rti-generated", "sqpmethod-hpipm", "slsqp-sequential"), progress=None,
+    )  # fmt: skip
+
+
+def test_run_bench_on_a_tiny_instance(tiny_bench):
+    """Every entry solved the 4 recorded updates; gn's ratio to itself is 1; the library peer converged to the
+    same optimum on the same instances; the sequential entry is scored but gets no ratio."""
+    by = {e.name: e for e in tiny_bench.entries}
+    assert set(by) == {"gn-generated", "gn-rti-generated", "sqpmethod-hpipm", "slsqp-sequential"}
+    gn, peer, seq = by["gn-generated"], by["sqpmethod-hpipm"], by["slsqp-sequential"]
+    assert gn.success_rate == 1.0 and gn.matched_rate == 1.0 and gn.common == 4 and gn.gn_speedup == 1.0
+    assert peer.success_rate == 1.0, peer.first_failure
+    assert peer.matched_rate == 1.0 and peer.common == 4 and peer.gn_speedup > 1.0
+    assert seq.formulation == "sequential" and np.isnan(seq.gn_speedup) and seq.common == 0
+    assert seq.success_rate == 1.0, seq.first_failure
+    assert gn.median_ms > 0 and gn.c_total_ms <= gn.median_ms  # the C call is part of the whole call
+    assert tiny_bench.agreement["instances"] == 4 and tiny_bench.agreement["max_rel_cost_diff"] < 1e-6
+
+
+def test_bench_times_the_whole_solve_call():
+    """The table's time is the whole solve() call: a solver whose calls each take an extra 20 ms outside its
+    backend shows them in the median."""
+    import time as _time
+
+    from lac_casadi.experiments.bench_instances import solve_instances
+
+    class Slow:
+        def __init__(self, solver):
+            self.solver, self.problem, self.formulation, self.last_stats = solver, solver.problem, "horizon", None
+
+        def solve(self, *args, **kwargs):
+            _time.sleep(0.02)
+            return self.solver.solve(*args, **kwargs)
+
+    from lac_casadi.experiments.bench import bench_start_and_targets
+    from lac_casadi.nlp import LacProblem, ProblemConfig, Weights
+
+    problem = LacProblem(load_robot(), ProblemConfig(horizon=3))
+    solver = problem.solver("sqp")
+    q0, targets = bench_start_and_targets(problem)
+    instances = record_instances(problem, solver, q0, targets, 3, Weights())
+    run = solve_instances("slow", Slow(solver), instances, Weights())
+    assert np.all(run.wall_ms >= 20.0)
+
+
+def test_the_cli_lists_the_bench_defaults():
+    from lac_casadi import cli
+    from lac_casadi.experiments.bench import DEFAULT_ENTRIES
+
+    assert cli._BENCH_DEFAULTS == DEFAULT_ENTRIES
