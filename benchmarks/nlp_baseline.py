@@ -1,11 +1,14 @@
-"""In-process (uncompiled) solve times of every formulation x solver, against the SLSQP baseline.
+"""In-process (uncompiled) solve times of every formulation x solver, like for like, on recorded updates.
 
-Runs a kinematic rollout of 50 look-ahead updates (N = 10, dt = 10 ms) on the
-bundled dual iiwa 14, the flange targets circling 5 cm in the y-z plane from
-the home pose, and prints per combination the median and 90th-percentile wall
-time per update, the ratio to the method's own baseline (sequential SLSQP with
-CasADi gradients, run in the same process), iterations, success rate and the
-worst position error.
+A rollout of in-process sqpmethod on the horizon NLP (N = 10, dt = 10 ms) records 50 look-ahead
+updates on the bundled dual iiwa 14, the flange targets circling 5 cm in the y-z plane from the
+home pose. Every combination then solves exactly those updates from exactly the same initial plans
+(:mod:`lac_casadi.experiments.bench_instances`), each timed around the whole ``solve()`` call, and
+prints the median and 90th-percentile time, iterations, the share of successful and of matched
+solves (at the optimum of the horizon NLP), the median cost gap, and the ratio of its median time
+to ``horizon/sqp``'s over the instances where both succeed with matched plans. The sequential
+formulation (Algorithm 1) solves another NLP: it is scored on the horizon NLP's cost but gets no
+ratio.
 
     python benchmarks/nlp_baseline.py [--updates 50] [--horizon 10]
 """
@@ -18,16 +21,17 @@ import time
 import numpy as np
 
 from lac_casadi import load_robot
-from lac_casadi.nlp import LacProblem, ProblemConfig, SolverOptions, circle_targets, rollout
+from lac_casadi.experiments.bench_instances import MATCH_GAP, common_ratio, gaps, record_instances, solve_instances
+from lac_casadi.nlp import LacProblem, ProblemConfig, SolverOptions, Weights, circle_targets
 
 COMBINATIONS = [
-    ("sequential", "slsqp", "gauss-newton"),  # the baseline: first, so every ratio divides by it
+    ("horizon", "sqp", "gauss-newton"),  # the reference of the ratios: first
+    ("horizon", "ipopt", "gauss-newton"),
+    ("horizon", "ipopt", "exact"),
+    ("sequential", "slsqp", "gauss-newton"),
     ("sequential", "slsqp-fd", "gauss-newton"),
     ("sequential", "ipopt", "gauss-newton"),
     ("sequential", "sqp", "gauss-newton"),
-    ("horizon", "ipopt", "gauss-newton"),
-    ("horizon", "ipopt", "exact"),
-    ("horizon", "sqp", "gauss-newton"),
 ]
 
 
@@ -41,25 +45,31 @@ def main() -> None:
     home = np.radians([0.0, 30.0, 0.0, -60.0, 0.0, 90.0, 0.0])
     q0 = np.concatenate([home, home * np.array([-1, 1, -1, 1, -1, 1, -1])])
     targets = circle_targets(problem, q0, radius=0.05, period=2.0)
+    weights = Weights()
+    instances = record_instances(problem, problem.solver("sqp"), q0, targets, args.updates, weights)
 
-    print(f"N = {args.horizon}, {problem.n_variables} variables, {args.updates} updates, in-process CasADi VM\n")
+    print(f"N = {args.horizon}, {problem.n_variables} variables, {args.updates} recorded updates, in-process\n")
     print(
-        f"{'formulation/solver':<30}{'median ms':>10}{'p90 ms':>9}{'x SLSQP':>9}{'mean it':>9}{'ok':>6}"
-        f"{'max pos err':>13}"
+        f"{'formulation/solver':<30}{'median ms':>10}{'p90 ms':>9}{'mean it':>9}{'ok':>6}{'matched':>9}"
+        f"{'gap median':>12}{'common':>8}{'x sqp':>8}"
     )
-    baseline = None
+    runs = []
     for formulation, method, hessian in COMBINATIONS:
         solver = problem.solver(method, formulation, SolverOptions(hessian=hessian))
-        t0 = time.perf_counter()
-        run = rollout(problem, solver, q0, targets, args.updates)
-        elapsed = time.perf_counter() - t0
-        med = 1e3 * np.median(run.wall_times)
-        baseline = baseline or med
-        err = max(r.metrics.position_error.max() for r in run.results)
         name = f"{formulation}/{method}" + ("/exact" if hessian == "exact" else "")
+        t0 = time.perf_counter()
+        runs.append(solve_instances(name, solver, instances, weights))
+        print(f"  {name}: {time.perf_counter() - t0:.1f} s", flush=True)
+    gap = gaps(runs, instances)
+    for run in runs:
+        ratio, common = common_ratio(run, runs[0], gap)
+        matched = "-"
+        if run.formulation == "horizon":
+            matched = f"{np.mean(run.success & (gap[run.name] <= MATCH_GAP)):.0%}"
         print(
-            f"{name:<30}{med:>10.1f}{1e3 * np.percentile(run.wall_times, 90):>9.1f}{baseline / med:>9.2f}"
-            f"{run.iterations.mean():>9.1f}{run.success_rate:>6.0%}{err:>12.2e}  ({elapsed:.1f} s)"
+            f"{run.name:<30}{np.median(run.wall_ms):>10.1f}{np.percentile(run.wall_ms, 90):>9.1f}"
+            f"{run.iterations.mean():>9.1f}{run.success.mean():>6.0%}{matched:>9}"
+            f"{np.median(gap[run.name]):>12.2e}{common:>8d}{ratio:>8.2f}"
         )
 
 
