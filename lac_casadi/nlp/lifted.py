@@ -27,6 +27,7 @@ import numpy as np
 from ..errors import InputError
 from .backend import BackendBase, BackendResult, WarmStart
 from .config import SolverOptions
+from .nlp_backend import sqp_options
 
 if TYPE_CHECKING:
     from .problem import LacProblem
@@ -205,21 +206,13 @@ def _fatrop_options(options: SolverOptions, equality: list[bool]) -> dict:
 
 
 def _hpipm_options(options: SolverOptions, hess: ca.Function, problem: LacProblem) -> dict:
-    """sqpmethod with HPIPM on the stage structure (given: N, nx, nu, ng) and the Gauss-Newton Hessian."""
+    """The sqp kind's sqpmethod options (:func:`~lac_casadi.nlp.nlp_backend.sqp_options`) with HPIPM on the
+    stage structure (given: N, nx, nu, ng) instead of DAQP, and the expanded NLP."""
     nq, N = problem.nq, problem.horizon
     structure = {"N": N, "nx": [3 * nq] * (N + 1), "nu": [nq] * N + [0], "ng": [nq] * N + [0]}
-    return {
-        "qpsol": "hpipm",
-        "qpsol_options": {"error_on_fail": False, "hpipm": {"iter_max": 100}, **structure},
-        "expand": True,
-        "hess_lag": hess,
-        "max_iter": options.max_iter,
-        "max_iter_ls": 10,
-        "tol_pr": options.tol,
-        "tol_du": options.tol,
-        "print_header": False,
-        "print_iteration": False,
-        "print_status": False,
-        "print_time": False,
-        "error_on_fail": False,
-    }
+    opts = sqp_options(options, hess)
+    opts.update(
+        {"qpsol": "hpipm", "qpsol_options": {"error_on_fail": False, "hpipm": {"iter_max": 100}, **structure},
+         "expand": True}
+    )  # fmt: skip
+    return opts
