@@ -103,7 +103,11 @@ class LiftedBackend(BackendBase):
         t_qp = float(st.get("t_wall_QP", 0.0)) if self.method == "sqp-hpipm" else float(st.get("t_wall_total", 0.0))
         self.last_stats = LiftedStats(t_eval, t_qp if self.method == "sqp-hpipm" else max(t_qp - t_eval, 0.0))
         status = str(st.get("return_status", "unknown"))
-        success = bool(st.get("success", False)) if self.method == "fatrop" else status in _SQP_CONVERGED
+        if self.method == "fatrop":  # fatrop's return_status is its integer code: 0 is converged
+            success = bool(st.get("success", False))
+            status = "Solve_Succeeded" if success else f"fatrop_failed (return code {status})"
+        else:
+            success = status in _SQP_CONVERGED
         return BackendResult(
             x=unlift(np.asarray(sol["x"]).ravel(), nq, N).ravel(),
             lam_x=None,
