@@ -126,3 +126,93 @@ def coal_distance(a1, b1, r1, a2, b2, r2):
         shapes.append((coal.Capsule(r, length), coal.Transform3s(R, (a + b) / 2)))
     res = coal.DistanceResult()
     return coal.distance(shapes[0][0], shapes[0][1], shapes[1][0], shapes[1][1], coal.DistanceRequest(), res)
+
+
+# --- shared by several modules -------------------------------------------------------
+
+
+@pytest.fixture(scope="session")
+def generated_cache(tmp_path_factory):
+    """One build cache for the generated solvers of every module that uses it: a build is reused by hash."""
+    return tmp_path_factory.mktemp("generated")
+
+
+# --- why a solve failed ---------------------------------------------------------------
+
+# The reasons a failed LacResult's status may give, by category. A status is "; "-joined parts;
+# a sequential solve prefixes each step's part with "step k: ". Each part must match one pattern.
+_STATUS_PARTS = {
+    "converged": r"Solve_Succeeded|Solved_To_Decrease_Tolerance|Solved_To_Acceptable_Level|"
+    r"Search_Direction_Becomes_Too_Small|Optimization terminated successfully|all steps converged",
+    "iteration cap": r"Maximum_Iterations_Exceeded|Iteration limit reached|Maximum_CpuTime_Exceeded",
+    "infeasible start": r"infeasible: the last command lies outside the joint bounds by .* at joint \w+.*",
+    "best effort": r"best effort: position error \S+ m exceeds \S+ m \(target out of reach\?\)",
+    "limits violated": r"joint bounds violated by \S+ rad|joint velocity limits violated by \S+ rad per step|"
+    r"no step keeps the joint bounds and the velocity limits",
+    "non-finite": r"non-finite solution discarded|Non_Finite_Evaluation( \(stage function code \d+\))?|"
+    r"Invalid_Number_Detected",
+    "invalid input": r"Invalid_Input",
+    # a solver that gave up for a reason of its own (gn's C statuses, Ipopt's, SciPy SLSQP's exit modes)
+    "solver gave up": r"Line_Search_Failed|QP_Failed \(.*\)|Infeasible|Restoration_Failed|"
+    r"Infeasible_Problem_Detected|Diverging_Iterates|Error_In_Step_Computation|Not_Enough_Degrees_Of_Freedom|"
+    r"Positive directional derivative for linesearch|Inequality constraints incompatible|"
+    r"Singular matrix [EC] in LSQ subproblem|More than 3\*n iterations in LSQ subproblem|"
+    r"Rank-deficient equality constraint subproblem HFTI|fatrop_failed \(return code -?\d+\)",
+    # a RuntimeError of CasADi inside the solve (Solver.solve: "solver error: <its text>")
+    "solver error": r"solver error: .*",
+}
+
+
+def failure_reasons(status: str) -> list[str]:
+    """The categories of a failed result's status (``_STATUS_PARTS``), one per part, without "converged".
+
+    Raises AssertionError naming the part that matches no known reason: a failed result must say why.
+    """
+    import re
+
+    reasons = []
+    for part in (p.strip() for p in status.split("; ")):
+        part = re.sub(r"^step \d+: ", "", part)
+        part = re.sub(r" \(non-finite step \d+\)$", "", part)
+        found = [k for k, pattern in _STATUS_PARTS.items() if re.fullmatch(pattern, part)]
+        assert found, f"status part {part!r} of {status!r} names no known reason"
+        if found[0] != "converged":
+            reasons.append(found[0])
+    return reasons
+
+
+def assert_failed_because(res, *allowed: str) -> list[str]:
+    """``res`` is a failed result whose status gives a reason, every reason among ``allowed``."""
+    assert not res.success, f"expected a failed solve, got success: {res.status}"
+    reasons = failure_reasons(res.status)
+    assert reasons, f"a failed result must say why; status {res.status!r}"
+    assert set(reasons) <= set(allowed), f"reasons {reasons} not among {allowed}: {res.status}"
+    return reasons
+
+
+def coal_pair_distances(robot, q, data=None):
+    """Every collision pair's distance [m] from coal, with the capsules placed by Pinocchio's FK."""
+    import pinocchio as pin
+
+    data = data if data is not None else robot.pin_model.createData()
+    pin.framesForwardKinematics(robot.pin_model, data, robot.full_q(q))
+    ends = []
+    for cap in robot.capsules:
+        M = data.oMf[robot.frame_id(cap.link)]
+        ends.append((M.act(np.array(cap.a)), M.act(np.array(cap.b)), cap.radius))
+    return np.array([coal_distance(*ends[p.first], *ends[p.second]) for p in robot.pairs])
+
+
+def pinocchio_manipulability(robot, q, data=None):
+    """Each arm's sigma_min / sigma_max of its flange Jacobian, from Pinocchio's Jacobian and numpy's SVD."""
+    import pinocchio as pin
+
+    data = data if data is not None else robot.pin_model.createData()
+    mu = []
+    for arm in robot.arms:
+        J = pin.computeFrameJacobian(
+            robot.pin_model, data, robot.full_q(q), robot.frame_id(arm.flange_frame), pin.LOCAL_WORLD_ALIGNED
+        )[:, robot.v_index[robot.arm_slice(arm.name)]]
+        s = np.linalg.svd(J, compute_uv=False)
+        mu.append(s[-1] / s[0])
+    return np.array(mu)

@@ -37,6 +37,8 @@ __all__ = ["LIFTED_METHODS", "LiftedBackend", "LiftedStats", "lift", "unlift"]
 LIFTED_METHODS = ("fatrop", "sqp-hpipm")
 # sqpmethod statuses that mean the returned point is usable (as for the sqp kind)
 _SQP_CONVERGED = ("Solve_Succeeded", "Search_Direction_Becomes_Too_Small")
+# fatrop's return codes, by name where the name is known
+_FATROP_STATUS = {"0": "Solve_Succeeded", "1": "Maximum_Iterations_Exceeded"}
 
 
 @dataclass(frozen=True)
@@ -103,9 +105,10 @@ class LiftedBackend(BackendBase):
         t_qp = float(st.get("t_wall_QP", 0.0)) if self.method == "sqp-hpipm" else float(st.get("t_wall_total", 0.0))
         self.last_stats = LiftedStats(t_eval, t_qp if self.method == "sqp-hpipm" else max(t_qp - t_eval, 0.0))
         status = str(st.get("return_status", "unknown"))
-        if self.method == "fatrop":  # fatrop's return_status is its integer code: 0 is converged
+        if self.method == "fatrop":  # fatrop's return_status is its integer code: 0 converged, 1 the cap
             success = bool(st.get("success", False))
-            status = "Solve_Succeeded" if success else f"fatrop_failed (return code {status})"
+            status = _FATROP_STATUS.get(status, f"fatrop_failed (return code {status})")
+            status = "Solve_Succeeded" if success else status
         else:
             success = status in _SQP_CONVERGED
         return BackendResult(

@@ -117,7 +117,8 @@ def test_generated_ipopt_matches_in_process_ipopt(small, cache):
     in_process = small.solver("ipopt", "horizon", SolverOptions())
     for req in _requests(small, 2, 23):
         a, b = generated.solve(req), in_process.solve(req)
-        assert a.success and b.success
+        assert a.success and b.success, (a.status, b.status)
+        assert a.status == b.status == "Solve_Succeeded" and a.iterations == b.iterations, (a.status, b.status)
         assert np.abs(a.q_traj - b.q_traj).max() < 1e-8
 
 
@@ -276,7 +277,11 @@ def test_cache_env_moves_the_cache(small, sqp_build, tmp_path, monkeypatch):
 
 
 def test_registry_tables_name_every_kind_and_mode():
-    assert set(SOLVER_KINDS) == {"gn", "gn-rti", "sqp", "rti", "ipopt", "slsqp", "slsqp-fd"}
+    assert set(SOLVER_KINDS) == {"gn", "gn-rti", "sqp", "rti", "ipopt", "slsqp", "slsqp-fd", "fatrop", "sqp-hpipm"}
+    # the library peers solve the horizon NLP in-process only
+    assert all(
+        SOLVER_KINDS[k].formulations == ("horizon",) and not SOLVER_KINDS[k].generated for k in ("fatrop", "sqp-hpipm")
+    )
     assert set(MODE_KINDS) == {"none", "sequential", "horizon", "rti", "mink"}
     assert GENERATED_KIND == {"horizon": "gn", "rti": "gn-rti"}
     assert kind_for_mode("horizon", generated=True) == "gn" and kind_for_mode("horizon", generated=False) == "sqp"

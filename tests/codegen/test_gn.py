@@ -27,8 +27,9 @@ def small(sym):
 
 
 @pytest.fixture(scope="module")
-def gn_cache(tmp_path_factory):
-    return tmp_path_factory.mktemp("gn")
+def gn_cache(generated_cache):
+    """The session's shared cache: the fuzz and the hardening tests reuse these builds."""
+    return generated_cache
 
 
 @pytest.fixture(scope="module")
@@ -99,7 +100,10 @@ def _rollout_requests(problem, n, seed):
 
 
 def _ipopt_reference(problem):
-    return horizon_reference(problem, SolverOptions(tol=1e-11, max_iter=500, warm_start=False), "test_ref")
+    """In-process Ipopt with the exact Hessian: with the Gauss-Newton one it converges only linearly
+    and, on the N = 30 rollout, ended at its iteration cap short of gn's optimum."""
+    options = SolverOptions(hessian="exact", tol=1e-9, max_iter=500, warm_start=False)
+    return horizon_reference(problem, options, "test_ref")
 
 
 def test_gn_reaches_the_ipopt_optimum(small, gn):
@@ -112,7 +116,7 @@ def test_gn_reaches_the_ipopt_optimum(small, gn):
         assert res.success, res.status
         ref_out = ref.solve(x0, p)
         x_ref = ref_out.x
-        assert ref_out.success
+        assert ref_out.success and ref_out.status == "Solve_Succeeded", ref_out.status
         f_gn, f_ref = float(fns.cost(res.q_traj.reshape(-1), p)), float(fns.cost(x_ref, p))
         worst = max(worst, abs(f_gn - f_ref) / abs(f_ref))
         assert np.abs(res.q_traj.reshape(-1) - x_ref).max() < 1e-3
@@ -139,7 +143,7 @@ def test_gn_active_set_with_binding_joint_limits(small, gn, robot):
     fns, ref = small.horizon_functions(), _ipopt_reference(small)
     ref_out = ref.solve(np.tile(q0, N), p)
     x_ref = ref_out.x
-    assert ref_out.success
+    assert ref_out.success and ref_out.status == "Solve_Succeeded", ref_out.status
     f_gn, f_ref = float(fns.cost(res.q_traj.reshape(-1), p)), float(fns.cost(x_ref, p))
     assert abs(f_gn - f_ref) / abs(f_ref) < 1e-6, (f_gn, f_ref)
 
@@ -149,6 +153,7 @@ def test_gn_rti_step_equals_one_sqpmethod_step(small, gn_rti):
     ref = small.solver("rti", "horizon", SolverOptions())
     for req in _rollout_requests(small, 4, 11):
         a, b = gn_rti.solve(req), ref.solve(req)
+        assert a.success and b.success, (a.status, b.status)
         assert a.iterations == b.iterations == 1
         step = np.abs(b.q_traj - req.q_current).max()
         # the same QP step up to DAQP's tolerances and gn's 1e-10 relative diagonal shift
@@ -220,7 +225,7 @@ def test_c_program_prints_the_gn_plan(small, gn, tmp_path):
 
 def test_gn_converges_on_a_long_horizon_with_warm_starts(sym, gn_cache):
     """N = 30: the self-motion of the late stages is nearly flat for the Gauss-Newton model; the damped
-    solver still converges, warm-started update after update, to Ipopt's optimum."""
+    solver still converges, warm-started update after update, to the optimum of a converged Ipopt."""
     from lac_casadi.experiments.bench import bench_start_and_targets
     from lac_casadi.nlp import rollout
 
@@ -241,9 +246,11 @@ def test_gn_converges_on_a_long_horizon_with_warm_starts(sym, gn_cache):
     fns, ref = problem.horizon_functions(), _ipopt_reference(problem)
     for x0, p, x_gn, status in calls[4::4]:
         assert status in (0, 1)
-        x_ref = ref.solve(x0, p).x
+        ref_out = ref.solve(x0, p)
+        assert ref_out.success and ref_out.status == "Solve_Succeeded", ref_out.status
+        x_ref = ref_out.x
         f_gn, f_ref = float(fns.cost(x_gn, p)), float(fns.cost(x_ref, p))
-        assert (f_gn - f_ref) / abs(f_ref) < 1e-6
+        assert abs(f_gn - f_ref) / abs(f_ref) < 1e-6, (f_gn, f_ref)
 
 
 def test_shift_plan_continues_with_zero_jerk():

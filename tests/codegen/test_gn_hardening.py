@@ -14,7 +14,7 @@ import threading
 
 import numpy as np
 import pytest
-from conftest import HOME, hold_request, mirrored
+from conftest import HOME, failure_reasons, hold_request, mirrored
 
 from lac_casadi.codegen import load_solver
 from lac_casadi.codegen.build import NATIVE_FLAGS
@@ -30,8 +30,9 @@ def small(sym):
 
 
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    return tmp_path_factory.mktemp("gn_hardening")
+def cache(generated_cache):
+    """The session's shared cache: test_gn and the fuzz reuse these builds."""
+    return generated_cache
 
 
 def _load(problem, cache, kind="gn", options=None, extra_flags=()):
@@ -64,7 +65,8 @@ def _closed_loop(solver, requests):
     for req in requests:
         req = problem.request(req.q_current, np.array(history), req.target_p, req.target_R)
         res = solver.solve(req, Weights(), warm=last, skip_checks=True, evaluate=False)
-        assert res.status and not res.status.startswith("solver error"), res.status
+        if not res.success:  # a failure names a reason of the solver's, never a solver error
+            assert "solver error" not in failure_reasons(res.status), res.status
         plans.append(res.q_traj.copy())
         if res.success or res.best_effort:
             last = res

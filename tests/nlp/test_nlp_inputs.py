@@ -6,7 +6,7 @@ import re
 
 import numpy as np
 import pytest
-from conftest import HOME, hold_request, mirrored
+from conftest import HOME, coal_pair_distances, hold_request, mirrored, pinocchio_manipulability
 
 from lac_casadi import LacError
 from lac_casadi.errors import InputError
@@ -109,13 +109,19 @@ def test_result_is_typed_and_complete(problem, base):
     assert res.q_traj.shape == (N, 14)
     assert res.success and isinstance(res.status, str) and res.iterations >= 0 and res.wall_time > 0
     assert set(res.terms) == set(res.paper_terms) == {"pose", "manipulability", "joint_limits", "collision", "jerk"}
-    assert res.cost == pytest.approx(sum(res.terms.values()))
+    # the reported cost is the objective the NLP minimised, evaluated through the horizon functions
+    fns = problem.horizon_functions()
+    nlp_cost = float(fns.cost(res.q_traj.reshape(-1), problem.pack_params(base, Weights())))
+    assert res.cost == pytest.approx(nlp_cost, rel=1e-10)
     m = res.metrics
     assert m.mu.shape == (N, 2) and m.min_distance.shape == (N,) and m.joint_margin.shape == (N,)
     assert m.position_error.shape == (N, 2) and m.orientation_error.shape == (N, 2)
-    assert np.all((m.mu > 0) & (m.mu <= 1))
-    # exact 1/mu^2 from the SVD is what paper_terms reports
-    assert res.paper_terms["manipulability"] == pytest.approx(np.sum(1 / m.mu**2))
+    # the metrics and the method's manipulability term against Pinocchio's Jacobian and coal
+    mu = np.array([pinocchio_manipulability(problem.robot, q) for q in res.q_traj])
+    np.testing.assert_allclose(m.mu, mu, rtol=1e-9)
+    assert res.paper_terms["manipulability"] == pytest.approx(np.sum(1 / mu**2), rel=1e-9)
+    d = np.array([coal_pair_distances(problem.robot, q).min() for q in res.q_traj])
+    np.testing.assert_allclose(m.min_distance, d, rtol=0, atol=1e-9)
     assert "horizon/sqp" in res.summary()
 
 

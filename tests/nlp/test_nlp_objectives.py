@@ -1,4 +1,5 @@
-"""The five objectives against hand-computed numpy values, and the surrogates' documented properties."""
+"""The five objectives against independent references (Pinocchio, coal, finite differences), and the
+surrogates' documented properties."""
 
 from __future__ import annotations
 
@@ -6,10 +7,11 @@ import casadi as ca
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import ELBOWS_2CM, coal_distance, mirrored
+from conftest import ELBOWS_2CM, coal_pair_distances, mirrored
 
 from lac_casadi.nlp import ProblemConfig
 from lac_casadi.nlp.terms import (
+    capsule_clearances,
     collision_outer,
     manipulability_surrogate,
     smooth_clearance,
@@ -45,48 +47,124 @@ def instance(problem):
     return q, q1, q2, q3, np.array(tp), np.array(tR), target, data
 
 
-def test_each_term_equals_a_hand_computed_value(problem, instance):
+def _f4_of_pair_distances(robot, config):
+    """f4 as a function of the pair distances alone: the terms' outer chain, fed with any distances."""
+    d = ca.SX.sym("d", len(robot.pairs))
+    clear = capsule_clearances(d, robot.capsule_pairs, config)
+    return ca.Function("f4_of_d", [d], [collision_outer(ca.vertcat(*clear), config)[0]])
+
+
+def test_each_term_equals_an_independent_value(problem, instance):
+    """f1 from Pinocchio's FK and the quaternion form, f2 from the singular values of Pinocchio's
+    Jacobian, f3 by hand, f4 from coal's distances, f5 from numpy's third difference."""
     q, q1, q2, q3, tp, tR, target, data = instance
     robot, cfg = problem.robot, problem.config
     f = np.asarray(problem.stage.terms(q, q1, q2, q3, target)).ravel()
 
-    # f1: squared position error over l, plus ||R - R_d||_F^2 / 8, per arm.
+    # f1: ||x - x_d||^2 / l plus ||R - R_d||_F^2 / 8 = 1 - (q_d . q)^2 (eq. 6), per arm.
     f1 = 0.0
     for k, arm in enumerate(robot.arms):
         M = data.oMf[robot.frame_id(arm.flange_frame)]
-        f1 += np.sum((M.translation - tp[k]) ** 2) / cfg.pose_length + np.sum((M.rotation - tR[k]) ** 2) / 8
-    # f2: tr(A) tr(A^-1), A = J J^T + delta I, per arm, from Pinocchio's Jacobian.
+        qa, qd = pin.Quaternion(M.rotation).coeffs(), pin.Quaternion(tR[k]).coeffs()
+        f1 += np.sum((M.translation - tp[k]) ** 2) / cfg.pose_length + 1 - float(qa @ qd) ** 2
+    # f2: tr(A) tr(A^-1) with A = J J^T + delta I, from the singular values s of Pinocchio's J:
+    # A's eigenvalues are s^2 + delta.
     f2 = 0.0
     for arm in robot.arms:
         J = pin.computeFrameJacobian(
             robot.pin_model, data, robot.full_q(q), robot.frame_id(arm.flange_frame), pin.LOCAL_WORLD_ALIGNED
         )[:, robot.v_index[robot.arm_slice(arm.name)]]
-        A = J @ J.T + cfg.jacobian_damping * np.eye(6)
-        f2 += np.trace(A) * np.trace(np.linalg.inv(A))
-    # f3: the epsilon band of eq. 9, written out: exactly two joints inside it.
-    eps = cfg.epsilon
-    f3 = ((q[3] - (robot.lower[3] + eps)) / eps) ** 2 + ((q[8] - (robot.upper[8] - eps)) / eps) ** 2
-    assert f3 == pytest.approx(0.75**2 + 0.6**2)
-    # f4: coal distances -> per-capsule soft-min -> softplus floor -> saturation -> sum K / (c + delta)^2.
-    ends = []
-    for cap in robot.capsules:
-        M = data.oMf[robot.frame_id(cap.link)]
-        ends.append((M.act(np.array(cap.a)), M.act(np.array(cap.b)), cap.radius))
-    d = np.array([coal_distance(*ends[p.first], *ends[p.second]) for p in robot.pairs])
-    f4 = 0.0
-    for c in range(len(robot.capsules)):
-        mine = [k for k, p in enumerate(robot.pairs) if c in (p.first, p.second)]
-        m = d[mine].min() - np.log(np.sum(np.exp(-cfg.softmin_beta * (d[mine] - d[mine].min())))) / cfg.softmin_beta
-        clear = _softplus(m, cfg.distance_floor)
-        clear = cfg.collision_range - _softplus(cfg.collision_range - clear, cfg.distance_floor)
-        f4 += cfg.collision_k / (clear + cfg.distance_floor) ** 2
-    # f5: third difference over dt^3.
-    f5 = np.sum(((q - 3 * q1 + 3 * q2 - q3) / cfg.dt**3) ** 2)
+        eig = np.linalg.svd(J, compute_uv=False) ** 2 + cfg.jacobian_damping
+        f2 += eig.sum() * (1 / eig).sum()
+    # f3: the instance puts joint 3 at 0.25 eps inside its lower band edge and joint 8 at 0.4 eps
+    # inside its upper one: ((eps - 0.25 eps) / eps)^2 + ((eps - 0.4 eps) / eps)^2.
+    f3 = 0.75**2 + 0.6**2
+    # f4: the outer chain of the terms fed with coal's distances (the chain itself is checked
+    # against its documented bounds in test_collision_term_lies_in_its_envelope_of_coal_distances).
+    f4 = float(_f4_of_pair_distances(robot, cfg)(coal_pair_distances(robot, q)))
+    # f5: the third difference of (q3, q2, q1, q) over dt^3.
+    f5 = np.sum((np.diff(np.vstack([q3, q2, q1, q]), n=3, axis=0) / cfg.dt**3) ** 2)
 
     expected = np.array([f1, f2, f3, f4, f5])
     print("terms", f, "expected", expected)
     assert np.allclose(f, expected, rtol=1e-9, atol=1e-12)
-    assert np.all(expected > 0)
+    # the instance exercises the collision term: the close elbows cost more than twice its floor
+    n_caps = sum(1 for mine in robot.capsule_pairs if mine)
+    assert f[3] > 2 * n_caps * cfg.collision_k / (cfg.collision_range + cfg.distance_floor) ** 2
+
+
+def _f4_envelope(d, robot, cfg):
+    """Bounds on f4 from the pair distances d, by the documented properties of each step alone:
+    the soft-min of n values lies in [min - ln(n) / beta, min]; softplus_w(x) in [max(x, 0),
+    max(x, 0) + w ln 2]; the clearance rises with the soft-min; phi(c) = K / (c + delta)^2 falls."""
+    delta, cap, beta = cfg.distance_floor, cfg.collision_range, cfg.softmin_beta
+    low = high = 0.0
+    for mine in robot.capsule_pairs:
+        if not mine:
+            continue
+        m_hi = d[list(mine)].min()
+        m_lo = m_hi - np.log(len(mine)) / beta
+        c_lo = min(max(m_lo, 0.0), cap) - delta * np.log(2)
+        c_hi = min(max(m_hi, 0.0) + delta * np.log(2), cap)
+        low += cfg.collision_k / (c_hi + delta) ** 2
+        high += cfg.collision_k / (c_lo + delta) ** 2
+    return low, high
+
+
+def test_collision_term_lies_in_its_envelope_of_coal_distances(problem, rng):
+    """f4 of the stage at random configurations (some near contact, some penetrating) against bounds
+    computed from coal's distances alone, and against the outer chain fed with them."""
+    robot, cfg = problem.robot, problem.config
+    data = robot.pin_model.createData()
+    f4_of_d = _f4_of_pair_distances(robot, cfg)
+    q_close = mirrored(ELBOWS_2CM)
+    contact, penetrating = 0, 0
+    for k in range(30):
+        q = robot.random_q(rng) if k % 2 else q_close + rng.normal(scale=0.05 * (k // 2) / 15, size=robot.nq)
+        d = coal_pair_distances(robot, q, data)
+        f4 = float(np.asarray(problem.stage.terms(q, q, q, q, np.zeros(problem.n_target))).ravel()[3])
+        low, high = _f4_envelope(d, robot, cfg)
+        assert low * (1 - 1e-12) <= f4 <= high * (1 + 1e-12), (k, low, f4, high, d.min())
+        assert f4 == pytest.approx(float(f4_of_d(d)), rel=1e-10)
+        contact += d.min() < cfg.collision_range
+        penetrating += d.min() < 0
+    assert contact >= 10 and penetrating >= 1, (contact, penetrating)
+
+
+def test_collision_gradient_matches_finite_differences_of_coal(problem, rng):
+    """The gradient of w4 f4 in q, by CasADi's AD of the MX stage and by the fused stage's closed-form
+    distance gradients, against central differences of f4 computed from coal's distances."""
+    robot, cfg = problem.robot, problem.config
+    data = robot.pin_model.createData()
+    f4_of_d = _f4_of_pair_distances(robot, cfg)
+    w = np.array([0.0, 0.0, 0.0, 1.0, 0.0])
+    qs = ca.MX.sym("q", problem.nq)
+    zero_target = np.zeros(problem.n_target)
+    fused = problem.fused_stage()
+    h, checked = 1e-6, 0
+    for k in range(8):
+        q = mirrored(ELBOWS_2CM) + rng.normal(scale=0.1, size=robot.nq)
+        d = coal_pair_distances(robot, q, data)
+        radii = np.array([robot.capsules[p.first].radius + robot.capsules[p.second].radius for p in robot.pairs])
+        if d.min() > cfg.collision_range or np.any(d + radii < 1e-3):  # flat, or segments (nearly) meeting
+            continue
+        fd = np.array(
+            [
+                float(f4_of_d(coal_pair_distances(robot, q + h * e, data)))
+                - float(f4_of_d(coal_pair_distances(robot, q - h * e, data)))
+                for e in np.eye(robot.nq)
+            ]
+        ) / (2 * h)
+        grad = ca.Function("g", [qs], [ca.gradient(problem.stage.cost(qs, q, q, q, zero_target, w), qs)])
+        ad = np.asarray(grad(q)).ravel()
+        closed_form = np.asarray(fused.evaluate(q, zero_target, w, np.sqrt(w))[1]).ravel()
+        scale = np.abs(fd).max()
+        assert scale > 1e-3, "the collision term pulls at this configuration"
+        for name, g in (("AD", ad), ("fused", closed_form)):
+            err = np.abs(g - fd).max() / scale
+            assert err < 1e-7, (k, name, err)
+        checked += 1
+    assert checked >= 4, checked
 
 
 def test_rotation_form_equals_quaternion_distance(rng):

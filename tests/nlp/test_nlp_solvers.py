@@ -5,7 +5,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
-from conftest import ELBOWS_2CM, HOME, NEAR_SINGULAR, hold_request, mirrored
+from conftest import ELBOWS_2CM, HOME, NEAR_SINGULAR, assert_failed_because, hold_request, mirrored
 
 from lac_casadi.nlp import LacProblem, ProblemConfig, SolverOptions, Weights, circle_targets, rollout
 
@@ -106,6 +106,7 @@ def test_sequential_slsqp_agrees_with_sequential_ipopt(problem):
     for req in _seeded_requests(problem, 3, 11):
         a, b = slsqp.solve(req), ipopt.solve(req)
         assert a.success and b.success, (a.status, b.status)
+        assert b.status == "all steps converged", b.status  # every step's Ipopt status was a success
         worst = max(worst, np.abs(a.q_traj - b.q_traj).max())
     print(f"sequential SLSQP vs Ipopt: max |dq| = {worst:.2e} rad")
     assert worst < 1e-4
@@ -118,6 +119,7 @@ def test_horizon_ipopt_agrees_with_horizon_sqp(problem):
     for req in _seeded_requests(problem, 3, 12):
         a, b = ipopt.solve(req), sqp.solve(req)
         assert a.success and b.success, (a.status, b.status)
+        assert a.status == "Solve_Succeeded", a.status  # the reference converged to its tolerance
         worst_q = max(worst_q, np.abs(a.q_traj - b.q_traj).max())
         worst_c = max(worst_c, abs(a.cost - b.cost) / abs(a.cost))
     print(f"horizon Ipopt vs sqpmethod: max |dq| = {worst_q:.2e} rad, relative cost difference {worst_c:.2e}")
@@ -126,7 +128,12 @@ def test_horizon_ipopt_agrees_with_horizon_sqp(problem):
 
 
 def test_every_solver_keeps_the_bounds(problem):
-    """A target that needs joint 4 beyond its limit: every solution stays inside the bounds."""
+    """A target that needs joint 4 beyond its limit: every solution stays inside the bounds.
+
+    The target is out of reach, so a converged solve is a best effort; the Gauss-Newton sqpmethod
+    converges only linearly at this large residual and ends at its iteration cap instead (Ipopt
+    with the exact Hessian converges). Any other reason, a solver error above all, fails the test.
+    """
     robot = problem.robot
     q0 = mirrored(HOME)
     q0[3] = robot.lower[3] + 0.02  # elbow folded almost to its -120 deg limit
@@ -135,18 +142,28 @@ def test_every_solver_keeps_the_bounds(problem):
     toward_base = np.array([[-0.05, 0.0, -0.05], [-0.05, 0.0, -0.05]])  # folding further would reach it
     req = problem.request(q0, q0, base.target_p + toward_base, base.target_R)
     lo, hi = problem.bounds()
-    for method, formulation in [
-        ("ipopt", "horizon"),
-        ("sqp", "horizon"),
-        ("ipopt", "sequential"),
-        ("sqp", "sequential"),
-        ("slsqp", "sequential"),
-        ("slsqp-fd", "sequential"),
+    exact = SolverOptions(hessian="exact")
+    capped = SolverOptions(max_iter=30)
+    for method, formulation, options in [
+        ("ipopt", "horizon", exact),
+        ("sqp", "horizon", capped),
+        ("ipopt", "sequential", exact),
+        ("sqp", "sequential", None),
+        ("slsqp", "sequential", None),
+        ("slsqp-fd", "sequential", None),
     ]:
-        res = problem.solver(method, formulation).solve(req)
+        res = problem.solver(method, formulation, options).solve(req)
+        name = f"{formulation}/{method}"
+        if method == "sqp" and formulation == "horizon":
+            reasons = assert_failed_because(res, "iteration cap", "best effort")
+            assert "best effort" in reasons or res.iterations == capped.max_iter, (name, res.status)
+        else:
+            assert assert_failed_because(res, "best effort") == ["best effort"], (name, res.status)
         low, high = (res.q_traj - lo).min(), (hi - res.q_traj).min()
-        assert low >= -1e-9 and high >= -1e-9, f"{formulation}/{method} leaves the bounds by {min(low, high)}"
+        assert low >= -1e-9 and high >= -1e-9, f"{name} leaves the bounds by {min(low, high)}"
         assert res.metrics.joint_margin.min() >= -1e-9
+        # the plan is the solver's: it folds the elbow onto its bound, toward the target
+        assert res.q_traj[-1, 3] - lo[3] < 0.5 * (q0[3] - lo[3]), (name, res.q_traj[-1, 3] - lo[3])
 
 
 # --- behaviour on hard instances ---------------------------------------------------
@@ -189,15 +206,46 @@ def test_manipulability_term_moves_away_from_the_elbow_singularity(problem):
 
 
 def test_unreachable_target_is_best_effort_not_an_exception(problem):
+    """A target 2 m away: a converged solve says best effort; the Gauss-Newton sqpmethod, linear at
+    this residual, ends at its iteration cap. Either way the plan is finite and heads for the target."""
     q0 = mirrored(HOME)
     base = hold_request(problem, q0)
     far = problem.request(q0, q0, base.target_p + np.array([2.0, 0.0, 0.0]), base.target_R)
-    for method, formulation in [("sqp", "horizon"), ("ipopt", "horizon"), ("slsqp", "sequential")]:
-        res = problem.solver(method, formulation).solve(far)
-        assert not res.success
-        assert res.best_effort or "Maximum" in res.status or res.status
+    capped = SolverOptions(max_iter=30)
+    for method, formulation, options, expected in [
+        ("sqp", "horizon", capped, "iteration cap"),
+        ("ipopt", "horizon", SolverOptions(hessian="exact"), "best effort"),
+        ("slsqp", "sequential", None, "best effort"),
+    ]:
+        res = problem.solver(method, formulation, options).solve(far)
+        assert assert_failed_because(res, expected) == [expected], (method, formulation, res.status)
+        if expected == "iteration cap":
+            assert res.iterations == capped.max_iter and not res.best_effort, res.status
+        else:
+            assert res.best_effort and "position error 1.9" in res.status, res.status
         assert np.all(np.isfinite(res.q_traj))
         assert res.metrics.position_error.min() > 1.0
+        # not the start held (2 m from the target): the flanges move toward it, as fast as the limits let them
+        assert res.metrics.position_error[-1].max() < 2.0 - 0.05, res.metrics.position_error[-1]
+
+
+def _capped_kinds():
+    """(kind, formulation) of every in-process kind that stops at an iteration cap (rti's cap is its step count)."""
+    from lac_casadi.codegen.registry import SOLVER_KINDS
+
+    return [(k, f) for k, info in SOLVER_KINDS.items() if info.in_process and k != "rti" for f in info.formulations]
+
+
+@pytest.mark.parametrize("kind, formulation", _capped_kinds())
+def test_the_iteration_cap_is_named_by_every_kind(sym, kind, formulation):
+    """One iteration on a target 5 cm away: no kind converges, and each says it hit its cap."""
+    from lac_casadi.codegen.registry import make_solver
+
+    small = LacProblem(sym, ProblemConfig(horizon=3))
+    req = hold_request(small, mirrored(HOME), shift=np.array([[0.05, 0.0, 0.0], [0.0, 0.05, 0.0]]))
+    res = make_solver(small, kind, formulation, SolverOptions(max_iter=1)).solve(req)
+    assert assert_failed_because(res, "iteration cap"), (kind, formulation, res.status)
+    assert np.all(np.isfinite(res.q_traj))
 
 
 # --- warm start -----------------------------------------------------------------------

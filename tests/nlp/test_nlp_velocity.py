@@ -59,7 +59,8 @@ def step_ratio(q_traj, q_last, max_step) -> float:
 
 
 def assert_not_a_crash(res):
-    # Solver.solve turns a backend exception into a failed solve: its status text gives it away
+    # Solver.solve turns a RuntimeError of CasADi inside the solve into a failed result whose status
+    # starts "solver error" (any other exception propagates): none is expected on these instances
     assert "solver error" not in res.status, res.status
 
 
@@ -143,7 +144,7 @@ def test_ipopt_and_sqp_agree_under_the_limits(limited, fast):
 def test_ipopt_returns_the_multipliers_of_the_limits(limited, fast):
     """lam_g satisfies stationarity grad f + D^T lam_g + lam_x = 0 and has the sign of the active side."""
     res = limited.solver("ipopt", "horizon", SolverOptions(tol=1e-10, max_iter=500)).solve(fast)
-    assert res.success, res.status
+    assert res.success and res.status == "Solve_Succeeded", res.status
     nq, s = limited.nq, limited.max_step()
     assert res.lam_g is not None and res.lam_g.shape == (N, nq)
     fns = limited.horizon_functions()

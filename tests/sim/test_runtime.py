@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import re
+import time
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from conftest import HOME, METRIC_KEYS, NanAfter, mirrored
+from conftest import HOME, METRIC_KEYS, NanAfter, coal_pair_distances, mirrored, pinocchio_manipulability
 
 from lac_casadi import LacError
 from lac_casadi.control.impedance import ImpedanceController
@@ -59,8 +61,16 @@ def test_none_mode_tracks_and_reports_every_metric(robot, reach):
     m = res.metrics
     assert m["qd_velocity_ratio_max"] == 0.0 and m["qd_rate_limited_steps"] == 0  # no plan, q_d held
     assert m["position_max_m"] < 0.01 and m["limit_violations"] == 0 and m["failed_solves"] == 0
-    assert m["min_distance_m"] > 0.1 and 0 < m["min_mu"] <= 1
     assert res.log["q"].shape == (800, robot.nq) and np.allclose(res.log["q_d"], q0)
+    # the sampled distances and manipulabilities against coal and Pinocchio at the logged q
+    rows = np.searchsorted(res.log["t"], res.log["sample_t"])
+    assert np.allclose(res.log["t"][rows], res.log["sample_t"], rtol=0, atol=1e-12)
+    distance = np.array([coal_pair_distances(robot, res.log["q"][r]).min() for r in rows])
+    mu = np.array([pinocchio_manipulability(robot, res.log["q"][r]) for r in rows])
+    np.testing.assert_allclose(res.log["sample_min_distance"], distance, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(res.log["sample_mu"], mu, rtol=1e-8)
+    assert m["min_distance_m"] == pytest.approx(distance.min(), abs=1e-9) and m["min_distance_m"] > 0.1
+    assert m["min_mu"] == pytest.approx(mu.min(), rel=1e-8)
 
 
 def test_rti_mode_plans_in_the_loop(robot, reach):
@@ -75,7 +85,63 @@ def test_overrunning_solves_keep_the_last_plan(robot, reach):
     q0, traj = reach
     res = simulate(robot, traj, q0, RunSettings(duration=0.05, mode="rti", use_generated=False, budget_ms=1e-6))
     assert res.metrics["failed_solves"] == 5 and np.all(np.isfinite(res.log["q_d"]))
+    assert [t for t, _ in res.failures] == pytest.approx([0.0, 0.01, 0.02, 0.03, 0.04])
+    assert all(re.fullmatch(r"over budget \(\d+\.\d\d ms\)", why) for _, why in res.failures), res.failures
     assert np.allclose(res.log["q_d"], q0)
+
+
+class ClockedSolver:
+    """A solver wrapped so that the wall time of each whole ``solve()`` call is measured here,
+    with ``time.perf_counter``: a clock independent of the one the loop reports."""
+
+    def __init__(self, solver):
+        self.solver, self.seconds = solver, []
+
+    @property
+    def problem(self):
+        return self.solver.problem
+
+    def solve(self, request, weights=None, warm=None, *, skip_checks=False, evaluate=True):
+        t0 = time.perf_counter()
+        res = self.solver.solve(request, weights, warm, skip_checks=skip_checks, evaluate=evaluate)
+        self.seconds.append(time.perf_counter() - t0)
+        return res
+
+
+@pytest.mark.parametrize("kind", ["gn", "rti"])
+def test_solve_times_and_real_time_factor_against_an_independent_clock(robot, sym, reach, generated_cache, kind):
+    """solve_ms_median / _p99 against each whole solve() call timed around the solver, and
+    real_time_factor against the wall time of the whole simulate() call less that of a one-step run
+    (the set-up both share: scene, controller, planner), in the Python loop. The generated gn runs
+    about as fast as real time here, the in-process rti (CasADi sqpmethod) several times slower."""
+    from lac_casadi.codegen.registry import make_solver
+    from lac_casadi.nlp import LacProblem
+
+    q0, traj = reach
+    solver = make_solver(
+        LacProblem(sym, ProblemConfig(horizon=5)), kind, generated_dir=generated_cache, progress=False, log=False
+    )
+
+    def timed_run(duration):
+        clocked = ClockedSolver(solver)
+        settings = RunSettings(duration=duration, mode="horizon", loop="python", horizon=5)
+        t0 = time.perf_counter()
+        res = simulate(robot, traj, q0, settings, solver=clocked)
+        return res, time.perf_counter() - t0, 1e3 * np.array(clocked.seconds)
+
+    set_up = min(timed_run(1e-3)[1] for _ in range(2))
+    duration = 0.5  # [s]
+    res, wall, measured_ms = timed_run(duration)
+    m, reported_ms = res.metrics, res.log["solve_ms"]
+    assert m["failed_solves"] == 0 and len(reported_ms) == len(measured_ms) == 50, res.failures
+    # each reported time lies inside its call, and the statistics agree with the calls' own
+    assert np.all(reported_ms <= measured_ms + 1e-3), (reported_ms - measured_ms).max()
+    for key, ours in (("solve_ms_median", np.median(measured_ms)), ("solve_ms_p99", np.percentile(measured_ms, 99))):
+        print(f"{kind} {key}: reported {m[key]:.4f} ms, measured {ours:.4f} ms")
+        assert abs(m[key] - ours) <= 0.05 * ours + 0.01, (key, m[key], ours)
+    independent = duration / (wall - set_up)
+    print(f"{kind} real-time factor: reported {m['real_time_factor']:.3f}, measured {independent:.3f}")
+    assert m["real_time_factor"] == pytest.approx(independent, rel=0.3)
 
 
 def test_plan_interpolates_between_knots():
@@ -162,7 +228,9 @@ def test_sequential_mode_runs_algorithm_1_in_the_loop(robot, reach):
     q0, traj = reach
     res = simulate(robot, traj, q0, RunSettings(duration=0.05, mode="sequential"))
     assert len(res.log["solve_ms"]) == 5 and res.stopped_early is None
+    assert res.metrics["failed_solves"] == 0, res.failures  # a reachable target, every update solved
     assert np.all(np.isfinite(res.log["q_d"]))
+    assert np.abs(res.log["q_d"][-1] - q0).max() > 1e-6, "the plans moved q_d"
 
 
 def test_scene_model_parks_the_unattached_bar(robot):
