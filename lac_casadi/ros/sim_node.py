@@ -303,7 +303,18 @@ class _Sim:
         sim_lat, planner_lat = _percentiles(self.latency_ms), _percentiles(self.planner_latency_ms)
         written = [(t, self.written_ns.get(stamp)) for stamp, t in self.arrived_ns.items()]
         from_write = _percentiles([(t - w) * 1e-6 for t, w in written if w is not None])
+        # the sample's write to the planner's publication of the plan computed from it: the issue's
+        # end-to-end latency, sample to plan, across processes (one clock: the same machine)
+        computed = _percentiles(
+            [
+                marks[PLANNER_STAGES[-1]] - (self.written_ns[stamp] - stamp) * 1e-6
+                for stamp, marks in self.planner_marks.items()
+                if stamp in self.written_ns
+            ]
+        )
         return {
+            "latency_sample_to_plan_ms_median": computed["median"],
+            "latency_sample_to_plan_ms_p99": computed["p99"],
             "joint_states_rate_hz": self.published / wall if wall > 0 else 0.0,
             "plan_rate_hz": self.plans_applied / wall if wall > 0 else 0.0,
             # a /joint_states sample's stamp to the plan computed from it, in effect in this node
