@@ -282,7 +282,7 @@ class IpoptBackend(BackendBase):
 
     def solve(self, x0: np.ndarray, p: np.ndarray, warm: WarmStart | None = None) -> BackendResult:
         """One Ipopt solve; ``warm`` (bound and step multipliers) selects Ipopt's warm start."""
-        return run_nlpsol(
+        result = run_nlpsol(
             self.cold,
             self.warm,
             "ipopt",
@@ -296,6 +296,8 @@ class IpoptBackend(BackendBase):
             ubg=self.ubg,
             lam_g0=None if warm is None else warm.lam_g,
         )
+        self.last_stats = result.stats
+        return result
 
 
 def open_backend(build: BuildInfo, problem: LacProblem, options: SolverOptions) -> Backend:

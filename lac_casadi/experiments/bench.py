@@ -132,7 +132,9 @@ class _Recorder:
 
 def _recorder(solver: Solver) -> _Recorder | None:
     """A recorder for a solver that reports C statistics (the generated gn kinds), else ``None``."""
-    return _Recorder(solver) if solver.last_stats is not None else None
+    from ..codegen.solver_lib import LacStats
+
+    return _Recorder(solver) if isinstance(solver.last_stats, LacStats) else None
 
 
 def _makers(problem: LacProblem, out: Path) -> dict[str, Callable[[], Solver]]:

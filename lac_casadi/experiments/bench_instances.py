@@ -99,7 +99,8 @@ def record_instances(
 
 def _eval_ms(solver: Solver) -> float:
     """Milliseconds the last solve spent in evaluations, where the solver reports it: the statistics of
-    the generated gn kinds and of the library peers have ``t_eval`` [s]; the others report none."""
+    the generated gn kinds, of the casadi nlpsol kinds (Ipopt, sqpmethod, the library peers) and of
+    SciPy's SLSQP have ``t_eval`` [s]; the generated sqp and rti kinds' C times nothing."""
     stats = solver.last_stats
     seconds = 0.0 if stats is None else float(stats.t_eval)
     return 1e3 * seconds if seconds > 0 else float("nan")  # 0: a kind whose C does not time its evaluations

@@ -10,7 +10,10 @@ cache, and every worker loads them from there.
 Besides the run metrics each row has the *closed-loop cost*: the planner's
 objective (the scenario's full weights, whatever the ablation) evaluated on the
 executed configurations q(t), sampled at the look-ahead rate, per step. It
-scores every mode, ``none`` and ``mink`` included, on the same scale.
+scores every mode, ``none`` and ``mink`` included, on the same scale. Most of it is a
+floor no configuration goes below (:meth:`~lac_casadi.nlp.LacProblem.stage_cost_floor`:
+the saturated collision term and the manipulability term's bound), so the tables show
+the cost above that floor.
 
 Modes ``none`` and ``mink`` do not depend on N; they give one row per
 scenario (N shown as ``-``).
@@ -161,7 +164,9 @@ def closed_loop_cost(
     each with the three preceding samples as its jerk history.
 
     Returns:
-        ``{"closed_loop_cost": total / steps, "cost_<term>": ... per term}``; NaN when the run was too short.
+        ``{"closed_loop_cost": total / steps, "cost_floor": LacProblem.stage_cost_floor,
+        "cost_above_floor": their difference, "cost_<term>": ... per term}``; the costs are NaN when the
+        run was too short.
     """
     from ..sim.simulate import RunSettings, planner_problem
 
@@ -182,9 +187,18 @@ def closed_loop_cost(
         for k in COST_TERMS:
             totals[k] += terms[k]
         steps += N
+    floor = problem.stage_cost_floor(weights)
     if not steps:
-        return {"closed_loop_cost": float("nan"), **{f"cost_{k}": float("nan") for k in COST_TERMS}}
-    return {"closed_loop_cost": sum(totals.values()) / steps, **{f"cost_{k}": v / steps for k, v in totals.items()}}
+        nan = float("nan")
+        terms = {f"cost_{k}": nan for k in COST_TERMS}
+        return {"closed_loop_cost": nan, "cost_floor": floor, "cost_above_floor": nan, **terms}
+    cost = sum(totals.values()) / steps
+    return {
+        "closed_loop_cost": cost,
+        "cost_floor": floor,
+        "cost_above_floor": cost - floor,
+        **{f"cost_{k}": v / steps for k, v in totals.items()},
+    }
 
 
 def run_job(job: CompareJob) -> Row:

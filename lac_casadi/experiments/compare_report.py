@@ -36,7 +36,7 @@ COLUMNS = (
     ("min_limit_margin_rad", "limit margin [deg]", 180 / math.pi, ".1f"),
     ("limit_violations", "limit viol.", 1, "d"),
     ("torque_clip_steps", "clip steps", 1, "d"),
-    ("closed_loop_cost", "closed-loop cost", 1.0, ".4g"),
+    ("cost_above_floor", "cost above floor", 1.0, ".4g"),
     ("solve_ms_median", "solve med [ms]", 1.0, ".2f"),
     ("solve_ms_p99", "solve p99 [ms]", 1.0, ".2f"),
     ("failed_solves", "failed", 1, "d"),
@@ -182,7 +182,7 @@ def _plots(rows: list[Row], out: Path) -> list[Path]:
 def _metrics_figure(plt: Any, ok: list[Row], scenarios: list[str]) -> Any:
     """A metric per scenario across modes, as bars."""
     shown = [c for c in COLUMNS if c[0] in ("min_distance_m", "position_max_m", "min_mu", "min_limit_margin_rad")]
-    shown.append(("closed_loop_cost", "closed-loop cost", 1.0, ".4g"))
+    shown.append(("cost_above_floor", "cost above floor", 1.0, ".4g"))
     fig, axes = plt.subplots(
         len(shown), len(scenarios), figsize=(max(5, 4.5 * len(scenarios)), 2.4 * len(shown)), squeeze=False
     )
@@ -195,7 +195,7 @@ def _metrics_figure(plt: Any, ok: list[Row], scenarios: list[str]) -> Any:
             ax.bar(range(len(vals)), vals, color=[f"C{list(MODES).index(r['mode'])}" for r in mine])
             ax.set_xticks(range(len(vals)), names if i == len(shown) - 1 else [""] * len(vals), rotation=70, fontsize=7)
             finite = [v for v in vals if math.isfinite(v)]
-            if key == "closed_loop_cost" and finite and min(finite) > 0:
+            if key == "cost_above_floor" and finite and min(finite) > 0:
                 ax.set_yscale("log")
             ax.set_ylabel(title, fontsize=8)
             if i == 0:
@@ -204,12 +204,12 @@ def _metrics_figure(plt: Any, ok: list[Row], scenarios: list[str]) -> Any:
 
 
 def _scaling_figure(plt: Any, ok: list[Row], scenarios: list[str]) -> Any:
-    """Solve time and closed-loop cost against N, per formulation; the horizonless modes as lines."""
+    """Solve time and cost above floor against N, per formulation; the horizonless modes as lines."""
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
     for sc_i, sc in enumerate(scenarios):
         for mode in PLANNER_MODES:
             pts = sorted(
-                (r["horizon"], r["metrics"]["solve_ms_median"], _value(r, "closed_loop_cost"))
+                (r["horizon"], r["metrics"]["solve_ms_median"], _value(r, "cost_above_floor"))
                 for r in ok
                 if r["scenario"] == sc and r["mode"] == mode and r["ablation"] == "all"
             )
@@ -222,11 +222,11 @@ def _scaling_figure(plt: Any, ok: list[Row], scenarios: list[str]) -> Any:
         for mode in HORIZONLESS:
             for r in ok:
                 if r["scenario"] == sc and r["mode"] == mode:
-                    c = _value(r, "closed_loop_cost")
+                    c = _value(r, "cost_above_floor")
                     if c is not None:
                         a2.axhline(c, color=f"C{MODES.index(mode)}", ls="--", lw=1, label=f"{mode} ({sc})")
     a1.set(xlabel="horizon N", ylabel="median solve time per update [ms]")
-    a2.set(xlabel="horizon N", ylabel="closed-loop cost per step")
+    a2.set(xlabel="horizon N", ylabel="closed-loop cost above floor per step")
     for ax in (a1, a2):  # log scale only where there is something positive to show
         ys = [y for line in ax.get_lines() for y in np.asarray(line.get_ydata(), dtype=float)]
         if ys and all(math.isfinite(y) and y > 0 for y in ys):

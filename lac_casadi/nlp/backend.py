@@ -15,7 +15,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["Backend", "BackendBase", "BackendResult", "WarmStart"]
+__all__ = ["Backend", "BackendBase", "BackendResult", "SolveStats", "WarmStart", "nlpsol_stats"]
 
 
 @dataclass(frozen=True)
@@ -54,6 +54,31 @@ class BackendResult:
     status: str
     success: bool
     stats: Any = None
+
+
+@dataclass(frozen=True)
+class SolveStats:
+    """Where the last solve of an in-process backend spent its time.
+
+    Attributes:
+        t_eval: Seconds in the NLP's function evaluations (cost, gradient, constraints, Hessian),
+            as casadi's statistics report them (SciPy SLSQP: timed around each callback) [s].
+        t_solver: Seconds in the solver's own work: its QPs (sqpmethod kinds), its linear algebra
+            (Ipopt, fatrop: total minus evaluations), SciPy's SLSQP iterations [s].
+    """
+
+    t_eval: float
+    t_solver: float
+
+
+def nlpsol_stats(stats: dict[str, Any], qp: bool) -> SolveStats:
+    """The :class:`SolveStats` of a casadi nlpsol from its ``stats()``: evaluations are the
+    ``t_wall_nlp_*`` entries; ``qp``: the solver's time is ``t_wall_QP`` (sqpmethod), else the
+    total less the evaluations (Ipopt, fatrop)."""
+    t_eval = sum(float(v) for k, v in stats.items() if k.startswith("t_wall_nlp_"))
+    if qp:
+        return SolveStats(t_eval, float(stats.get("t_wall_QP", 0.0)))
+    return SolveStats(t_eval, max(float(stats.get("t_wall_total", 0.0)) - t_eval, 0.0))
 
 
 @runtime_checkable

@@ -18,41 +18,26 @@ same packed parameters, behind the :class:`~lac_casadi.nlp.backend.Backend` prot
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
 
 from ..errors import InputError
-from .backend import BackendBase, BackendResult, WarmStart
+from .backend import BackendBase, BackendResult, WarmStart, nlpsol_stats
 from .config import SolverOptions
 from .nlp_backend import sqp_options
 
 if TYPE_CHECKING:
     from .problem import LacProblem
 
-__all__ = ["LIFTED_METHODS", "LiftedBackend", "LiftedStats", "lift", "unlift"]
+__all__ = ["LIFTED_METHODS", "LiftedBackend", "lift", "unlift"]
 
 LIFTED_METHODS = ("fatrop", "sqp-hpipm")
 # sqpmethod statuses that mean the returned point is usable (as for the sqp kind)
 _SQP_CONVERGED = ("Solve_Succeeded", "Search_Direction_Becomes_Too_Small")
 # fatrop's return codes, by name where the name is known
 _FATROP_STATUS = {"0": "Solve_Succeeded", "1": "Maximum_Iterations_Exceeded"}
-
-
-@dataclass(frozen=True)
-class LiftedStats:
-    """What casadi reported of the last solve.
-
-    Attributes:
-        t_eval: Seconds in the NLP's function evaluations (cost, constraints, their derivatives, the
-            Hessian) [s].
-        t_solver: Seconds in the solver's own linear algebra (fatrop) or in the QPs (sqp-hpipm) [s].
-    """
-
-    t_eval: float
-    t_solver: float
 
 
 class LiftedBackend(BackendBase):
@@ -101,9 +86,7 @@ class LiftedBackend(BackendBase):
             lbx[: 3 * nq] = ubx[: 3 * nq] = x_init
         sol = self._solver(x0=lift(hist, plan), p=p, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
         st = self._solver.stats()
-        t_eval = sum(float(v) for k, v in st.items() if k.startswith("t_wall_nlp_"))
-        t_qp = float(st.get("t_wall_QP", 0.0)) if self.method == "sqp-hpipm" else float(st.get("t_wall_total", 0.0))
-        self.last_stats = LiftedStats(t_eval, t_qp if self.method == "sqp-hpipm" else max(t_qp - t_eval, 0.0))
+        self.last_stats = nlpsol_stats(st, qp=self.method == "sqp-hpipm")
         status = str(st.get("return_status", "unknown"))
         if self.method == "fatrop":  # fatrop's return_status is its integer code: 0 converged, 1 the cap
             success = bool(st.get("success", False))

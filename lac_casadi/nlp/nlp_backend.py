@@ -8,6 +8,8 @@ generated kinds (``lac_casadi.codegen``), which bake the same options into C.
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import casadi as ca
@@ -15,7 +17,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from ..errors import InputError
-from .backend import BackendBase, BackendResult, WarmStart
+from .backend import BackendBase, BackendResult, SolveStats, WarmStart, nlpsol_stats
 from .config import SolverOptions
 
 if TYPE_CHECKING:
@@ -165,6 +167,7 @@ def run_nlpsol(
         iterations=int(st.get("iter_count", 0)),
         status=status,
         success=converged,
+        stats=nlpsol_stats(st, qp=method != "ipopt"),
     )
 
 
@@ -246,6 +249,9 @@ class NlpBackend(BackendBase):
         f = fns.cost(fns.x, fns.p)
         self.fg = ca.Function(f"{name}_fg", [fns.x, fns.p], [f, ca.gradient(f, fns.x)])
         self.f = fns.cost
+        # the Gauss-Newton Hessian's diagonal at x (lam_f = 1): it sets the cost's scale per solve
+        lam_g = ca.MX.zeros(fns.gn_hessian.size1_in(3), fns.gn_hessian.size2_in(3))
+        self.h_diag = ca.Function(f"{name}_h_diag", [fns.x, fns.p], [ca.diag(fns.gn_hessian(fns.x, fns.p, 1, lam_g))])
         if self.lbg is not None:
             # SLSQP takes c(x) >= 0: ubg - g(x) and g(x) - lbg on the rows with a finite
             # bound; g is linear in x, so its Jacobian is one constant matrix
@@ -275,7 +281,7 @@ class NlpBackend(BackendBase):
         lbx = self.lbx if lbx is None else lbx
         ubx = self.ubx if ubx is None else ubx
         if self.method in NLPSOL_METHODS:
-            return run_nlpsol(
+            result = run_nlpsol(
                 self.cold,
                 self.warm,
                 self.method,
@@ -289,7 +295,10 @@ class NlpBackend(BackendBase):
                 ubg=self.ubg,
                 lam_g0=None if warm is None else warm.lam_g,
             )
-        return self._solve_slsqp(x0, p, lbx, ubx)
+        else:
+            result = self._solve_slsqp(x0, p, lbx, ubx)
+        self.last_stats = result.stats
+        return result
 
     def _slsqp_constraints(self, p: np.ndarray) -> tuple[dict, ...]:
         """SciPy's inequality constraints for the step limits (none without them)."""
@@ -304,33 +313,61 @@ class NlpBackend(BackendBase):
 
         return ({"type": "ineq", "fun": steps, "jac": lambda x: jac},)
 
+    def slsqp_scaling(self, x0: np.ndarray, p: np.ndarray) -> tuple[float, float]:
+        """The cost factor and the absolute ``ftol`` SciPy's SLSQP is given for a solve from ``x0``.
+
+        SLSQP starts its quasi-Newton model from the identity. The LAC costs' curvature is set by
+        the smoothing term (2 w5 / dt^6 = 2e4 per joint with the defaults) and the pose term, so
+        the cost is divided by the largest diagonal entry of the Gauss-Newton Hessian at ``x0``
+        (never multiplied: the factor is at most 1). The scaled model then starts close to the true
+        curvature, which took 4.5x fewer function calls per step on the bench rollout with the same
+        plans. SLSQP's ``ftol`` is an absolute bound on the scaled cost's decrease, so it is made
+        relative: ``tol`` times the scaled cost at ``x0``. slsqp-fd uses the same factor (one
+        CasADi evaluation: it only sets the scale).
+
+        Returns:
+            (factor [-], ftol in scaled cost units).
+        """
+        curvature = float(np.max(np.asarray(self.h_diag(x0, p))))
+        scale = 1.0 / max(curvature, 1.0) if np.isfinite(curvature) else 1.0
+        f0 = abs(float(self.f(x0, p))) * scale
+        ftol = self.options.tol * f0 if np.isfinite(f0) and f0 > 0 else self.options.tol
+        return scale, ftol
+
     def _solve_slsqp(self, x0: np.ndarray, p: np.ndarray, lbx: np.ndarray, ubx: np.ndarray) -> BackendResult:
         """SciPy SLSQP with CasADi gradients (slsqp) or finite differences (slsqp-fd)."""
         constraints = self._slsqp_constraints(p)
-        # Ipopt's gradient-based scaling (nlp_scaling_max_gradient = 100): SLSQP's line search
-        # failed on the step-limited horizon NLP, whose gradients reach 1e3-1e4, and
-        # converged once the cost was scaled so; ftol then applies to the scaled cost. The
-        # factor comes from one CasADi gradient at x0 for slsqp-fd too: it only sets the scale.
-        scale = 100.0 / max(float(np.max(np.abs(np.asarray(self.fg(x0, p)[1])))), 100.0)
-        options = {"ftol": self.options.tol, "maxiter": self.options.max_iter}
+        scale, ftol = self.slsqp_scaling(x0, p)
+        options = {"ftol": ftol, "maxiter": self.options.max_iter}
         bounds = list(zip(lbx, ubx, strict=True))
+        t_eval = [0.0]  # seconds in the cost and gradient callbacks (the step constraints are linear)
+
+        def timed(fn: Callable[[np.ndarray], Any]) -> Callable[[np.ndarray], Any]:
+            def call(x: np.ndarray) -> Any:
+                t0 = time.perf_counter()
+                out = fn(x)
+                t_eval[0] += time.perf_counter() - t0
+                return out
+
+            return call
+
         if self.method == "slsqp":
 
             def fun(x: np.ndarray) -> tuple[float, np.ndarray]:
                 f, g = self.fg(x, p)
                 return scale * float(f), scale * np.asarray(g).ravel()
 
-            res = minimize(fun, x0, jac=True, method="SLSQP", bounds=bounds, constraints=constraints, options=options)
+            jac = True
         else:
-            res = minimize(
-                lambda x: scale * float(self.f(x, p)),
-                x0,
-                method="SLSQP",
-                bounds=bounds,
-                constraints=constraints,
-                options=options,
-            )
-        return BackendResult(np.asarray(res.x), None, None, int(res.nit), str(res.message), bool(res.success))
+
+            def fun(x: np.ndarray) -> float:
+                return scale * float(self.f(x, p))
+
+            jac = None
+        t0 = time.perf_counter()
+        res = minimize(timed(fun), x0, jac=jac, method="SLSQP", bounds=bounds, constraints=constraints, options=options)
+        stats = SolveStats(t_eval[0], max(time.perf_counter() - t0 - t_eval[0], 0.0))
+        return BackendResult(np.asarray(res.x), None, None, int(res.nit), str(res.message), bool(res.success), stats)
 
 
 def horizon_reference(problem: LacProblem, options: SolverOptions, name: str = "lac_reference") -> NlpBackend:

@@ -376,6 +376,28 @@ class LacProblem:
             f"{self.robot.joint_names[j]}, more than the {s[j]:.4g} rad per step its velocity limit allows back"
         )
 
+    def stage_cost_floor(self, weights: Weights) -> float:
+        """The infimum of one step's weighted cost: what no configuration can go below [-].
+
+        f1, f3 and f5 reach 0. f2 sums tr(A) tr(A^-1) over the arms, with A the 6 x 6 matrix
+        J J^T + damping I, and tr(A) tr(A^-1) >= 6^2 (Cauchy-Schwarz on the eigenvalues).
+        f4's clearances saturate at ``collision_range``, so f4 >= n K / (range + delta)^2 per
+        capsule (n capsules in some pair), or K / (n range^2 + delta^2) in the ``paper`` form,
+        and 0 without a range. With the defaults this floor is most of the cost of a plan at
+        rest far from every limit, so costs are compared above it.
+        """
+        w = weights.as_tuple()
+        cfg = self.config
+        f2 = 36.0 * self.n_arms
+        n = sum(1 for mine in self.robot.capsule_pairs if mine)
+        if not np.isfinite(cfg.collision_range) or n == 0:
+            f4 = 0.0
+        elif cfg.collision_form == "paper":
+            f4 = cfg.collision_k / (n * cfg.collision_range**2 + cfg.distance_floor**2)
+        else:
+            f4 = n * cfg.collision_k / (cfg.collision_range + cfg.distance_floor) ** 2
+        return float(w[1] * f2 + w[3] * f4)
+
     def evaluate(
         self, q_traj: np.ndarray, request: PlanRequest, weights: Weights
     ) -> tuple[float, dict[str, float], dict[str, float], StepMetrics, np.ndarray]:

@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..errors import InputError
-from .backend import Backend, WarmStart
+from .backend import Backend, SolveStats, WarmStart
 from .config import SolverOptions, Weights
 from .lifted import LIFTED_METHODS, LiftedBackend
 from .nlp_backend import (
@@ -145,6 +145,9 @@ class Solver:
                 f"backend {type(backend).__name__} does not implement lac_casadi.nlp.backend.Backend "
                 "(subclass BackendBase and implement solve)"
             )
+        if method in LIFTED_METHODS and formulation != "horizon":
+            raise InputError(f"solver method {method!r} solves the horizon formulation only (its state-lifted form)")
+        self._sequential_stats: SolveStats | None = None  # the sum over the last sequential solve's steps
         if backend is not None and formulation != "horizon":
             raise InputError("a given backend solves the horizon formulation only; use formulation='horizon'")
         self._backend: Backend = backend if backend is not None else self._in_process_backend()
@@ -174,9 +177,11 @@ class Solver:
 
     @property
     def last_stats(self) -> Any:
-        """What a generated solver measured in its last call (the C library's ``lac_stats``: iterations,
-        QP iterations, evaluations, seconds in evaluations, QPs and in all), or ``None`` for the others."""
-        return self._backend.last_stats
+        """What the backend measured in its last call: a generated gn solver the C library's ``lac_stats``
+        (iterations, QP iterations, evaluations, seconds in evaluations, QPs and in all), the in-process
+        kinds a :class:`~lac_casadi.nlp.backend.SolveStats` (the sequential formulation: summed over the
+        plan's steps), the generated sqp and rti kinds ``None``."""
+        return self._sequential_stats if self.formulation == "sequential" else self._backend.last_stats
 
     def solve(
         self,
@@ -369,6 +374,8 @@ class Solver:
         hist = [row for row in request.q_commanded]
         x0 = guess[0]
         q_traj, lams, iters, statuses, ok = [], [], 0, [], True
+        t_eval = t_solver = 0.0
+        self._sequential_stats = None
         w = prob.pack_weights(weights)
         lo, hi, s = self._lo, self._hi, self._max_step
         for k in range(prob.horizon):
@@ -385,6 +392,9 @@ class Solver:
             start = None if lam is None else WarmStart(lam_x=lam[k])
             out = backend.solve(x0, p, start, lbx=lbx, ubx=ubx)
             x, success, status = out.x, out.success, out.status
+            if isinstance(out.stats, SolveStats):
+                t_eval, t_solver = t_eval + out.stats.t_eval, t_solver + out.stats.t_solver
+                self._sequential_stats = SolveStats(t_eval, t_solver)
             if not np.all(np.isfinite(x)):
                 x, success, status = x0, False, f"{status} (non-finite step {k})"
             q_traj.append(x)

@@ -44,7 +44,7 @@ def test_tiny_sweep_writes_table_csv_json_and_plots(tiny_jobs, tiny_rows, tmp_pa
     assert all(r["status"] == "ok" for r in tiny_rows), [r["status"] for r in tiny_rows]
     table = format_table(tiny_rows)
     lines = table.splitlines()
-    assert len(lines) == 2 + 3 and "min dist [mm]" in lines[0] and "closed-loop cost" in lines[0]
+    assert len(lines) == 2 + 3 and "min dist [mm]" in lines[0] and "cost above floor" in lines[0]
     assert lines[2].startswith("| collision | default | none | - | all |")
     assert lines[4].startswith("| collision | default | horizon | 3 |")
     files = write_outputs(tiny_rows, tmp_path)
@@ -58,7 +58,7 @@ def test_tiny_sweep_writes_table_csv_json_and_plots(tiny_jobs, tiny_rows, tmp_pa
     with open(tmp_path / "compare.csv", newline="") as fh:
         csv_rows = list(csv.DictReader(fh))
     assert [(r["mode"], r["horizon"]) for r in csv_rows] == [("none", ""), ("horizon", "1"), ("horizon", "3")]
-    assert all(float(r["min_distance_m"]) > 0 and float(r["closed_loop_cost"]) > 0 for r in csv_rows)
+    assert all(float(r["min_distance_m"]) > 0 and float(r["cost_above_floor"]) > 0 for r in csv_rows)
     data = json.loads((tmp_path / "compare.json").read_text())["rows"]
     assert len(data) == 3 and data[2]["metrics"]["failed_solves"] == 0
     assert len(data[0]["series"]["t"]) == len(data[0]["series"]["min_distance"]) == 30
@@ -79,12 +79,37 @@ def test_tiny_sweep_writes_table_csv_json_and_plots(tiny_jobs, tiny_rows, tmp_pa
     assert data[1]["extra"]["position_max_over_none"] == pytest.approx(float(csv_rows[1]["position_max_over_none"]))
 
 
-def test_closed_loop_cost_terms_add_up(tiny_rows):
-    for r in tiny_rows:
-        e = r["extra"]
-        parts = sum(e[f"cost_{k}"] for k in ("pose", "manipulability", "joint_limits", "collision", "jerk"))
-        assert e["closed_loop_cost"] == pytest.approx(parts, rel=1e-12)
-        assert e["cost_pose"] >= 0 and e["cost_collision"] > 0
+def test_the_closed_loop_cost_floor_is_below_every_configuration_and_reached_far_apart(tiny_rows, problem, rng):
+    """The floor against the objective evaluated at random configurations and at the arms far apart."""
+    import numpy as np
+    from conftest import HOME, hold_request, mirrored
+
+    from lac_casadi.nlp import Weights
+
+    w = Weights()
+    floor = problem.stage_cost_floor(w)
+    for r in tiny_rows:  # what compare reports is that floor, and the cost lies above it
+        assert r["extra"]["cost_floor"] == pytest.approx(floor, rel=1e-12)
+        assert r["extra"]["cost_above_floor"] > 0
+    robot, N = problem.robot, problem.horizon
+    lowest = np.inf
+    for _ in range(30):
+        q = np.clip(mirrored(HOME) + rng.normal(scale=0.6, size=robot.nq), robot.lower, robot.upper)
+        _, _, _, _, stage = problem.evaluate(np.tile(q, (N, 1)), hold_request(problem, q), w)
+        lowest = min(lowest, float(stage.min()))
+    assert lowest >= floor, (lowest, floor)
+    # f4 alone: with every distance beyond the range (by 10 softplus widths) every clearance
+    # saturates and f4 sits on its floor
+    apart = mirrored(HOME)
+    cfg = problem.config
+    assert np.asarray(problem.sym.capsule_distances(apart)).min() > cfg.collision_range + 10 * cfg.distance_floor
+    only_f4 = Weights(pose=0, manipulability=0, joint_limits=0, collision=1, jerk=0)
+    _, _, _, _, stage = problem.evaluate(np.tile(apart, (N, 1)), hold_request(problem, apart), only_f4)
+    assert stage.max() == pytest.approx(problem.stage_cost_floor(only_f4), rel=1e-6)
+    # f2 alone: tr(A) tr(A^-1) >= 36 per arm, two arms
+    only_f2 = Weights(pose=0, manipulability=1, joint_limits=0, collision=0, jerk=0)
+    _, _, _, _, stage = problem.evaluate(np.tile(apart, (N, 1)), hold_request(problem, apart), only_f2)
+    assert stage.min() >= problem.stage_cost_floor(only_f2) == 72.0
 
 
 def test_parallel_equals_sequential(tiny_jobs, tiny_rows):

@@ -308,3 +308,33 @@ def test_a_backend_bug_propagates_and_a_numerical_failure_is_a_failed_solve(prob
     bug = Solver(problem, "sqp", "horizon", SolverOptions(), backend=Raising(TypeError("bad argument")))
     with pytest.raises(TypeError, match="bad argument"):
         bug.solve(req)
+
+
+@pytest.mark.parametrize(
+    "method, formulation", [("ipopt", "horizon"), ("sqp", "horizon"), ("slsqp", "sequential"), ("ipopt", "sequential")]
+)
+def test_in_process_kinds_report_their_evaluation_time_within_the_call(problem, method, formulation):
+    import time
+
+    from lac_casadi.nlp.backend import SolveStats
+
+    solver = problem.solver(method, formulation)
+    assert solver.last_stats is None  # nothing measured before the first solve
+    req = _seeded_requests(problem, 1, 21)[0]
+    t0 = time.perf_counter()
+    res = solver.solve(req)
+    wall = time.perf_counter() - t0
+    assert res.success, res.status
+    st = solver.last_stats
+    assert isinstance(st, SolveStats), type(st)
+    # the solver's own figures lie inside the call timed here by an independent clock
+    assert st.t_eval > 0 and st.t_solver >= 0, st
+    assert st.t_eval + st.t_solver <= wall, (st, wall)
+
+
+def test_a_lifted_method_refuses_the_sequential_formulation_when_built_directly(problem):
+    from lac_casadi.errors import InputError
+    from lac_casadi.nlp import Solver
+
+    with pytest.raises(InputError, match="horizon formulation only"):
+        Solver(problem, "fatrop", "sequential", SolverOptions())
