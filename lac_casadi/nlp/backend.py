@@ -91,8 +91,9 @@ class Backend(Protocol):
         uses_step_multipliers: :meth:`solve` uses ``warm.lam_g`` and returns ``lam_g``.
         params: A parameter buffer of length ``n_params`` that :meth:`solve` reads
             when it is passed as ``p`` (the caller packs into it, no copy), or ``None``.
-        last_stats: The statistics of the last call (generated kinds: the struct the
-            C library writes into, overwritten by each solve), or ``None``.
+        last_stats: The statistics of the last call (generated gn kinds: the struct the
+            C library writes into, overwritten by each solve; the in-process kinds: a
+            :class:`SolveStats`), or ``None`` (before the first call, or a kind that measures nothing).
     """
 
     uses_multipliers: bool

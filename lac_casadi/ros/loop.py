@@ -19,11 +19,10 @@ from typing import Protocol
 
 import numpy as np
 
-from ..codegen import loop_lib
 from ..control.impedance import ImpedanceController
 from ..robots.model import RobotModel
-from ..sim.loops import LoopRecord, PythonLoop, nonfinite_torque_message, unstable_message
-from ..sim.metrics import LOG_COLUMNS, SAMPLE_COLUMNS, MetricsAccumulator, manipulability
+from ..sim.loops import CompiledLoop, LoopRecord, PythonLoop
+from ..sim.metrics import MetricsAccumulator
 from ..sim.plan import Plan
 from ..sim.scene import Scene
 from ..sim.settings import RunSettings
@@ -84,8 +83,9 @@ class LivePythonLoop:
         return self.loop.finish()
 
 
-class LiveCompiledLoop:
-    """The generated loop over target arrays written as the run goes.
+class LiveCompiledLoop(CompiledLoop):
+    """The generated loop (:class:`~lac_casadi.sim.loops.CompiledLoop`) over target arrays written as
+    the run goes: they start at zero and :meth:`set_targets` fills them row by row.
 
     Args:
         folder: The loop library (:func:`~lac_casadi.sim.choice.pick_loop`).
@@ -96,29 +96,14 @@ class LiveCompiledLoop:
         BuildError: The library fails its check or its context cannot be made.
     """
 
-    name = "compiled"
-
     def __init__(
         self, folder: Path, robot: RobotModel, scene: Scene, ctrl: ImpedanceController, settings: RunSettings,
         q_init: np.ndarray, q_d_step: np.ndarray, metrics: MetricsAccumulator, steps: int,
     ) -> None:  # fmt: skip
         na, n = len(robot.arms), steps + 1
-        # The layouts the context binds: per step and arm, p then R column by column; twists; accelerations.
-        self.poses, self.twists, self.accelerations = (
-            np.zeros((n, 12 * na)),
-            np.zeros((n, 6 * na)),
-            np.zeros((n, 6 * na)),
-        )
-        self.robot, self.scene, self.metrics, self.settings = robot, scene, metrics, settings
-        self._loop = loop_lib.GeneratedLoop(
-            folder, robot, scene.m, scene.d, scene.qadr, scene.vadr, scene.act, scene.pair_geoms,
-            ctrl.gain_vector(), robot.effort_limit, scene.dt, self.poses, self.twists,
-            -(-steps // settings.log_every), -(-steps // settings.distance_every),
-            settings.log_every, settings.distance_every, q_init=q_init, q_d_step=q_d_step,
-            target_a=self.accelerations,
-        )  # fmt: skip
-        scene.d.xfrc_applied[:] = 0
-        self._shown: Plan | None = None
+        self.poses = np.zeros((n, 12 * na))
+        self.twists, self.accelerations = np.zeros((n, 6 * na)), np.zeros((n, 6 * na))
+        self._bind(folder, robot, scene, ctrl, settings, q_init, q_d_step, metrics, steps)
 
     def set_targets(self, i: int, p: np.ndarray, R: np.ndarray, v: np.ndarray, a: np.ndarray) -> None:
         """Rows i .. i + B - 1 of the bound arrays (written in place: the C context holds their memory)."""
@@ -128,34 +113,3 @@ class LiveCompiledLoop:
         poses[:, :, 3:] = np.transpose(R, (0, 1, 3, 2)).reshape(n, -1, 9)  # R column by column
         self.twists[rows] = v.reshape(n, -1)
         self.accelerations[rows] = a.reshape(n, -1)
-
-    def run(self, i0: int, i1: int, plan: Plan) -> str | None:
-        """Steps i0 .. i1-1 in C."""
-        if plan is not self._shown:
-            self._loop.set_plan(plan.times, plan.values)
-            self._shown = plan
-        code = self._loop.run(i0, i1)
-        if not code:
-            return None
-        t_stop = self._loop.stop_step * self.scene.dt
-        return unstable_message(t_stop) if code == 1 else nonfinite_torque_message(t_stop)
-
-    def finish(self) -> LoopRecord:
-        """The C accumulator's totals into the metrics (as :class:`~lac_casadi.sim.loops.CompiledLoop`); the series."""
-        acc, m, na = self._loop.acc, self.metrics, len(self.robot.arms)
-        m.torque_clip_steps, m.limit_violations = int(acc[loop_lib.ACC_CLIP]), int(acc[loop_lib.ACC_VIOL])
-        m.steps, m.rate_limited_steps = int(acc[loop_lib.ACC_STEPS]), int(acc[loop_lib.ACC_QDLIM])
-        m.velocity_jump_max = float(acc[loop_lib.ACC_DQDJUMP])
-        m.min_limit_margin, m.orientation_max = float(acc[loop_lib.ACC_MARGIN]), float(acc[loop_lib.ACC_ROT])
-        pe = loop_lib.ACC_PEMAX
-        m.position_max, m.position_sq_sum = acc[pe : pe + na].copy(), acc[pe + na : pe + 2 * na].copy()
-        n_log, n_sample = int(acc[loop_lib.ACC_NLOG]), int(acc[loop_lib.ACC_NSAMPLE])
-        self._loop.close()
-        log = {k: self._loop.log[k][:n_log].copy() for k in LOG_COLUMNS}
-        st, sd, sJ = (self._loop.samples[k][:n_sample] for k in ("t", "d", "J"))
-        mus = np.zeros((n_sample, na))
-        for a, arm in enumerate(self.robot.arms):
-            mus[:, a] = manipulability(np.transpose(sJ[:, self.robot.arm_slice(arm.name), :], (0, 2, 1)))
-        if n_sample:
-            m.min_distance, m.min_mu = float(sd.min()), float(mus.min())
-        return LoopRecord(log=log, samples=dict(zip(SAMPLE_COLUMNS, (st, sd, mus), strict=True)))

@@ -252,14 +252,25 @@ class CompiledLoop:
     ) -> None:
         n, n_arms = len(targets), len(robot.arms)
         rotations = np.transpose(targets.rotations, (0, 1, 3, 2)).reshape(n, n_arms, 9)
-        poses = np.concatenate([targets.positions, rotations], axis=2).reshape(n, 12 * n_arms)
+        self.poses = np.concatenate([targets.positions, rotations], axis=2).reshape(n, 12 * n_arms)
+        self.twists = targets.twists.reshape(n, 6 * n_arms)
+        self.accelerations = targets.accelerations.reshape(n, 6 * n_arms)
+        self._bind(folder, robot, scene, ctrl, settings, q_init, q_d_step, metrics, steps)
+
+    def _bind(
+        self, folder: Path, robot: RobotModel, scene: Scene, ctrl: ImpedanceController, settings: RunSettings,
+        q_init: np.ndarray, q_d_step: np.ndarray, metrics: MetricsAccumulator, steps: int,
+    ) -> None:  # fmt: skip
+        """Make the C context over ``self.poses``, ``self.twists`` and ``self.accelerations``: per step
+        and arm, p then R column by column; the twists; the accelerations. The context reads these
+        arrays on every call (a row written in place is what the next step sees)."""
         self.robot, self.scene, self.metrics, self.settings = robot, scene, metrics, settings
         self._loop = loop_lib.GeneratedLoop(
             folder, robot, scene.m, scene.d, scene.qadr, scene.vadr, scene.act, scene.pair_geoms,
-            ctrl.gain_vector(), robot.effort_limit, scene.dt, poses, targets.twists.reshape(n, 6 * n_arms),
+            ctrl.gain_vector(), robot.effort_limit, scene.dt, self.poses, self.twists,
             -(-steps // settings.log_every), -(-steps // settings.distance_every),
             settings.log_every, settings.distance_every, q_init=q_init, q_d_step=q_d_step,
-            target_a=targets.accelerations.reshape(n, 6 * n_arms),
+            target_a=self.accelerations,
         )  # fmt: skip
         scene.d.xfrc_applied[:] = 0
         self._shown: Plan | None = None
