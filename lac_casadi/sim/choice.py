@@ -45,9 +45,14 @@ def planner_problem(
     """
     if timestep is None:
         timestep = float(mujoco.MjModel.from_xml_path(str(robot.mjcf_path)).opt.timestep)
-    every = settings.planner_every(timestep)
     cfg = problem_config or ProblemConfig()
-    return LacProblem(robot, ProblemConfig(**{**cfg.__dict__, "horizon": settings.horizon, "dt": every * timestep}))
+    dt = _step(settings, timestep)
+    return LacProblem(robot, ProblemConfig(**{**cfg.__dict__, "horizon": settings.horizon, "dt": dt}))
+
+
+def _step(settings: RunSettings, timestep: float) -> float:
+    """The horizon step of a run's NLP: its update period, a whole number of simulation steps [s]."""
+    return settings.planner_every(timestep) * timestep
 
 
 def _in_process(problem: LacProblem, mode: str) -> Solver:
@@ -95,13 +100,13 @@ def pick_solver(problem: LacProblem, settings: RunSettings, notices: Notices) ->
     return solver
 
 
-def _given_solver(solver: PlanSolver, problem: LacProblem) -> PlanSolver:
-    """``solver``, checked to plan the run's horizon and step."""
-    given = solver.problem
-    if given.horizon != problem.horizon or abs(given.config.dt - problem.config.dt) > 1e-12:
+def _given_solver(solver: PlanSolver, settings: RunSettings, timestep: float) -> PlanSolver:
+    """``solver``, checked to plan the run's horizon and step (no problem is built for the check)."""
+    given, horizon, dt = solver.problem, settings.horizon, _step(settings, timestep)
+    if given.horizon != horizon or abs(given.config.dt - dt) > 1e-12:
         raise InputError(
             f"the solver given plans N = {given.horizon} steps of {given.config.dt:g} s; this run needs "
-            f"N = {problem.horizon} steps of {problem.config.dt:g} s (make it from planner_problem())"
+            f"N = {horizon} steps of {dt:g} s (make it from planner_problem())"
         )
     return solver
 
@@ -137,8 +142,10 @@ def make_planner(
     if settings.mode == "mink":
         planner = MinkPlanner(robot, q_init)
     elif settings.mode != "none":
-        problem = planner_problem(robot, settings, problem_config, timestep)
-        chosen = pick_solver(problem, settings, notices) if solver is None else _given_solver(solver, problem)
+        if solver is None:
+            chosen = pick_solver(planner_problem(robot, settings, problem_config, timestep), settings, notices)
+        else:
+            chosen = _given_solver(solver, settings, timestep)
         planner, config = LacPlanner(chosen, weights), chosen.problem.config
     if planner is not None and settings.faults is not None and settings.faults.rate > 0:
         planner = FaultyPlanner(planner, settings.faults, settings.budget_ms)
