@@ -320,8 +320,8 @@ class NlpBackend(BackendBase):
         the smoothing term (2 w5 / dt^6 = 2e4 per joint with the defaults) and the pose term, so
         the cost is divided by the largest diagonal entry of the Gauss-Newton Hessian at ``x0``
         (never multiplied: the factor is at most 1). The scaled model then starts close to the true
-        curvature, which took 4.5x fewer function calls per step on the bench rollout with the same
-        plans. SLSQP's ``ftol`` is an absolute bound on the scaled cost's decrease, so it is made
+        curvature instead of taking first steps some 1e4 times too long and backtracking from them.
+        SLSQP's ``ftol`` is an absolute bound on the scaled cost's decrease, so it is made
         relative: ``tol`` times the scaled cost at ``x0``. slsqp-fd uses the same factor (one
         CasADi evaluation: it only sets the scale).
 

@@ -381,9 +381,9 @@ class LacProblem:
 
         f1, f3 and f5 reach 0. f2 sums tr(A) tr(A^-1) over the arms, with A the 6 x 6 matrix
         J J^T + damping I, and tr(A) tr(A^-1) >= 6^2 (Cauchy-Schwarz on the eigenvalues).
-        f4's clearances saturate at ``collision_range``, so f4 >= n K / (range + delta)^2 per
-        capsule (n capsules in some pair), or K / (n range^2 + delta^2) in the ``paper`` form,
-        and 0 without a range. With the defaults this floor is most of the cost of a plan at
+        f4's clearances saturate at ``collision_range``, so each of the n capsules in some pair
+        adds at least K / (range + delta)^2, or f4 >= K / (n range^2 + delta^2) in the ``paper``
+        form; 0 without a range. With the defaults this floor is most of the cost of a plan at
         rest far from every limit, so costs are compared above it.
         """
         w = weights.as_tuple()

@@ -84,7 +84,7 @@ def test_the_closed_loop_cost_floor_is_below_every_configuration_and_reached_far
     import numpy as np
     from conftest import HOME, hold_request, mirrored
 
-    from lac_casadi.nlp import Weights
+    from lac_casadi.nlp import LacProblem, ProblemConfig, Weights
 
     w = Weights()
     floor = problem.stage_cost_floor(w)
@@ -106,6 +106,11 @@ def test_the_closed_loop_cost_floor_is_below_every_configuration_and_reached_far
     only_f4 = Weights(pose=0, manipulability=0, joint_limits=0, collision=1, jerk=0)
     _, _, _, _, stage = problem.evaluate(np.tile(apart, (N, 1)), hold_request(problem, apart), only_f4)
     assert stage.max() == pytest.approx(problem.stage_cost_floor(only_f4), rel=1e-6)
+    # the same in the method's (paper) form of f4
+    paper = LacProblem(problem.sym, ProblemConfig(horizon=N, collision_form="paper"))
+    _, _, _, _, stage = paper.evaluate(np.tile(apart, (N, 1)), hold_request(paper, apart), only_f4)
+    assert stage.max() == pytest.approx(paper.stage_cost_floor(only_f4), rel=1e-6)
+    assert paper.stage_cost_floor(only_f4) != pytest.approx(problem.stage_cost_floor(only_f4), rel=1e-3)
     # f2 alone: tr(A) tr(A^-1) >= 36 per arm, two arms
     only_f2 = Weights(pose=0, manipulability=1, joint_limits=0, collision=0, jerk=0)
     _, _, _, _, stage = problem.evaluate(np.tile(apart, (N, 1)), hold_request(problem, apart), only_f2)
