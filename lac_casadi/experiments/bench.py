@@ -289,7 +289,7 @@ def run_bench(
     if worst_case_updates < 0 or worst_case_updates == 1:
         raise InputError(f"worst_case_updates = {worst_case_updates}: give 0 (skip) or at least 2 (one per rollout)")
     if worst_case_updates:  # built first, so that a solver without the stats it needs fails before the table
-        prob_wc, wc_solver = _worst_case_solver(problem, out)
+        prob_wc, wc_solver, wc_baseline = _worst_case_solvers(problem, out)
     report = BenchReport(horizon, updates, [])
     report.machine["start_ms"] = machine_reference_ms()
     gn_calls = _time_table(report, problem, makers, entries, say)
@@ -300,7 +300,7 @@ def run_bench(
         say(f"  agreement with Ipopt: {report.agreement['instances']} instances in {time.perf_counter() - t0:.1f} s")
     if worst_case_updates:
         t0 = time.perf_counter()
-        report.worst_case = worst_case(prob_wc, wc_solver, worst_case_updates).summary
+        report.worst_case = worst_case(prob_wc, wc_solver, worst_case_updates, baseline=wc_baseline).summary
         report.machine["after_worst_case_ms"] = machine_reference_ms()
         say(f"  worst case: {worst_case_updates} gn updates in {time.perf_counter() - t0:.1f} s")
     report.scaling = _scaling(problem, out, horizons, scaling_updates, scaling_rounds if horizons else 0, say)
@@ -314,14 +314,21 @@ def run_bench(
     return report
 
 
-def _worst_case_solver(problem: LacProblem, out: Path) -> tuple[LacProblem, Solver]:
-    """The N = 10 problem and generated gn solver of the worst-case section, checked for its statistics."""
+def _worst_case_solvers(problem: LacProblem, out: Path) -> tuple[LacProblem, Solver, Solver]:
+    """The N = 10 problem of the worst-case section, its generated gn solver and the baseline (the
+    same solver with the plain Gauss-Newton model, built with ``-DLAC_SECANT=0``), checked for
+    their statistics."""
+    from ..codegen import load_solver
+    from ..codegen.build import NATIVE_FLAGS
+
     prob_wc = problem
     if problem.horizon != WORST_CASE_HORIZON:
         prob_wc = LacProblem(problem.sym, ProblemConfig(horizon=WORST_CASE_HORIZON))
     solver = _makers(prob_wc, out)["gn-generated"]()
-    stats_reader(solver.last_stats, WORST_CASE_STATS)
-    return prob_wc, solver
+    baseline = load_solver(prob_wc, "gn", SolverOptions(), out=out, flags=(*NATIVE_FLAGS, "-DLAC_SECANT=0"))
+    for s in (solver, baseline):
+        stats_reader(s.last_stats, WORST_CASE_STATS)
+    return prob_wc, solver, baseline
 
 
 def _time_table(

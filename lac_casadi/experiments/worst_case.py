@@ -257,7 +257,12 @@ class WorstCase:
 
 
 def worst_case(
-    problem: LacProblem, solver: Solver, updates: int = 10_000, *, weights: Weights | None = None
+    problem: LacProblem,
+    solver: Solver,
+    updates: int = 10_000,
+    *,
+    weights: Weights | None = None,
+    baseline: Solver | None = None,
 ) -> WorstCase:
     """The tail of a generated gn solver's update times over many warm-started updates.
 
@@ -274,6 +279,10 @@ def worst_case(
         solver: A generated ``gn`` solver of ``problem``.
         updates: Warm-started updates in all (at least 2).
         weights: Objective weights (defaults if ``None``).
+        baseline: Another generated gn solver of ``problem`` (the bench's: built without the
+            secant correction), run on the same two rollouts, each right after ``solver``'s,
+            so that both meet the same machine; its records and summary come under
+            ``"baseline"``.
 
     Raises:
         InputError: fewer than 2 updates, or a solver without ``last_stats``.
@@ -282,21 +291,32 @@ def worst_case(
     """
     if updates < 2:
         raise InputError(f"worst_case() needs at least 2 updates (one per rollout), got {updates}")
-    read_stats = stats_reader(solver.last_stats, WORST_CASE_STATS)
+    solvers = {"": solver} if baseline is None else {"": solver, "baseline": baseline}
+    readers = {key: stats_reader(s.last_stats, WORST_CASE_STATS) for key, s in solvers.items()}
     weights = weights or Weights()  # one instance, as the control loop: packed once, not per call
     limits = (*problem.bounds(), problem.max_step())
     runs = {
         "bench": (bench_cycle_targets(problem), updates // 2),
         "binding": (binding_start_and_targets(problem), updates - updates // 2),
     }
-    records = {}
+    records: dict[str, dict[str, UpdateRecords]] = {key: {} for key in solvers}
     for name, ((q_start, targets), n) in runs.items():
-        timed = _TimedSolver(solver, read_stats, limits)
-        rollout(problem, timed, q_start, targets, n + 1, weights=weights)
-        records[name] = timed.records()
-    summary = {"horizon": problem.horizon, **{name: worst_case_summary(r) for name, r in records.items()}}
-    summary["all"] = worst_case_summary(UpdateRecords.concatenate(records.values()))
-    return WorstCase(records, summary)
+        for key, s in solvers.items():
+            timed = _TimedSolver(s, readers[key], limits)
+            rollout(problem, timed, q_start, targets, n + 1, weights=weights)
+            records[key][name] = timed.records()
+
+    def summarise(recs: dict[str, UpdateRecords]) -> dict:
+        out = {name: worst_case_summary(r) for name, r in recs.items()}
+        out["all"] = worst_case_summary(UpdateRecords.concatenate(recs.values()))
+        return out
+
+    summary = {"horizon": problem.horizon, **summarise(records[""])}
+    all_records = dict(records[""])
+    if baseline is not None:
+        summary["baseline"] = summarise(records["baseline"])
+        all_records.update({f"baseline {name}": r for name, r in records["baseline"].items()})
+    return WorstCase(all_records, summary)
 
 
 def worst_case_lines(wc: dict[str, Any]) -> list[str]:
@@ -310,23 +330,33 @@ def worst_case_lines(wc: dict[str, Any]) -> list[str]:
         "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: "
         "| ---: |",
     ]
-    for name in ("bench", "binding", "all"):
-        r = wc[name]
-        wall, c = r["wall_ms"], r["c_total_ms"]
-        lines.append(
-            f"| {name} | {r['updates']} | {wall['median']:.3f} | {wall['p99']:.3f} | {wall['p99_9']:.3f} | "
-            f"{wall['max']:.3f} | {c['median']:.3f} | {c['p99_9']:.3f} | {c['max']:.3f} | "
-            f"{r['converged_wall_median_ms']:.3f} | {r['failures']} | {r['iterations']['mean']:.2f}/"
-            f"{r['iterations']['max']} | {r['qp_iterations']['mean']:.2f}/{r['qp_iterations']['max']} | "
-            f"{r['qp_active_fraction']:.1%} | {r['plan_binding_fraction']:.1%} | "
-            f"{r['plan_beyond_velocity_limit_fraction']:.1%} |"
-        )
+    groups = [("", wc)]
+    if "baseline" in wc:
+        groups.append(("plain Gauss-Newton: ", wc["baseline"]))
+    for label, group in groups:
+        for name in ("bench", "binding", "all"):
+            r = group[name]
+            wall, c = r["wall_ms"], r["c_total_ms"]
+            lines.append(
+                f"| {label}{name} | {r['updates']} | {wall['median']:.3f} | {wall['p99']:.3f} | {wall['p99_9']:.3f} | "
+                f"{wall['max']:.3f} | {c['median']:.3f} | {c['p99_9']:.3f} | {c['max']:.3f} | "
+                f"{r['converged_wall_median_ms']:.3f} | {r['failures']} | {r['iterations']['mean']:.2f}/"
+                f"{r['iterations']['max']} | {r['qp_iterations']['mean']:.2f}/{r['qp_iterations']['max']} | "
+                f"{r['qp_active_fraction']:.1%} | {r['plan_binding_fraction']:.1%} | "
+                f"{r['plan_beyond_velocity_limit_fraction']:.1%} |"
+            )
     lines += [
         "",
         "Times in ms; converged median over the updates whose solve converged; QP active: updates whose last QP "
         "had active constraints (qp_active > 0); on a limit: plans within 1e-9 rad of a joint bound or a velocity "
         "limit (numpy, from the plan).",
     ]
+    if "baseline" in wc:
+        lines += [
+            "",
+            "plain Gauss-Newton: the same solver built without the stage blocks' secant correction "
+            "(`-DLAC_SECANT=0`), on the same rollouts, each run right after the default's.",
+        ]
     statuses = wc["all"]["failure_statuses"]
     if statuses:
         lines += ["", "Failed updates: " + "; ".join(f"{n} x `{s}`" for s, n in statuses.items())]

@@ -262,3 +262,57 @@ def test_lac_plan_refuses_bad_weights(small, gn):
         rc = fn(gn._backend._handle, q_cmd.ctypes.data_as(dbl), targets.ctypes.data_as(dbl),
                 weights.ctypes.data_as(dbl), None, out.ctypes.data_as(dbl), ctypes.byref(stats))  # fmt: skip
         assert stats.status == expect and (rc != 0) == (expect != 0), (weights, stats.status, rc)
+
+
+def _paired_loop(solver, reference, requests):
+    """The closed loop of ``solver`` (its plans' first steps enter the history), with ``reference``
+    warm-started from its own plans on the same requests: per update, the request, both results
+    and both SQP iteration counts."""
+    q0 = requests[0].q_current
+    history = [q0.copy(), q0.copy(), q0.copy()]
+    last = last_ref = None
+    rows = []
+    for req in requests:
+        req = solver.problem.request(req.q_current, np.array(history), req.target_p, req.target_R)
+        res = solver.solve(req, Weights(), warm=last, skip_checks=True, evaluate=False)
+        it = solver.last_stats.iterations
+        ref = reference.solve(req, Weights(), warm=last_ref, skip_checks=True, evaluate=False)
+        rows.append((req, res, ref, it, reference.last_stats.iterations))
+        # the sweep outruns the flanges at times: a best-effort plan is still the optimum
+        assert (res.success or res.best_effort) and (ref.success or ref.best_effort), (res.status, ref.status)
+        last, last_ref = res, ref
+        history = history[1:] + [res.q_traj[0].copy()]
+    return rows
+
+
+def test_the_secant_correction_changes_the_iterations_not_the_optimum(small, gn, cache):
+    """gn's default model (the stage blocks' secant correction, carried from update to update)
+    against the plain Gauss-Newton model of a build with -DLAC_SECANT=0, the slow reference, on
+    the same requests: the same optimum to the solvers' tolerance, along other iterates."""
+    plain = _load(small, cache, extra_flags=("-DLAC_SECANT=0",))
+    rows = _paired_loop(gn, plain, _moving_requests(small, 60, 4))
+    w = Weights()
+    gaps, flange = [], []
+    for req, res, ref, _, _ in rows:
+        cost, cost_ref = small.evaluate(res.q_traj, req, w)[0], small.evaluate(ref.q_traj, req, w)[0]
+        gaps.append(abs(cost - cost_ref) / (1.0 + abs(cost_ref)))
+        err, err_ref = small.position_errors(res.q_traj, req.target_p), small.position_errors(ref.q_traj, req.target_p)
+        flange.append(np.abs(err - err_ref).max())
+    # both stop on a predicted decrease below 1e-6 (1 + |f|) relative (GN_TOL_FINAL): within it.
+    # The cost is flat along the self-motion, so the joint plans may differ there by milliradians;
+    # the flanges, which the pose term holds, may not.
+    assert max(gaps) <= 1e-6, max(gaps)
+    assert max(flange) <= 1e-4, max(flange)
+    iters, iters_ref = np.array([r[3] for r in rows]), np.array([r[4] for r in rows])
+    assert not np.array_equal(iters, iters_ref), "the correction changed no iterate: is it applied at all?"
+
+
+def test_a_cold_solve_does_not_depend_on_what_the_instance_solved_before(small, cache):
+    """The secant correction is carried only into a solve that continues the previous plan."""
+    used, fresh = _load(small, cache), _load(small, cache)
+    _closed_loop(used, _moving_requests(small, 30, 6))
+    req = hold_request(small, mirrored(HOME), shift=np.array([[0.008, 0.0, 0.0], [0.0, 0.006, 0.0]]))
+    a, b = used.solve(req), fresh.solve(req)
+    assert a.success and b.success, (a.status, b.status)
+    # the QP's active-set guess is carried too, which may change rounding, nothing more
+    assert np.abs(a.q_traj - b.q_traj).max() <= 1e-9, np.abs(a.q_traj - b.q_traj).max()

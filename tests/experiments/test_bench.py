@@ -26,6 +26,7 @@ from lac_casadi.experiments.bench import (
     write_json,
 )
 from lac_casadi.experiments.bench_instances import EntryRun, Instance, common_ratio, gaps, record_instances
+from lac_casadi.experiments.worst_case import worst_case_lines
 from lac_casadi.robots import load_robot
 
 
@@ -293,6 +294,28 @@ def test_worst_case_section_on_the_gn_solver(gn_small):
     assert (binding.qp_active > 0).any(), "no update of the binding rollout ended with active QP constraints"
     assert np.all(binding.qp_active[binding.plan_at_bound] > 0)  # a plan on a bound: an active bound
     assert wc.summary["binding"]["qp_active_fraction"] == pytest.approx(np.mean(binding.qp_active > 0))
+
+
+def test_worst_case_baseline_runs_the_same_rollouts(gn_small):
+    """The baseline is run on the same updates and summarised apart: here a second instance of the
+    same library, which must take the same iterations on every update as the first."""
+    from lac_casadi.codegen import load_solver
+    from lac_casadi.nlp import SolverOptions
+
+    problem, solver = gn_small
+    out = solver.build.directory.parent
+    twin = load_solver(problem, "gn", SolverOptions(), out=out, progress=False, log=False)
+    assert twin.build.directory == solver.build.directory
+    wc = worst_case(problem, solver, 21, baseline=twin)
+    assert list(wc.records) == ["bench", "binding", "baseline bench", "baseline binding"]
+    for name in ("bench", "binding"):
+        ours, theirs = wc.records[name], wc.records[f"baseline {name}"]
+        assert np.array_equal(ours.iterations, theirs.iterations)
+        assert np.array_equal(ours.qp_iterations, theirs.qp_iterations)
+        assert wc.summary["baseline"][name]["updates"] == len(theirs.wall_s)
+    assert wc.summary["baseline"]["all"]["updates"] == 21
+    text = "\n".join(worst_case_lines(wc.summary))
+    assert "| plain Gauss-Newton: binding | 11 |" in text and "`-DLAC_SECANT=0`" in text
 
 
 def test_worst_case_checks_and_table():

@@ -13,7 +13,8 @@
  * s = velocity_fraction * v_max * dt the joints' largest change per step.
  *
  * Each iteration solves the QP  min_d 1/2 d'Hd + g'd  over the same constraints shifted to x,
- * with H the Gauss-Newton Hessian: stage blocks on the diagonal plus the jerk's constant part,
+ * with H the Gauss-Newton Hessian (its stage blocks corrected along the last steps by secants of
+ * the stage gradients, see lac_secant): stage blocks on the diagonal plus the jerk's constant part,
  * which couples q_k only to q_{k-1..k-3} of the same joint. Ordered stage by stage, H is a band
  * matrix of half-bandwidth 3 nq, and the rate constraints couple only neighbouring stages: the
  * QP of gn_qp.h (a dual active-set method on the banded Cholesky factor, factorised once per QP)
@@ -60,6 +61,11 @@
 #ifndef LAC_QP_MAX_ITER
 #define LAC_QP_MAX_ITER 0
 #endif
+/* 1: the model's stage blocks carry a secant correction of the curvature their Gauss-Newton blocks
+ * miss or overstate (see lac_secant); 0: the plain Gauss-Newton blocks. */
+#ifndef LAC_SECANT
+#define LAC_SECANT 1
+#endif
 #define LAC_NV (LAC_N * LAC_NQ)
 #include "gn_qp.h"
 
@@ -102,7 +108,11 @@ struct lac_solver {
   int guess_n;
   lac_record rec, rect, cache; /* the evaluations in (g, hs) and (gt, hst); the previous solve's */
   double cache_h[LAC_N][LAC_NQ * LAC_NQ];
+  /* the secant corrections of the stage blocks (full, column-major), and the iterate and stage
+   * gradients before the last accepted step */
+  double sc[LAC_N][LAC_NQ * LAC_NQ], x_prev[LAC_NV], gs_prev[LAC_N][LAC_NQ];
   int cache_valid, cache_hits;
+  int sc_on; /* some correction is not zero */
   double eval_time, qp_time;
   double* err_out; /* where each solve writes its plan's position errors (NULL: nowhere) */
   double p[LAC_NP], x0[LAC_NV]; /* lac_plan's packed inputs */
@@ -221,7 +231,8 @@ static void lac_assemble(lac_solver* s, double hs[LAC_N][LAC_NQ * LAC_NQ], doubl
   memset(s->HB, 0, sizeof(s->HB));
   for (k = 0; k < LAC_N; ++k)
     for (j = 0; j < LAC_NQ; ++j)
-      for (i = j; i < LAC_NQ; ++i) s->HB[k][0][j][i] = s->HB[k][0][i][j] = hs[k][j * LAC_NQ + i];
+      for (i = j; i < LAC_NQ; ++i)
+        s->HB[k][0][j][i] = s->HB[k][0][i][j] = hs[k][j * LAC_NQ + i] + (LAC_SECANT ? s->sc[k][j * LAC_NQ + i] : 0.0);
   /* jerk: residual k (1..N) touches q_{k-a}, q_{k-b} (a <= b) of the same joint */
   if (w5 != 0.0)
     for (k = 1; k <= LAC_N; ++k)
@@ -237,6 +248,68 @@ static void lac_assemble(lac_solver* s, double hs[LAC_N][LAC_NQ * LAC_NQ], doubl
   shift = 1e-10 * dmax + 1e-12 + lm;
   for (k = 0; k < LAC_N; ++k)
     for (i = 0; i < LAC_NQ; ++i) s->HB[k][0][i][i] += shift;
+}
+
+/* After an accepted step from x_prev to x (the evaluation at x in rec and hs) whose decrease the
+ * model did not predict to 5 %: each stage cost
+ * depends on its own q_k alone, so the change y_k of its gradient over the step s_k gives the
+ * stage's mean curvature along s_k exactly, s_k'y_k. The Gauss-Newton block G_k drops the terms'
+ * second derivatives (of the Jacobians and, in f2 and f4, of the inner functions), so its
+ * curvature along s_k, s_k'G_k s_k, can be well off: too little and the steps overshoot, too much
+ * and they stop short; either way the SQP converges only linearly. The correction S_k is replaced
+ * along s_k, S_k <- (I - P) S_k (I - P) + c s_k s_k' / |s_k|^4 with P = s_k s_k' / |s_k|^2, so that
+ * the model block G_k + S_k has the secant's curvature c + s_k'G_k s_k = s_k'y_k along s_k and
+ * keeps S_k's other directions; c is bounded below by -0.9 s_k'G_k s_k (the model keeps a tenth
+ * of its Gauss-Newton curvature). The band is kept (S_k is a block of stage k).
+ * A solve that continues the previous one (warm-started from its plan shifted) starts from its
+ * corrections shifted by one step with the plan (stage k takes the old stage k + 1's, the last
+ * keeps its own): the curvature missed along the self-motion persists from one update to the
+ * next (lac_start_secant). Where a correction leaves the QP's Hessian indefinite,
+ * the QP says so and the corrections are dropped (lac_solve_packed). */
+static void lac_secant(lac_solver* s) {
+  int k, i, j;
+  for (k = 0; k < LAC_N; ++k) {
+    double sk[LAC_NQ], v[LAC_NQ], ss = 0.0, sy = 0.0, sgs = 0.0, svs = 0.0, c;
+    double* S = s->sc[k];
+    for (i = 0; i < LAC_NQ; ++i) {
+      sk[i] = s->x[k * LAC_NQ + i] - s->x_prev[k * LAC_NQ + i];
+      ss += sk[i] * sk[i];
+      sy += sk[i] * (s->rec.g[k][i] - s->gs_prev[k][i]);
+    }
+    if (!(ss > 0.0)) continue;
+    for (j = 0; j < LAC_NQ; ++j) {
+      double gj = 0.0, vj = 0.0;
+      for (i = 0; i < LAC_NQ; ++i) {
+        gj += s->hs[k][i >= j ? j * LAC_NQ + i : i * LAC_NQ + j] * sk[i]; /* hs holds the lower triangle */
+        vj += S[j * LAC_NQ + i] * sk[i];
+      }
+      v[j] = vj;
+      sgs += sk[j] * gj;
+      svs += sk[j] * vj;
+    }
+    c = sy - sgs;
+    if (c < -0.9 * sgs) c = -0.9 * sgs;
+    if (!isfinite(c)) continue;
+    for (j = 0; j < LAC_NQ; ++j)
+      for (i = 0; i < LAC_NQ; ++i) S[j * LAC_NQ + i] += (-(sk[i] * v[j] + v[i] * sk[j]) + (svs + c) * sk[i] * sk[j] / ss) / ss;
+    s->sc_on = 1;
+  }
+}
+
+/* The corrections at the start of a solve (see lac_secant): the previous solve's, moved one step
+ * earlier with its plan, when this solve continues it (its initial guess x0 is that plan shifted
+ * by one step, to 1e-8 rad, the rows a feasible start clips to the rate limits included, up to the
+ * extrapolated last step); otherwise none, so that a solve from
+ * any other start does not depend on what the instance solved before. Called before s->x changes. */
+static void lac_start_secant(lac_solver* s, const double* x0) {
+  int i, same = s->sc_on;
+  for (i = 0; same && i < LAC_NV - LAC_NQ; ++i) same = fabs(x0[i] - s->x[i + LAC_NQ]) <= 1e-8;
+  if (same) {
+    memmove(s->sc[0], s->sc[1], (LAC_N - 1) * sizeof(s->sc[0]));
+    return;
+  }
+  memset(s->sc, 0, sizeof(s->sc));
+  s->sc_on = 0;
 }
 
 /* The QP's constraints on d at the iterate x: joint bounds (the first step's also within the
@@ -422,6 +495,7 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
   s->cache_hits = 0;
   memset(s->lam, 0, sizeof(s->lam));
   memset(s->lam_v, 0, sizeof(s->lam_v));
+  lac_start_secant(s, x0);
   if (lac_check_inputs(x0, p)) { /* the plan returned holds q_0 where it is finite */
     for (i = 0; i < LAC_NV; ++i) s->x[i] = p[2 * LAC_NQ + i % LAC_NQ];
     s->cache_valid = 0;
@@ -440,7 +514,7 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
   evaluated = !ret; /* rec, g and hs hold the evaluation at x */
   while (!ret && it < LAC_MAX_ITER) {
     double slope = 0.0, model = 0.0, alpha = 1.0, dd = 0.0, tq = lac_now();
-    int accepted = 0, ls, final;
+    int accepted = 0, ls, final, fits = 0;
     lac_qp_info qi;
     lac_qp_bounds(s, s->x);
     lac_assemble(s, s->hs, w5, lm);
@@ -454,6 +528,13 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
     qp_status = qi.status;
     qp_active = qi.n_active;
     du = lac_kkt_residual(s);
+#if LAC_SECANT
+    if (qi.status == LAC_QP_NOT_PD && s->sc_on) { /* the correction made the model indefinite: drop it */
+      memset(s->sc, 0, sizeof(s->sc));
+      s->sc_on = 0;
+      continue;
+    }
+#endif
     if (qi.status == LAC_QP_INFEASIBLE) {
       status = 6;
       break;
@@ -497,7 +578,8 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
       break;
     }
     /* A last step: its predicted decrease is below LAC_TOL_FINAL (1 + |f|), so once it is
-     * accepted the solve stops. */
+     * accepted as a full step that delivered what the model predicted (half to 1.5 times: the
+     * prediction bounds what is left only where the model fits), the solve stops. */
     final = lm <= LAC_LM_MIN && -model <= LAC_TOL_FINAL * (1.0 + fabs(f));
     for (ls = 0; ls <= LAC_MAX_LS; ++ls) {
       lac_trial_point(s, s->x, s->d, alpha, s->xt);
@@ -535,13 +617,16 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
       nu *= 2.0;
     } else { /* Nielsen's update from the gain ratio rho of the full step */
       double rho = (ft - f) / model, c = 2.0 * rho - 1.0, fac = 1.0 - c * c * c;
+      fits = rho >= 0.95 && rho <= 1.0 / 0.95;
       lm *= fac > 1.0 / 3.0 ? fac : 1.0 / 3.0;
       if (lm < LAC_LM_MIN) lm = LAC_LM_MIN;
       nu = 2.0;
     }
+    memcpy(s->x_prev, s->x, sizeof(s->x));
+    memcpy(s->gs_prev, s->rec.g, sizeof(s->gs_prev));
     memcpy(s->x, s->xt, sizeof(s->x));
     evaluated = 0;
-    if (final && ls == 0) {
+    if (final && ls == 0 && ft - f <= 0.5 * model && ft - f >= 1.5 * model) {
       /* stop without the QP that would confirm it; the full evaluation still serves the next solve */
       f = cost = ft;
       status = 0;
@@ -572,6 +657,9 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
     }
     evaluated = 1;
     cost = f;
+    /* a full step within 5 % of its prediction: the model fits along it, and a secant over it
+     * would only carry the noise of a long step's mean curvature into the corrections */
+    if (LAC_SECANT && !fits) lac_secant(s);
     if (it >= LAC_MAX_ITER) status = 2;
 #endif
   }
