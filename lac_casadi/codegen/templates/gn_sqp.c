@@ -224,7 +224,7 @@ static int lac_eval_cost(lac_solver* s, const double* x, const double* p, double
 
 /* The blocks of H: stage blocks, the jerk's 2 w5 D'D, a small diagonal shift, and the
  * Levenberg-Marquardt damping lm on the diagonal. */
-static void lac_assemble(lac_solver* s, double hs[LAC_N][LAC_NQ * LAC_NQ], double w5, double lm) {
+static void lac_assemble(lac_solver* s, double hs[LAC_N][LAC_NQ * LAC_NQ], double w5, double lm, int corrected) {
   const double s2 = 2.0 * w5 / (LAC_DT * LAC_DT * LAC_DT * LAC_DT * LAC_DT * LAC_DT);
   double dmax = 0.0, shift;
   int k, i, j, a, b;
@@ -232,7 +232,7 @@ static void lac_assemble(lac_solver* s, double hs[LAC_N][LAC_NQ * LAC_NQ], doubl
   for (k = 0; k < LAC_N; ++k)
     for (j = 0; j < LAC_NQ; ++j)
       for (i = j; i < LAC_NQ; ++i)
-        s->HB[k][0][j][i] = s->HB[k][0][i][j] = hs[k][j * LAC_NQ + i] + (LAC_SECANT ? s->sc[k][j * LAC_NQ + i] : 0.0);
+        s->HB[k][0][j][i] = s->HB[k][0][i][j] = hs[k][j * LAC_NQ + i] + (corrected ? s->sc[k][j * LAC_NQ + i] : 0.0);
   /* jerk: residual k (1..N) touches q_{k-a}, q_{k-b} (a <= b) of the same joint */
   if (w5 != 0.0)
     for (k = 1; k <= LAC_N; ++k)
@@ -264,7 +264,12 @@ static void lac_assemble(lac_solver* s, double hs[LAC_N][LAC_NQ * LAC_NQ], doubl
  * A solve that continues the previous one (warm-started from its plan shifted) starts from its
  * corrections shifted by one step with the plan (stage k takes the old stage k + 1's, the last
  * keeps its own): the curvature missed along the self-motion persists from one update to the
- * next (lac_start_secant). Where a correction leaves the QP's Hessian indefinite,
+ * next (lac_start_secant). The corrections are learnt from every step but used only once a step
+ * of the solve has shown the plain model poor (backtracked, or a gain ratio outside [0.5, 2]), so
+ * that an update the plain model solves in two iterations is solved as before; and convergence
+ * found with the corrected model is confirmed by a QP with the plain one (a correction carried
+ * from an earlier update can overstate the curvature along a flat direction, and the corrected
+ * steps there end short of the minimum). Where a correction leaves the QP's Hessian indefinite,
  * the QP says so and the corrections are dropped (lac_solve_packed). */
 static void lac_secant(lac_solver* s) {
   int k, i, j;
@@ -488,6 +493,10 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
                      double* lam_x, lac_stats* stats) {
   double t_start = lac_now(), f = 0.0, ft = 0.0, step_inf = 0.0, du = 0.0, cost = NAN, nu = 2.0;
   double lm = LAC_RTI ? 0.0 : LAC_LM_MIN; /* one rti step is the plain Gauss-Newton step */
+  int corrected = 0, confirm = 0; /* this QP's model has the secant corrections; the next one must not */
+  /* a step of this solve was backtracked or delivered less than half or more than twice its
+   * prediction: from then on the QPs use the corrected model (see lac_secant) */
+  int poor = 0;
   const double w5 = p[3 * LAC_NQ + LAC_N * LAC_NT + 4];
   int i, it = 0, status = 2, ret, qp_iters = 0, qp_status = 0, qp_active = 0, n_eval = 0, n_cost = 0, evaluated = 0;
   (void) lam_x0;
@@ -517,7 +526,8 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
     int accepted = 0, ls, final, fits = 0;
     lac_qp_info qi;
     lac_qp_bounds(s, s->x);
-    lac_assemble(s, s->hs, w5, lm);
+    corrected = LAC_SECANT && s->sc_on && poor && !confirm;
+    lac_assemble(s, s->hs, w5, lm, corrected);
     lac_qp_solve_warm(&s->qp, (const lac_blk(*)[4]) s->HB, s->g, s->lo, s->hi, s->vlo, s->vhi, LAC_QP_MAX_ITER,
                       s->guess_rows, s->guess_sides, s->guess_n, s->d, s->lam, s->lam_v, &qi);
     s->guess_n = qi.status == LAC_QP_OPTIMAL ? qi.n_active : 0;
@@ -574,13 +584,20 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
         lm = LAC_LM_MIN;
         continue;
       }
+      /* nor by a corrected model: a correction carried from an earlier update can overstate the
+       * curvature along a flat direction, and its steps there end short of the minimum */
+      if (corrected) {
+        confirm = 1;
+        continue;
+      }
       status = step_inf <= LAC_TOL_STEP ? 0 : 1;
       break;
     }
     /* A last step: its predicted decrease is below LAC_TOL_FINAL (1 + |f|), so once it is
      * accepted as a full step that delivered what the model predicted (half to 1.5 times: the
      * prediction bounds what is left only where the model fits), the solve stops. */
-    final = lm <= LAC_LM_MIN && -model <= LAC_TOL_FINAL * (1.0 + fabs(f));
+    final = lm <= LAC_LM_MIN && !corrected && -model <= LAC_TOL_FINAL * (1.0 + fabs(f));
+    confirm = 0;
     for (ls = 0; ls <= LAC_MAX_LS; ++ls) {
       lac_trial_point(s, s->x, s->d, alpha, s->xt);
       if (ls == 0) {
@@ -613,11 +630,13 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
      * decrease; a backtracked or poorly predicted step raises the damping, so the next direction
      * turns from the flat directions (where the model has almost no curvature) to the gradient. */
     if (ls > 0) {
+      poor = 1;
       lm = lm < LAC_LM_MIN ? LAC_LM_MIN : nu * lm;
       nu *= 2.0;
     } else { /* Nielsen's update from the gain ratio rho of the full step */
       double rho = (ft - f) / model, c = 2.0 * rho - 1.0, fac = 1.0 - c * c * c;
       fits = rho >= 0.95 && rho <= 1.0 / 0.95;
+      if (!(rho >= 0.5 && rho <= 2.0)) poor = 1;
       lm *= fac > 1.0 / 3.0 ? fac : 1.0 / 3.0;
       if (lm < LAC_LM_MIN) lm = LAC_LM_MIN;
       nu = 2.0;
