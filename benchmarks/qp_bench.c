@@ -31,7 +31,7 @@ int qp_time(const double* H, const double* g, const double* lo, const double* hi
           HB[k][l][c][r] = l <= k ? H[(k * LAC_NQ + r) * LAC_NV + (k - l) * LAC_NQ + c] : 0.0;
   for (rep = 0; rep < reps; ++rep) {
     const double t0 = now();
-    lac_qp_solve(w, (const lac_blk(*)[4]) HB, g, lo, hi, vlo, vhi, 0, d, lb, lv, &qi);
+    lac_qp_solve(w, (const lac_blk(*)[4]) HB, g, lo, hi, vlo, vhi, 0, 0.0, d, lb, lv, &qi);
     times[rep] = now() - t0;
   }
   info[0] = qi.status;

@@ -183,6 +183,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         horizon=args.horizon,
         realtime=args.realtime,
         budget_ms=args.budget_ms,
+        deadline_ms=args.deadline_ms,
         use_generated=not args.no_generated,
         generated_dir=args.generated,
         out=args.out,
@@ -357,6 +358,12 @@ def _add_run(sub: SubParsers) -> None:
     run.add_argument("--mode", choices=MODES, default="horizon", help="run mode (default horizon)")
     run.add_argument("--realtime", action="store_true", help="apply each plan only after its measured solve time")
     run.add_argument("--budget-ms", type=_positive_float, default=None, help="discard slower solves [ms]")
+    run.add_argument(
+        "--deadline-ms",
+        type=_positive_float,
+        default=None,
+        help="horizon/rti: a generated gn solve returns its last accepted iterate after this long [ms] (default: none)",
+    )
     run.add_argument("--duration", type=_positive_float, default=None, help="simulated time [s]")
     run.add_argument(
         "--lac-rate", type=_positive_float, default=None, help="look-ahead updates per second [Hz] (scenario's)"
@@ -421,6 +428,10 @@ def _add_ros(sub: SubParsers) -> None:
         if name in ("sim", "launch"):
             node.add_argument("--duration", type=_positive_float, default=None, help="run time [s] (scenario's)")
             node.add_argument("--out", default=None, help="output folder (launch: default runs/ros-<scenario>)")
+        if name in ("planner", "launch"):
+            node.add_argument(
+                "--deadline-ms", type=_positive_float, default=None, help="the planner's solve deadline [ms] (none)"
+            )
         if name == "launch":
             node.add_argument("--mcap", metavar="FILE", help="record every topic to an MCAP file")
         else:

@@ -171,7 +171,8 @@ def settings_hash(
         "format": FORMAT,
         "kind": kind,
         "problem": dataclasses.asdict(problem.config),
-        "options": dataclasses.asdict(options),
+        # the deadline is set on each instance (lac_set_deadline), not compiled in
+        "options": {k: v for k, v in dataclasses.asdict(options).items() if k != "deadline"},
         "robot": _robot_fingerprint(problem),
         "casadi": ca.__version__,
         "source_sha256": source_digest(SOURCE_PACKAGES),

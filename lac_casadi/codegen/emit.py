@@ -267,6 +267,7 @@ int lac_position_errors(lac_solver* s, const double* x, const double* p, double*
   return -1;
 }
 void lac_set_position_error_output(lac_solver* s, double* err) { (void) s; (void) err; }
+int lac_set_deadline(lac_solver* s, double seconds) { (void) s; (void) seconds; return 1; }
 """
 
 

@@ -25,6 +25,7 @@ from ..nlp import LacProblem, Solver, SolverOptions
 from ..nlp.solvers import FORMULATIONS
 from ..nlp.solvers import make_solver as in_process_solver
 from .build import generate, lookup
+from .emit import GN_KINDS
 from .solver_lib import GN_STATUS, GnStats, LacStats, check_stats_layout, open_backend
 
 # GN_STATUS, GnStats, LacStats and check_stats_layout are re-exported for the old module path
@@ -195,6 +196,11 @@ def make_solver(
     if formulation != "horizon":
         raise InputError("generated solvers cover the horizon formulation only; use formulation='horizon'")
     options = options or SolverOptions()
+    if options.deadline is not None and kind not in GN_KINDS:
+        raise InputError(
+            f"SolverOptions.deadline is a setting of the generated gn kinds (gn, gn-rti); kind {kind!r} has none "
+            "(leave it None, or bound the work with max_iter)"
+        )
     build = generate(problem, kind, options, out=folder, flags=flags, compiler=compiler, progress=progress, log=log)
     backend = open_backend(build, problem, options)
     solver = Solver(problem, kind, "horizon", options, backend=backend, label=f"{kind}-generated")

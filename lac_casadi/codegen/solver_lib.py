@@ -47,6 +47,7 @@ GN_STATUS = {
     5: "QP_Failed",
     6: "Infeasible",
     7: "Invalid_Input",
+    8: "Deadline_Reached",
 }
 GN_QP_STATUS = {
     0: "optimal",
@@ -54,6 +55,7 @@ GN_QP_STATUS = {
     2: "Hessian not positive definite",
     3: "infeasible",
     4: "non-finite input",
+    5: "deadline",
 }
 
 
@@ -203,7 +205,7 @@ class GnBackend(BackendBase):
 
     uses_multipliers = False  # lam_x0 is not used: the dual QP starts from the unconstrained step
 
-    def __init__(self, build: BuildInfo, problem: LacProblem) -> None:
+    def __init__(self, build: BuildInfo, problem: LacProblem, deadline: float | None = None) -> None:
         self.build, self.kind = build, build.kind
         so = _checked_library(build)
         self._lib = ctypes.CDLL(str(so))
@@ -230,6 +232,11 @@ class GnBackend(BackendBase):
         set_out.argtypes, set_out.restype = [vp, dbl], None
         set_out(self._handle, self._last_pos_err.ctypes.data_as(dbl))
         self.params = self._p
+        set_deadline = self._lib.lac_set_deadline
+        set_deadline.argtypes, set_deadline.restype = [vp, ctypes.c_double], ctypes.c_int
+        if set_deadline(self._handle, 0.0 if deadline is None else float(deadline)):
+            raise BuildError(f"{so}: lac_set_deadline refused {deadline!r} s")
+        self.deadline = deadline
 
     def position_errors(self, x: np.ndarray) -> np.ndarray:
         """(N, n_arms) flange position errors of plan ``x`` against the targets of the last solve [m]."""
@@ -253,7 +260,10 @@ class GnBackend(BackendBase):
             status += f" (stage function code {st.return_code})"
         if st.status == 5:
             status += f" ({GN_QP_STATUS.get(st.qp_status, st.qp_status)})"
-        ok = st.status == 0 if self.kind == "gn-rti" else st.status in (0, 1)
+        if st.status == 8:
+            status += f" ({st.iterations} iterations, {self.deadline:g} s)"
+        # a deadline's plan is the last accepted iterate: feasible and no worse than the start
+        ok = st.status in ((0, 8) if self.kind == "gn-rti" else (0, 1, 8))
         return BackendResult(self._x.copy(), self._lam.copy(), None, int(st.iterations), status, ok, _stats_copy(st))
 
 
@@ -309,5 +319,5 @@ def open_backend(build: BuildInfo, problem: LacProblem, options: SolverOptions) 
     if build.kind == "ipopt":
         return IpoptBackend(build, problem, options)
     if build.kind in GN_KINDS:
-        return GnBackend(build, problem)
+        return GnBackend(build, problem, options.deadline)
     return SqpBackend(build, problem)

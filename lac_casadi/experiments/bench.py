@@ -58,6 +58,9 @@ from .bench_motion import (
 )
 from .bench_report import PEER_NAMES, TARGETS, BenchEntry, BenchReport, check_targets, format_table, write_json
 from .worst_case import (
+    DEADLINE_LABEL,
+    PLAIN_LABEL,
+    WORST_CASE_DEADLINE_S,
     WORST_CASE_HORIZON,
     WORST_CASE_STATS,
     UpdateRecords,
@@ -289,7 +292,7 @@ def run_bench(
     if worst_case_updates < 0 or worst_case_updates == 1:
         raise InputError(f"worst_case_updates = {worst_case_updates}: give 0 (skip) or at least 2 (one per rollout)")
     if worst_case_updates:  # built first, so that a solver without the stats it needs fails before the table
-        prob_wc, wc_solver, wc_baseline = _worst_case_solvers(problem, out)
+        prob_wc, wc_solver, wc_variants = _worst_case_solvers(problem, out)
     report = BenchReport(horizon, updates, [])
     report.machine["start_ms"] = machine_reference_ms()
     gn_calls = _time_table(report, problem, makers, entries, say)
@@ -300,7 +303,7 @@ def run_bench(
         say(f"  agreement with Ipopt: {report.agreement['instances']} instances in {time.perf_counter() - t0:.1f} s")
     if worst_case_updates:
         t0 = time.perf_counter()
-        report.worst_case = worst_case(prob_wc, wc_solver, worst_case_updates, baseline=wc_baseline).summary
+        report.worst_case = worst_case(prob_wc, wc_solver, worst_case_updates, variants=wc_variants).summary
         report.machine["after_worst_case_ms"] = machine_reference_ms()
         say(f"  worst case: {worst_case_updates} gn updates in {time.perf_counter() - t0:.1f} s")
     report.scaling = _scaling(problem, out, horizons, scaling_updates, scaling_rounds if horizons else 0, say)
@@ -314,10 +317,11 @@ def run_bench(
     return report
 
 
-def _worst_case_solvers(problem: LacProblem, out: Path) -> tuple[LacProblem, Solver, Solver]:
-    """The N = 10 problem of the worst-case section, its generated gn solver and the baseline (the
-    same solver with the plain Gauss-Newton model, built with ``-DLAC_SECANT=0``), checked for
-    their statistics."""
+def _worst_case_solvers(problem: LacProblem, out: Path) -> tuple[LacProblem, Solver, dict[str, tuple[Solver, str]]]:
+    """The N = 10 problem of the worst-case section, its generated gn solver and the variants run
+    beside it (:func:`worst_case`): the same solver with a deadline of
+    :data:`WORST_CASE_DEADLINE_S`, and the plain Gauss-Newton build (``-DLAC_SECANT=0``); all
+    checked for their statistics."""
     from ..codegen import load_solver
     from ..codegen.build import NATIVE_FLAGS
 
@@ -325,10 +329,22 @@ def _worst_case_solvers(problem: LacProblem, out: Path) -> tuple[LacProblem, Sol
     if problem.horizon != WORST_CASE_HORIZON:
         prob_wc = LacProblem(problem.sym, ProblemConfig(horizon=WORST_CASE_HORIZON))
     solver = _makers(prob_wc, out)["gn-generated"]()
-    baseline = load_solver(prob_wc, "gn", SolverOptions(), out=out, flags=(*NATIVE_FLAGS, "-DLAC_SECANT=0"))
-    for s in (solver, baseline):
+    deadline = load_solver(prob_wc, "gn", SolverOptions(deadline=WORST_CASE_DEADLINE_S), out=out)
+    plain = load_solver(prob_wc, "gn", SolverOptions(), out=out, flags=(*NATIVE_FLAGS, "-DLAC_SECANT=0"))
+    variants = {
+        DEADLINE_LABEL: (
+            deadline,
+            f"the same solver with `SolverOptions(deadline={WORST_CASE_DEADLINE_S:g})`: a solve that would run "
+            "longer returns its last accepted iterate (within the limits, no costlier than its start)",
+        ),
+        PLAIN_LABEL: (
+            plain,
+            "the same solver built without the stage blocks' secant correction (`-DLAC_SECANT=0`)",
+        ),
+    }
+    for s in (solver, deadline, plain):
         stats_reader(s.last_stats, WORST_CASE_STATS)
-    return prob_wc, solver, baseline
+    return prob_wc, solver, variants
 
 
 def _time_table(

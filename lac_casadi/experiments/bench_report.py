@@ -160,6 +160,11 @@ def check_targets(report: BenchReport) -> list[dict[str, Any]]:
             everything["converged_wall_median_ms"],
             TARGETS["worst_converged_median_ms"],
         )
+        for label, group in wc.get("variants", {}).items():
+            if label.startswith("deadline"):  # the deadline bounds the C time; the wall time adds Python's
+                g, name = group["all"], f"worst case, {label}"
+                check(f"{name}: C-measured update max [ms]", g["c_total_ms"]["max"], TARGETS["worst_c_max_ms"])
+                check(f"{name}: update p99.9 [ms]", g["wall_ms"]["p99_9"], TARGETS["worst_wall_p999_ms"])
         limit = TARGETS["worst_binding_fraction"]
         check("worst case: binding updates with active QP constraints", binding["qp_active_fraction"], limit, op=">")
         check("worst case: binding plans on a bound or velocity limit", binding["plan_binding_fraction"], limit, op=">")

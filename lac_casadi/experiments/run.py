@@ -101,6 +101,7 @@ def run_scenario(
     horizon: int | None = None,
     realtime: bool = False,
     budget_ms: float | None = None,
+    deadline_ms: float | None = None,
     use_generated: bool = True,
     generated_dir: str | Path | None = None,
     out: str | Path | None = None,
@@ -122,6 +123,7 @@ def run_scenario(
         horizon: Horizon steps N (default: the scenario's).
         realtime: Apply each plan only after its measured solve time.
         budget_ms: Discard solves slower than this [ms].
+        deadline_ms: The generated gn solvers' deadline [ms] (:attr:`RunSettings.deadline_ms`).
         use_generated: Use the generated solver, built on first use (else the in-process one).
         generated_dir: Cache folder of generated solvers (default: :func:`~lac_casadi.paths.cache_dir`).
         out: Output folder (default: :func:`default_out`).
@@ -154,6 +156,7 @@ def run_scenario(
         horizon=horizon or sc.horizon,
         realtime=realtime,
         budget_ms=budget_ms,
+        deadline_ms=deadline_ms,
         use_generated=use_generated,
         build_generated=use_generated,
         generated_dir=str(cache_dir(generated_dir)),

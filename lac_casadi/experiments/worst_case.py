@@ -13,7 +13,7 @@ import operator
 import re
 import time
 from collections import Counter
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -25,6 +25,9 @@ from .bench_motion import bench_cycle_targets, binding_start_and_targets
 
 __all__ = [
     "BINDING_TOLERANCE",
+    "DEADLINE_LABEL",
+    "PLAIN_LABEL",
+    "WORST_CASE_DEADLINE_S",
     "UpdateRecords",
     "WORST_CASE_HORIZON",
     "WORST_CASE_STATS",
@@ -40,6 +43,10 @@ WORST_CASE_HORIZON = 10
 # The last_stats fields each worst-case update records, in this order.
 WORST_CASE_STATS = ("t_total", "iterations", "qp_iterations", "qp_active", "qp_status")
 BINDING_TOLERANCE = 1e-9  # [rad] a plan this close to a joint bound or a velocity limit lies on it
+# The bench's deadline variant: a 1 kHz control cycle less 0.2 ms for the Python call around the C solve [s]
+WORST_CASE_DEADLINE_S = 0.8e-3
+DEADLINE_LABEL = f"deadline {1e3 * WORST_CASE_DEADLINE_S:g} ms"
+PLAIN_LABEL = "plain Gauss-Newton"
 
 
 def stats_reader(stats: Any, names: tuple[str, ...]) -> Callable[[], tuple[Any, ...]]:
@@ -112,9 +119,11 @@ class UpdateRecords:
     Attributes:
         wall_s: Seconds of each whole ``Solver.solve`` call (``time.perf_counter``) [s].
         c_total_s: ``last_stats.t_total`` of the same call, measured inside C [s].
-        converged: The solver converged and the plan passed the solver's checks (a
-            best-effort plan, whose target is out of reach, counts as converged).
-        best_effort: Converged, but the position error exceeds the pose tolerance.
+        usable: The plan is one the loop applies: a success or a best-effort plan.
+        converged: Usable, and the solve converged (a best-effort plan, whose target is out of
+            reach, counts as converged; a plan a deadline cut short does not).
+        deadline_cut: Usable, but a deadline (``SolverOptions.deadline``) ended the solve first.
+        best_effort: Usable, but the position error exceeds the pose tolerance.
         statuses: The status text of each update.
         iterations: SQP iterations.
         qp_iterations: QP iterations, summed over the SQP iterations.
@@ -126,7 +135,9 @@ class UpdateRecords:
 
     wall_s: np.ndarray
     c_total_s: np.ndarray
+    usable: np.ndarray
     converged: np.ndarray
+    deadline_cut: np.ndarray
     best_effort: np.ndarray
     statuses: tuple[str, ...]
     iterations: np.ndarray
@@ -173,17 +184,21 @@ class _TimedSolver:
             self.rows.append(
                 (wall, *self.read_stats(), *plan_binding(result.q_traj, request.q_commanded[-1], *self.limits))
             )
-            self.outcomes.append((result.success or result.best_effort, result.best_effort, result.status))
+            cut = result.status.startswith("Deadline_Reached")
+            self.outcomes.append((result.success or result.best_effort, cut, result.best_effort, result.status))
         return result
 
     def records(self) -> UpdateRecords:
         names = ("wall", *WORST_CASE_STATS, "at_bound", "at_velocity_limit", "beyond_velocity_limit")
         col = dict(zip(names, np.array(self.rows, dtype=float).reshape(-1, len(names)).T))
-        converged, best_effort, statuses = zip(*self.outcomes) if self.outcomes else ((), (), ())
+        usable, cut, best_effort, statuses = zip(*self.outcomes) if self.outcomes else ((), (), (), ())
+        usable, cut = np.array(usable, dtype=bool), np.array(cut, dtype=bool)
         return UpdateRecords(
             wall_s=col["wall"],
             c_total_s=col["t_total"],
-            converged=np.array(converged, dtype=bool),
+            usable=usable,
+            converged=usable & ~cut,
+            deadline_cut=cut,
             best_effort=np.array(best_effort, dtype=bool),
             statuses=tuple(statuses),
             iterations=col["iterations"].astype(int),
@@ -211,7 +226,7 @@ def worst_case_summary(records: UpdateRecords) -> dict:
     if n == 0:
         raise InputError("worst_case_summary() needs at least one update")
     wall, c_total, ok = 1e3 * records.wall_s, 1e3 * records.c_total_s, records.converged
-    failures = Counter(_status_kind(s) for s, good in zip(records.statuses, ok) if not good)
+    failures = Counter(_status_kind(s) for s, good in zip(records.statuses, records.usable) if not good)
     binding = records.plan_at_bound | records.plan_at_velocity_limit
     return {
         "updates": n,
@@ -228,7 +243,8 @@ def worst_case_summary(records: UpdateRecords) -> dict:
         },
         "converged_wall_median_ms": float(np.median(wall[ok])) if ok.any() else float("nan"),
         "converged_c_median_ms": float(np.median(c_total[ok])) if ok.any() else float("nan"),
-        "failures": int(n - ok.sum()),
+        "failures": int(n - records.usable.sum()),
+        "deadline_cut": int(records.deadline_cut.sum()),
         "failure_statuses": dict(failures.most_common()),
         "best_effort": int(records.best_effort.sum()),
         "iterations": {"mean": float(records.iterations.mean()), "max": int(records.iterations.max())},
@@ -262,7 +278,7 @@ def worst_case(
     updates: int = 10_000,
     *,
     weights: Weights | None = None,
-    baseline: Solver | None = None,
+    variants: Mapping[str, tuple[Solver, str]] | None = None,
 ) -> WorstCase:
     """The tail of a generated gn solver's update times over many warm-started updates.
 
@@ -279,10 +295,12 @@ def worst_case(
         solver: A generated ``gn`` solver of ``problem``.
         updates: Warm-started updates in all (at least 2).
         weights: Objective weights (defaults if ``None``).
-        baseline: Another generated gn solver of ``problem`` (the bench's: built without the
-            secant correction), run on the same two rollouts, each right after ``solver``'s,
-            so that both meet the same machine; its records and summary come under
-            ``"baseline"``.
+        variants: Other generated gn solvers of ``problem``, by label, each with a line that
+            says what it is (the bench's: the plain Gauss-Newton build, and the solver with a
+            deadline). Each runs the same two rollouts, right after ``solver``'s, so that all
+            meet the same machine; its records come under ``"<label> bench"`` and
+            ``"<label> binding"``, its summary under ``summary["variants"][label]`` (with the
+            line as ``"about"``).
 
     Raises:
         InputError: fewer than 2 updates, or a solver without ``last_stats``.
@@ -291,7 +309,10 @@ def worst_case(
     """
     if updates < 2:
         raise InputError(f"worst_case() needs at least 2 updates (one per rollout), got {updates}")
-    solvers = {"": solver} if baseline is None else {"": solver, "baseline": baseline}
+    variants = dict(variants or {})
+    if "" in variants:
+        raise InputError("worst_case(): a variant needs a non-empty label")
+    solvers = {"": solver, **{label: s for label, (s, _) in variants.items()}}
     readers = {key: stats_reader(s.last_stats, WORST_CASE_STATS) for key, s in solvers.items()}
     weights = weights or Weights()  # one instance, as the control loop: packed once, not per call
     limits = (*problem.bounds(), problem.max_step())
@@ -313,9 +334,12 @@ def worst_case(
 
     summary = {"horizon": problem.horizon, **summarise(records[""])}
     all_records = dict(records[""])
-    if baseline is not None:
-        summary["baseline"] = summarise(records["baseline"])
-        all_records.update({f"baseline {name}": r for name, r in records["baseline"].items()})
+    if variants:
+        summary["variants"] = {
+            label: {"about": about, **summarise(records[label])} for label, (_, about) in variants.items()
+        }
+    for label in variants:
+        all_records.update({f"{label} {name}": r for name, r in records[label].items()})
     return WorstCase(all_records, summary)
 
 
@@ -326,13 +350,13 @@ def worst_case_lines(wc: dict[str, Any]) -> list[str]:
         "(wall) and inside C (C):",
         "",
         "| rollout | updates | wall median | p99 | p99.9 | max | C median | C p99.9 | C max | converged median "
-        "| failed | iter mean/max | QP it mean/max | QP active | on a limit | beyond velocity limit |",
+        "| failed | cut by the deadline | iter mean/max | QP it mean/max | QP active | on a limit "
+        "| beyond velocity limit |",
         "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: "
-        "| ---: |",
+        "| ---: | ---: |",
     ]
-    groups = [("", wc)]
-    if "baseline" in wc:
-        groups.append(("plain Gauss-Newton: ", wc["baseline"]))
+    variants = wc.get("variants", {})
+    groups = [("", wc), *((f"{label}: ", group) for label, group in variants.items())]
     for label, group in groups:
         for name in ("bench", "binding", "all"):
             r = group[name]
@@ -340,23 +364,21 @@ def worst_case_lines(wc: dict[str, Any]) -> list[str]:
             lines.append(
                 f"| {label}{name} | {r['updates']} | {wall['median']:.3f} | {wall['p99']:.3f} | {wall['p99_9']:.3f} | "
                 f"{wall['max']:.3f} | {c['median']:.3f} | {c['p99_9']:.3f} | {c['max']:.3f} | "
-                f"{r['converged_wall_median_ms']:.3f} | {r['failures']} | {r['iterations']['mean']:.2f}/"
+                f"{r['converged_wall_median_ms']:.3f} | {r['failures']} | {r['deadline_cut']} | "
+                f"{r['iterations']['mean']:.2f}/"
                 f"{r['iterations']['max']} | {r['qp_iterations']['mean']:.2f}/{r['qp_iterations']['max']} | "
                 f"{r['qp_active_fraction']:.1%} | {r['plan_binding_fraction']:.1%} | "
                 f"{r['plan_beyond_velocity_limit_fraction']:.1%} |"
             )
     lines += [
         "",
-        "Times in ms; converged median over the updates whose solve converged; QP active: updates whose last QP "
+        "Times in ms; converged median over the updates whose solve converged (not those a deadline cut short: "
+        "their plans are the last accepted iterate, usable and not failed); QP active: updates whose last QP "
         "had active constraints (qp_active > 0); on a limit: plans within 1e-9 rad of a joint bound or a velocity "
         "limit (numpy, from the plan).",
     ]
-    if "baseline" in wc:
-        lines += [
-            "",
-            "plain Gauss-Newton: the same solver built without the stage blocks' secant correction "
-            "(`-DLAC_SECANT=0`), on the same rollouts, each run right after the default's.",
-        ]
+    for label, group in variants.items():
+        lines += ["", f"{label}: {group['about']}"]
     statuses = wc["all"]["failure_statuses"]
     if statuses:
         lines += ["", "Failed updates: " + "; ".join(f"{n} x `{s}`" for s, n in statuses.items())]

@@ -147,6 +147,13 @@ class SolverOptions:
             a previous plan is given.
         rti_steps: SQP steps per update of the ``rti`` method (a real-time
             iteration takes one full Gauss-Newton step from the shifted plan).
+        deadline: The generated gn kinds only: seconds a solve may run before it returns its
+            last accepted iterate (status ``Deadline_Reached``: within the bounds and velocity
+            limits, its cost no higher than the start's, not converged). ``None``: no limit.
+            Timed in C from the solve's start; a solve overruns it by at most one evaluation
+            of the horizon. A setting of the solver instance, not of the generated code: it
+            does not change the cache entry. With a deadline, a solve's result depends on
+            the machine's speed (runs are no longer repeatable bit for bit).
     """
 
     hessian: str = "gauss-newton"
@@ -154,6 +161,7 @@ class SolverOptions:
     tol: float = 1e-8
     warm_start: bool = True
     rti_steps: int = 1
+    deadline: float | None = None
 
     def __post_init__(self):
         if self.hessian not in ("gauss-newton", "exact"):
@@ -164,3 +172,6 @@ class SolverOptions:
             raise LacError(f"SolverOptions.rti_steps = {self.rti_steps!r}; it must be an integer >= 1")
         if not (isinstance(self.tol, (int, float)) and math.isfinite(self.tol) and self.tol > 0):
             raise LacError(f"SolverOptions.tol = {self.tol!r}; it must be a finite number > 0")
+        d = self.deadline
+        if d is not None and (isinstance(d, bool) or not isinstance(d, (int, float)) or not math.isfinite(d) or d <= 0):
+            raise LacError(f"SolverOptions.deadline = {d!r}; it must be None (no limit) or a finite time > 0 [s]")

@@ -428,4 +428,9 @@ def make_solver(
         raise InputError(f"solver method {method!r} solves the horizon formulation only (its state-lifted form)")
     if formulation not in FORMULATIONS:
         raise InputError(f"unknown formulation {formulation!r}; valid formulations are: {', '.join(FORMULATIONS)}")
+    if options is not None and options.deadline is not None:
+        raise InputError(
+            f"SolverOptions.deadline is a setting of the generated gn kinds (gn, gn-rti); the in-process {method!r} "
+            "has none (leave it None, or bound the work with max_iter)"
+        )
     return Solver(problem, method, formulation, options or SolverOptions())

@@ -56,7 +56,7 @@ def run_node(node: str, args: dict[str, Any]) -> int:
     if node == "planner":
         from .planner_node import PlannerOptions, run_planner
 
-        run_planner(PlannerOptions(**common, wait_start=args["wait_start"]))
+        run_planner(PlannerOptions(**common, wait_start=args["wait_start"], deadline_ms=args.get("deadline_ms")))
         return 0
     if node == "trajectory":
         from .trajectory_node import TrajectoryOptions, run_trajectory
@@ -73,7 +73,12 @@ def _launch(common: dict[str, Any], args: dict[str, Any]) -> int:
 
     out = args.get("out") or f"runs/ros-{Path(str(common['scenario'])).stem}"
     opts = LaunchOptions(
-        **common, trajectory=args.get("trajectory"), duration=args.get("duration"), out=out, mcap=args.get("mcap")
+        **common,
+        trajectory=args.get("trajectory"),
+        duration=args.get("duration"),
+        out=out,
+        mcap=args.get("mcap"),
+        deadline_ms=args.get("deadline_ms"),
     )
     res = launch(opts)
     m, ros = res.metrics.get("metrics", {}), res.ros

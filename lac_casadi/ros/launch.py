@@ -44,6 +44,7 @@ class LaunchOptions:
         mcap: An MCAP file to record every topic to, or ``None``.
         domain: The DDS domain (``None``: ``$ROS_DOMAIN_ID`` or 0).
         ready_timeout_s: How long the nodes may take to get ready [s] (a first build of the solver: ~30 s).
+        deadline_ms: The planner's solve deadline [ms] (:attr:`~lac_casadi.sim.RunSettings.deadline_ms`), or ``None``.
     """
 
     scenario: str = "collision"
@@ -53,6 +54,7 @@ class LaunchOptions:
     mcap: str | None = None
     domain: int | None = None
     ready_timeout_s: float = 300.0
+    deadline_ms: float | None = None
 
 
 @dataclass(frozen=True)
@@ -85,6 +87,8 @@ def node_command(node: str, opts: LaunchOptions, out: Path) -> list[str]:
         cmd += ["--out", str(out)] + (["--duration", str(opts.duration)] if opts.duration else [])
     if node == "trajectory" and opts.trajectory:
         cmd += ["--trajectory", str(opts.trajectory)]
+    if node == "planner" and opts.deadline_ms is not None:
+        cmd += ["--deadline-ms", repr(float(opts.deadline_ms))]
     return cmd
 
 

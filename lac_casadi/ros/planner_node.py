@@ -50,6 +50,8 @@ class PlannerOptions:
         domain: The DDS domain (``None``: ``$ROS_DOMAIN_ID`` or 0).
         wait_start: Say ``ready`` and take the stop from stdin (``lac-casadi ros launch``).
         quiet: No diagnostics on stderr.
+        deadline_ms: The solve deadline [ms] (:attr:`~lac_casadi.sim.RunSettings.deadline_ms`): a
+            solve that would run longer publishes its last accepted iterate; ``None``: none.
     """
 
     scenario: str = "collision"
@@ -57,6 +59,7 @@ class PlannerOptions:
     domain: int | None = None
     wait_start: bool = False
     quiet: bool = False
+    deadline_ms: float | None = None
 
 
 class _Planner:
@@ -65,7 +68,9 @@ class _Planner:
         robot = self.robot = load_robot(None)
         sc = load_scenario(opts.scenario, robot=robot)
         self.names = list(robot.joint_names)
-        settings = RunSettings(mode="horizon", lac_rate=sc.lac_rate, horizon=sc.horizon, build_generated=True)
+        settings = RunSettings(
+            mode="horizon", lac_rate=sc.lac_rate, horizon=sc.horizon, build_generated=True, deadline_ms=opts.deadline_ms
+        )
         problem = planner_problem(robot, settings)
         notices = Notices()
         solver = pick_solver(problem, settings, notices)

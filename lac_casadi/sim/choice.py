@@ -16,7 +16,7 @@ from ..codegen.loop_lib import build_loop, loop_entry
 from ..codegen.registry import kind_for_mode, lookup_generated, make_solver
 from ..control.impedance import ImpedanceController
 from ..errors import BuildError, DependencyError, InputError
-from ..nlp import LacProblem, ProblemConfig, Solver, Weights
+from ..nlp import LacProblem, ProblemConfig, Solver, SolverOptions, Weights
 from ..robots.bundled import bundled_robot_spec
 from ..robots.model import RobotModel
 from .loops import CompiledLoop, ControlLoop, ExternalForce, PythonLoop, SampleHook
@@ -55,7 +55,10 @@ def _step(settings: RunSettings, timestep: float) -> float:
     return settings.planner_every(timestep) * timestep
 
 
-def _in_process(problem: LacProblem, mode: str) -> Solver:
+def _in_process(problem: LacProblem, mode: str, notices: Notices, deadline: float | None) -> Solver:
+    """The in-process solver of ``mode``; a deadline has no meaning there, which the notices say."""
+    if deadline is not None:
+        notices.add(f"the in-process solver of mode {mode!r} has no deadline: {1e3 * deadline:g} ms is not applied")
     return make_solver(problem, kind_for_mode(mode, generated=False), "horizon", generated=False)
 
 
@@ -79,20 +82,22 @@ def pick_solver(problem: LacProblem, settings: RunSettings, notices: Notices) ->
     mode = settings.mode
     if mode == "sequential":
         return make_solver(problem, settings.sequential_method, "sequential", generated=False)
+    deadline = None if settings.deadline_ms is None else 1e-3 * settings.deadline_ms
     if not settings.use_generated:
-        return _in_process(problem, mode)
+        return _in_process(problem, mode, notices, deadline)
     kind, out = kind_for_mode(mode, generated=True), settings.generated_dir
-    if lookup_generated(problem, kind, generated_dir=out):
-        return make_solver(problem, kind, generated=True, generated_dir=out, log=False, progress=False)
+    options = SolverOptions(deadline=deadline)
+    if lookup_generated(problem, kind, options, generated_dir=out):
+        return make_solver(problem, kind, options=options, generated=True, generated_dir=out, log=False, progress=False)
     if not settings.build_generated:
         notices.missing(MissingBuild(kind, problem.horizon, problem.config.dt, _robot_spec(problem), out))
-        return _in_process(problem, mode)
+        return _in_process(problem, mode, notices, deadline)
     t0 = time.perf_counter()
     try:
-        solver = make_solver(problem, kind, generated=True, generated_dir=out, log=False)
+        solver = make_solver(problem, kind, options=options, generated=True, generated_dir=out, log=False)
     except (BuildError, DependencyError) as exc:  # no compiler, say: the in-process solver still runs the loop
         notices.add(f"could not build the generated '{kind}' solver ({exc}); using the in-process one")
-        return _in_process(problem, mode)
+        return _in_process(problem, mode, notices, deadline)
     notices.add(
         f"built the generated '{kind}' solver for N = {problem.horizon}, dt = {problem.config.dt:g} s in "
         f"{time.perf_counter() - t0:.0f} s ({solver.build.directory}); later runs reuse it"

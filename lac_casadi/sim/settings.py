@@ -54,6 +54,10 @@ class RunSettings:
         horizon: N.
         realtime: Apply each plan only after its measured solve time.
         budget_ms: A solve slower than this is discarded like a failure [ms]; ``None``: no budget.
+        deadline_ms: The generated gn kinds' deadline (``SolverOptions.deadline``) [ms]: a solve
+            that would run longer returns its last accepted iterate, which is applied. Modes
+            ``horizon`` and ``rti`` only; an in-process fallback solver runs without it (with a
+            notice). ``None``: none. A run with a deadline depends on the machine's speed.
         use_generated: Use a generated solver for ``horizon``/``rti`` when one is built.
         build_generated: Build the generated solver when it is not in the cache yet
             (about 25 s; what ``lac-casadi run`` does), instead of falling back.
@@ -82,6 +86,7 @@ class RunSettings:
     horizon: int = 10
     realtime: bool = False
     budget_ms: float | None = None
+    deadline_ms: float | None = None
     use_generated: bool = True
     build_generated: bool = False
     generated_dir: str | None = None
@@ -109,6 +114,14 @@ class RunSettings:
                 raise InputError(f"RunSettings.{name} = {v!r}; it must be an integer >= 1")
         if self.budget_ms is not None and not (math.isfinite(self.budget_ms) and self.budget_ms > 0):
             raise InputError(f"RunSettings.budget_ms = {self.budget_ms!r}; it must be > 0 [ms] or None")
+        if self.deadline_ms is not None:
+            if not (math.isfinite(self.deadline_ms) and self.deadline_ms > 0):
+                raise InputError(f"RunSettings.deadline_ms = {self.deadline_ms!r}; it must be > 0 [ms] or None")
+            if self.mode not in ("horizon", "rti"):
+                raise InputError(
+                    f"RunSettings.deadline_ms is a setting of the generated gn solvers of modes horizon and rti; "
+                    f"mode {self.mode!r} has none (leave it None)"
+                )
 
     def planner_every(self, timestep: float) -> int:
         """Control steps between two look-ahead updates at the simulation step ``timestep`` [s] (at least 1)."""

@@ -34,8 +34,9 @@ static void copy_blocks(const double* H, lac_blk (*HB)[4]) {
  * (then info is untouched).
  */
 static int solve(const double* H, const double* g, const double* lo, const double* hi, const double* vlo,
-                 const double* vhi, int max_iter, const int* rows, const signed char* sides, int n_guess, double* d,
-                 double* lam_box, double* lam_vel, int* info, int* act, signed char* sides_out) {
+                 const double* vhi, int max_iter, double deadline, const int* rows, const signed char* sides,
+                 int n_guess, double* d, double* lam_box, double* lam_vel, int* info, int* act,
+                 signed char* sides_out) {
   lac_blk(*HB)[4] = calloc(LAC_N, sizeof *HB);
   lac_qp_work* w = malloc(sizeof *w);
   lac_qp_info qi;
@@ -50,9 +51,10 @@ static int solve(const double* H, const double* g, const double* lo, const doubl
   memset(w, 0xff, sizeof *w);
   copy_blocks(H, HB);
   memset(&qi, 0xff, sizeof qi);
-  ret = n_guess ? lac_qp_solve_warm(w, (const lac_blk(*)[4]) HB, g, lo, hi, vlo, vhi, max_iter, rows, sides, n_guess,
-                                    d, lam_box, lam_vel, &qi)
-                : lac_qp_solve(w, (const lac_blk(*)[4]) HB, g, lo, hi, vlo, vhi, max_iter, d, lam_box, lam_vel, &qi);
+  ret = n_guess ? lac_qp_solve_warm(w, (const lac_blk(*)[4]) HB, g, lo, hi, vlo, vhi, max_iter, deadline, rows, sides,
+                                    n_guess, d, lam_box, lam_vel, &qi)
+                : lac_qp_solve(w, (const lac_blk(*)[4]) HB, g, lo, hi, vlo, vhi, max_iter, deadline, d, lam_box, lam_vel,
+                               &qi);
   info[0] = qi.status;
   info[1] = qi.iterations;
   info[2] = qi.factorizations;
@@ -69,13 +71,22 @@ static int solve(const double* H, const double* g, const double* lo, const doubl
 /* The cold solve, max_iter working-set changes at most (<= 0: the default cap). */
 int qp_dense(const double* H, const double* g, const double* lo, const double* hi, const double* vlo,
              const double* vhi, int max_iter, double* d, double* lam_box, double* lam_vel, int* info) {
-  return solve(H, g, lo, hi, vlo, vhi, max_iter, 0, 0, 0, d, lam_box, lam_vel, info, 0, 0);
+  return solve(H, g, lo, hi, vlo, vhi, max_iter, 0.0, 0, 0, 0, d, lam_box, lam_vel, info, 0, 0);
 }
+
+/* The cold solve with a deadline on lac_clock (seconds of CLOCK_MONOTONIC; <= 0: none). */
+int qp_dense_deadline(const double* H, const double* g, const double* lo, const double* hi, const double* vlo,
+                      const double* vhi, double deadline, double* d, double* lam_box, double* lam_vel, int* info) {
+  return solve(H, g, lo, hi, vlo, vhi, 0, deadline, 0, 0, 0, d, lam_box, lam_vel, info, 0, 0);
+}
+
+/* lac_clock: the deadline's clock. */
+double qp_clock(void) { return lac_clock(); }
 
 /* The solve from a guess (lac_qp_solve_warm): rows and sides [n_guess] as the header numbers them
  * (box rows 0..NV-1, rate rows NV..2NV-1; sides +1 upper, -1 lower). */
 int qp_dense_warm(const double* H, const double* g, const double* lo, const double* hi, const double* vlo,
                   const double* vhi, const int* rows, const signed char* sides, int n_guess, double* d,
                   double* lam_box, double* lam_vel, int* info, int* act, signed char* sides_out) {
-  return solve(H, g, lo, hi, vlo, vhi, 0, rows, sides, n_guess, d, lam_box, lam_vel, info, act, sides_out);
+  return solve(H, g, lo, hi, vlo, vhi, 0, 0.0, rows, sides, n_guess, d, lam_box, lam_vel, info, act, sides_out);
 }

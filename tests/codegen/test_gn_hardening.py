@@ -316,3 +316,60 @@ def test_a_cold_solve_does_not_depend_on_what_the_instance_solved_before(small, 
     assert a.success and b.success, (a.status, b.status)
     # the QP's active-set guess is carried too, which may change rounding, nothing more
     assert np.abs(a.q_traj - b.q_traj).max() <= 1e-9, np.abs(a.q_traj - b.q_traj).max()
+
+
+def test_a_deadline_past_before_the_first_qp_returns_the_start_as_status_8(small, cache):
+    """A deadline that has passed before the first QP: no step is taken, and the plan returned is the
+    (feasible) start, bit for bit, reported as usable (status 8, lac_solve_packed returns 0)."""
+    late = _load(small, cache, options=SolverOptions(deadline=1e-9))
+    assert late.build.directory == _load(small, cache).build.directory, "a deadline must not change the build"
+    q = mirrored(HOME)
+    res, status = _status_of(late, hold_request(small, q, shift=np.array([[0.004, 0.0, 0.0], [0.0, 0.0, 0.003]])))
+    assert status == 8 and late.last_stats.iterations == 0 and late.last_stats.qp_iterations == 0
+    assert res.success and res.status.startswith("Deadline_Reached (0 iterations, 1e-09 s)"), res.status
+    assert np.array_equal(res.q_traj, np.tile(q, (N, 1)))  # the cold start: q_current held
+    assert np.isfinite(late.last_stats.cost)
+
+
+def test_a_deadline_cut_solve_keeps_the_limits_and_lowers_the_cost(small, cache):
+    """Deadlines that cut updates at whatever iteration the machine reaches: every plan keeps the
+    bounds and velocity limits, costs no more than its start, and no more than its cut allows."""
+    w = Weights()
+    for deadline in (5e-5, 1e-4, 2e-4):
+        cut = _load(small, cache, options=SolverOptions(deadline=deadline))
+        ref = _load(small, cache)
+        seen = set()
+        for req in _moving_requests(small, 12, 8):
+            res = cut.solve(req, w)
+            st = cut.last_stats
+            seen.add(st.status)
+            assert st.status in (0, 1, 8) and (res.success or res.best_effort), res.status
+            assert st.pr_inf <= 1e-12 and st.vel_inf <= 1e-12, (st.pr_inf, st.vel_inf)
+            start = small.feasible_plan(np.tile(req.q_current, (N, 1)), req.q_commanded[-1])
+            cost, cost_start = small.evaluate(res.q_traj, req, w)[0], small.evaluate(start, req, w)[0]
+            assert cost <= cost_start * (1 + 1e-12), (deadline, cost, cost_start)
+            best = small.evaluate(ref.solve(req, w).q_traj, req, w)[0]
+            assert cost >= best - 1e-6 * (1 + abs(best)), (cost, best)
+            if st.status == 8:  # at most one stage evaluation late (an evaluation here takes < 1 ms)
+                assert st.t_total <= deadline + 1e-3, st.t_total
+        assert 8 in seen, f"deadline {deadline} s never cut a cold solve: {seen}"
+
+
+def test_a_deadline_that_never_arrives_changes_nothing(small, cache):
+    """Bit for bit the plans of the solver without a deadline, along a warm-started loop."""
+    requests = _moving_requests(small, 40, 9)
+    free = _closed_loop(_load(small, cache), requests)
+    generous = _closed_loop(_load(small, cache, options=SolverOptions(deadline=60.0)), requests)
+    assert np.array_equal(free, generous)
+
+
+def test_a_deadline_is_refused_where_it_means_nothing(small, cache):
+    from lac_casadi.errors import InputError, LacError
+
+    for bad in (0.0, -1e-3, float("nan"), float("inf"), True, "1 ms"):
+        with pytest.raises(LacError, match="SolverOptions.deadline"):
+            SolverOptions(deadline=bad)
+    with pytest.raises(InputError, match="generated gn kinds"):
+        _load(small, cache, "sqp", options=SolverOptions(deadline=1e-3))
+    with pytest.raises(InputError, match="generated gn kinds"):
+        small.solver("ipopt", options=SolverOptions(deadline=1e-3))

@@ -41,7 +41,7 @@ HARNESS = Path(__file__).resolve().parent / "gn_qp_harness.c"
 
 # Temporary, until gn_qp.h lands on main: then delete this one line.
 
-OPTIMAL, CAP, NOT_PD, INFEASIBLE, NONFINITE = 0, 1, 2, 3, 4
+OPTIMAL, CAP, NOT_PD, INFEASIBLE, NONFINITE, DEADLINE = 0, 1, 2, 3, 4, 5
 SIZES = [(1, 1), (3, 2), (5, 3), (10, 14)]  # (N, NQ); (10, 14) is the dual-arm problem's size
 BAND = 3  # blocks (k, m) with |k - m| > BAND are zero
 
@@ -874,3 +874,34 @@ def test_the_exact_guess_needs_no_backward_solve_per_constraint(qp_lib):
     assert cold.n_active >= 5, "the instance must bind several constraints"
     warm, _, _ = solve_warm(qp_lib, qp, act, sides)
     assert warm.iterations == cold.n_active <= cold.iterations, (warm.iterations, cold.n_active, cold.iterations)
+
+
+def _solve_by(lib_for, qp: QP, deadline: float) -> Result:
+    """One cold solve with a deadline on the header's clock (lac_clock; <= 0: none)."""
+    lib = lib_for(qp.n, qp.nq)
+    lib.qp_dense_deadline.restype = ctypes.c_int
+    lib.qp_dense_deadline.argtypes = [_DOUBLES] * 6 + [ctypes.c_double] + [_DOUBLES] * 3 + [_INTS]
+    inputs = [np.ascontiguousarray(a, dtype=np.float64) for a in (qp.H, qp.g, qp.lo, qp.hi, qp.vlo, qp.vhi)]
+    d, lam_box, lam_vel = (np.full(qp.nv, np.nan) for _ in range(3))
+    info = np.full(4, -7, dtype=np.intc)
+    ret = lib.qp_dense_deadline(*inputs, deadline, d, lam_box, lam_vel, info)
+    assert ret == info[0]
+    return Result(int(ret), int(info[0]), int(info[1]), int(info[2]), int(info[3]), d, lam_box, lam_vel)
+
+
+def test_a_passed_deadline_stops_the_qp_before_it_adds_a_constraint(qp_lib):
+    """Status LAC_QP_DEADLINE (5) with no working-set change where work is left; a QP whose
+    unconstrained minimiser is feasible is still solved; a deadline in the future changes nothing."""
+    lib = qp_lib(4, 3)
+    lib.qp_clock.restype, lib.qp_clock.argtypes = ctypes.c_double, []
+    qp = random_qp(4, 3, 11)
+    free = solve(qp_lib, qp)
+    assert free.status == OPTIMAL and free.n_active > 0, "the instance must have active constraints"
+    now = lib.qp_clock()
+    stopped = _solve_by(qp_lib, qp, now)
+    assert stopped.status == DEADLINE and stopped.iterations == 0 and stopped.n_active == 0, stopped
+    later = _solve_by(qp_lib, qp, now + 60.0)
+    assert later.status == OPTIMAL and np.array_equal(later.d, free.d) and np.array_equal(later.lam_box, free.lam_box)
+    inf = np.full(qp.nv, np.inf)
+    loose = QP(qp.n, qp.nq, qp.H, qp.g, -inf, inf, -inf, inf)
+    assert _solve_by(qp_lib, loose, now).status == OPTIMAL

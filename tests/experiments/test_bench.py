@@ -132,17 +132,20 @@ def test_report_prints_and_writes_strict_json(tmp_path):
 
 
 def _records(n=1000, seed=7):
-    """Synthetic records: wall times 1..n us in a seeded random order, C times 0.8 of them."""
+    """Synthetic records: wall times 1..n us in a seeded random order, C times 0.8 of them; three
+    failures (3, 10, 20) and two updates cut by a deadline (25, 27)."""
     order = np.random.default_rng(seed).permutation(n)
     wall = (order + 1) * 1e-6
-    converged = np.ones(n, dtype=bool)
+    usable, cut = np.ones(n, dtype=bool), np.zeros(n, dtype=bool)
     statuses = ["Solve_Succeeded"] * n
     for i, status in (
         (3, "Line_Search_Failed"),
         (10, "Solve_Succeeded; joint velocity limits violated by 0.0123 rad per step"),
         (20, "Solve_Succeeded; joint velocity limits violated by 2.5e-05 rad per step"),
     ):
-        converged[i], statuses[i] = False, status
+        usable[i], statuses[i] = False, status
+    for i in (25, 27):
+        cut[i], statuses[i] = True, "Deadline_Reached (2 iterations, 0.0008 s)"
     qp_active = np.zeros(n, dtype=int)
     qp_active[:250] = 3
     at_bound = np.zeros(n, dtype=bool)
@@ -152,7 +155,9 @@ def _records(n=1000, seed=7):
     return UpdateRecords(
         wall_s=wall,
         c_total_s=0.8 * wall,
-        converged=converged,
+        usable=usable,
+        converged=usable & ~cut,
+        deadline_cut=cut,
         best_effort=np.zeros(n, dtype=bool),
         statuses=tuple(statuses),
         iterations=np.arange(n) % 4 + 1,
@@ -175,9 +180,9 @@ def test_worst_case_summary_statistics():
     assert s["wall_ms"]["p99_9"] == pytest.approx(0.999001)
     assert s["wall_ms"]["max"] == pytest.approx(1.0)
     assert s["c_total_ms"]["max"] == pytest.approx(0.8) and s["c_total_ms"]["p99_9"] == pytest.approx(0.8 * 0.999001)
-    ok_ms = np.delete((np.random.default_rng(7).permutation(1000) + 1) * 1e-3, [3, 10, 20])
+    ok_ms = np.delete((np.random.default_rng(7).permutation(1000) + 1) * 1e-3, [3, 10, 20, 25, 27])
     assert s["converged_wall_median_ms"] == pytest.approx(np.median(ok_ms))
-    assert s["failures"] == 3
+    assert s["failures"] == 3 and s["deadline_cut"] == 2  # a cut update is usable: not a failure
     # both velocity failures are one kind once their numbers are elided
     assert s["failure_statuses"] == {
         "Solve_Succeeded; joint velocity limits violated by # rad per step": 2,
@@ -296,26 +301,33 @@ def test_worst_case_section_on_the_gn_solver(gn_small):
     assert wc.summary["binding"]["qp_active_fraction"] == pytest.approx(np.mean(binding.qp_active > 0))
 
 
-def test_worst_case_baseline_runs_the_same_rollouts(gn_small):
-    """The baseline is run on the same updates and summarised apart: here a second instance of the
-    same library, which must take the same iterations on every update as the first."""
+def test_worst_case_variants_run_the_same_rollouts(gn_small):
+    """Each variant is run on the same updates and summarised apart: here a second instance of the
+    same library, which must take the same iterations on every update as the first, and one with a
+    deadline that has always passed, whose every update is cut with no step taken."""
     from lac_casadi.codegen import load_solver
     from lac_casadi.nlp import SolverOptions
 
     problem, solver = gn_small
     out = solver.build.directory.parent
     twin = load_solver(problem, "gn", SolverOptions(), out=out, progress=False, log=False)
-    assert twin.build.directory == solver.build.directory
-    wc = worst_case(problem, solver, 21, baseline=twin)
-    assert list(wc.records) == ["bench", "binding", "baseline bench", "baseline binding"]
+    late = load_solver(problem, "gn", SolverOptions(deadline=1e-9), out=out, progress=False, log=False)
+    assert twin.build.directory == solver.build.directory == late.build.directory
+    variants = {"twin": (twin, "a second instance"), "late": (late, "a deadline of 1 ns")}
+    wc = worst_case(problem, solver, 21, variants=variants)
+    assert list(wc.records) == ["bench", "binding", "twin bench", "twin binding", "late bench", "late binding"]
     for name in ("bench", "binding"):
-        ours, theirs = wc.records[name], wc.records[f"baseline {name}"]
+        ours, theirs, cut = wc.records[name], wc.records[f"twin {name}"], wc.records[f"late {name}"]
         assert np.array_equal(ours.iterations, theirs.iterations)
         assert np.array_equal(ours.qp_iterations, theirs.qp_iterations)
-        assert wc.summary["baseline"][name]["updates"] == len(theirs.wall_s)
-    assert wc.summary["baseline"]["all"]["updates"] == 21
+        assert wc.summary["variants"]["twin"][name]["updates"] == len(theirs.wall_s)
+        assert not ours.deadline_cut.any() and np.array_equal(ours.converged, ours.usable)
+        assert cut.deadline_cut.all() and not cut.converged.any() and np.all(cut.iterations == 0)
+    assert wc.summary["variants"]["twin"]["all"]["updates"] == 21
+    late_all = wc.summary["variants"]["late"]["all"]
+    assert late_all["deadline_cut"] == 21 - late_all["failures"] and np.isnan(late_all["converged_wall_median_ms"])
     text = "\n".join(worst_case_lines(wc.summary))
-    assert "| plain Gauss-Newton: binding | 11 |" in text and "`-DLAC_SECANT=0`" in text
+    assert "| twin: binding | 11 |" in text and "twin: a second instance" in text and "late: a deadline of 1 ns" in text
 
 
 def test_worst_case_checks_and_table():

@@ -200,6 +200,30 @@ def test_bad_settings():
         RunSettings(mode="fast")
     with pytest.raises(LacError, match="duration"):
         RunSettings(duration=0.0)
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(LacError, match="deadline_ms"):
+            RunSettings(deadline_ms=bad)
+    for mode in ("none", "sequential", "mink"):
+        with pytest.raises(LacError, match=f"deadline_ms .*mode '{mode}' has none"):
+            RunSettings(mode=mode, deadline_ms=0.5)
+
+
+def test_a_run_deadline_reaches_the_generated_solver_or_is_said_to_be_dropped(robot, generated_cache):
+    """RunSettings.deadline_ms becomes the generated gn solver's deadline (same build as without);
+    the in-process fallback cannot keep one, and the run's notices say so."""
+    from lac_casadi.sim.choice import pick_solver, planner_problem
+    from lac_casadi.sim.notices import Notices
+
+    kw = {"mode": "horizon", "horizon": 5, "generated_dir": str(generated_cache), "build_generated": True}
+    notices = Notices()
+    problem = planner_problem(robot, RunSettings(**kw))
+    plain = pick_solver(problem, RunSettings(**kw), notices)
+    timed = pick_solver(problem, RunSettings(**kw, deadline_ms=0.5), notices)
+    assert plain.backend.deadline is None and timed.backend.deadline == pytest.approx(5e-4)
+    assert timed.build.directory == plain.build.directory
+    fallback = Notices()
+    pick_solver(problem, RunSettings(**{**kw, "use_generated": False}, deadline_ms=0.5), fallback)
+    assert any("no deadline: 0.5 ms is not applied" in text for text in fallback.texts), fallback.texts
 
 
 def test_nan_stops_with_a_message_and_keeps_the_log(robot, reach):

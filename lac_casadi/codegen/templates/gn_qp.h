@@ -37,6 +37,7 @@
 
 #include <math.h>
 #include <string.h>
+#include <time.h>
 
 #ifndef LAC_NV
 #define LAC_NV (LAC_N * LAC_NQ)
@@ -52,7 +53,21 @@
 #define LAC_QP_TOL_DEP 1e-10
 #endif
 
-enum { LAC_QP_OPTIMAL = 0, LAC_QP_CAP = 1, LAC_QP_NOT_PD = 2, LAC_QP_INFEASIBLE = 3, LAC_QP_NONFINITE = 4 };
+enum {
+  LAC_QP_OPTIMAL = 0,
+  LAC_QP_CAP = 1,
+  LAC_QP_NOT_PD = 2,
+  LAC_QP_INFEASIBLE = 3,
+  LAC_QP_NONFINITE = 4,
+  LAC_QP_DEADLINE = 5
+};
+
+/* CLOCK_MONOTONIC in seconds: the clock of the QP's deadline (and of the SQP's timings). */
+static double lac_clock(void) {
+  struct timespec ts;
+  clock_gettime(CLOCK_MONOTONIC, &ts);
+  return (double) ts.tv_sec + 1e-9 * (double) ts.tv_nsec;
+}
 
 typedef double lac_blk[LAC_NQ][LAC_NQ]; /* M[c][r]: row r, column c */
 
@@ -362,7 +377,7 @@ static double lac_row_slack(const double* x, int c, int side, const double* lo, 
  * that are unbounded, unused, repeated or dependent on those before are skipped. Returns m. */
 static int lac_qp_warm_start(lac_qp_work* wk, const double* lo, const double* hi, const double* vlo,
                              const double* vhi, const int* rows, const signed char* sides, int n, int max_iter,
-                             lac_qp_info* info) {
+                             double deadline, lac_qp_info* info) {
   int m = 0, q, i, j;
   for (q = 0; q < n && m < LAC_NV && info->iterations < max_iter; ++q) {
     const int c = rows[q], side = sides[q] < 0 ? -1 : 1;
@@ -370,6 +385,7 @@ static int lac_qp_warm_start(lac_qp_work* wk, const double* lo, const double* hi
     int k0, from;
     if (c < 0 || c >= LAC_NC || (c >= LAC_NV && c < LAC_NV + LAC_NQ) || wk->state[c]) continue;
     if (!isfinite(lac_row_bound(c, side, lo, hi, vlo, vhi))) continue;
+    if (deadline > 0.0 && lac_clock() > deadline) break; /* the rows so far are a guess too */
     k0 = lac_row_solve(wk, c, side, wk->v);
     from = k0 * LAC_NQ;
     vn = sqrt(lac_dot(wk->v, wk->v, from));
@@ -411,14 +427,16 @@ static int lac_qp_warm_start(lac_qp_work* wk, const double* lo, const double* hi
 
 /* Solve the QP (see the top of this file). Returns info->status. d, lam_box and lam_vel
  * [LAC_NV] receive the solution and its multipliers (on failure: the last iterate, multipliers 0).
- * max_iter <= 0: the default cap on working-set changes, 4 NV + 20. warm_rows and warm_sides
+ * max_iter <= 0: the default cap on working-set changes, 4 NV + 20. deadline > 0: a time on
+ * lac_clock after which no further constraint is added (status LAC_QP_DEADLINE; the dual iterate
+ * left is not feasible, so a caller must not take it as a step); <= 0: none. warm_rows and warm_sides
  * [n_warm] guess the active set (constraint rows as in wk->act, sides +1 upper / -1 lower; the
  * previous QP's, say): any guess gives the same solution, a good one fewer changes. After a solve,
  * wk->act and wk->side [info->n_active] hold the active set found. */
 static int lac_qp_solve_warm(lac_qp_work* wk, const lac_blk HB[LAC_N][4], const double* g, const double* lo,
                              const double* hi, const double* vlo, const double* vhi, int max_iter,
-                             const int* warm_rows, const signed char* warm_sides, int n_warm, double* d,
-                             double* lam_box, double* lam_vel, lac_qp_info* info) {
+                             double deadline, const int* warm_rows, const signed char* warm_sides, int n_warm,
+                             double* d, double* lam_box, double* lam_vel, lac_qp_info* info) {
   double* x = wk->x;
   int i, k, l, c, m = 0, status = LAC_QP_OPTIMAL;
   if (max_iter <= 0) max_iter = 4 * LAC_NV + 20;
@@ -456,7 +474,7 @@ static int lac_qp_solve_warm(lac_qp_work* wk, const lac_blk HB[LAC_N][4], const 
   lac_band_fwd((const lac_blk(*)[4]) wk->L, (const lac_blk*) wk->Linv, wk->y0, 0);
   for (i = 0; i < LAC_NV; ++i) x[i] = -wk->y0[i];
   lac_band_bwd((const lac_blk(*)[4]) wk->LT, x);
-  if (n_warm > 0) m = lac_qp_warm_start(wk, lo, hi, vlo, vhi, warm_rows, warm_sides, n_warm, max_iter, info);
+  if (n_warm > 0) m = lac_qp_warm_start(wk, lo, hi, vlo, vhi, warm_rows, warm_sides, n_warm, max_iter, deadline, info);
 
   for (;;) {
     int p = -1, k0;
@@ -482,6 +500,10 @@ static int lac_qp_solve_warm(lac_qp_work* wk, const lac_blk HB[LAC_N][4], const 
       }
     }
     if (p < 0) break; /* every constraint holds: optimal */
+    if (deadline > 0.0 && lac_clock() > deadline) { /* work is left and no time for it */
+      status = LAC_QP_DEADLINE;
+      goto done;
+    }
     k0 = lac_row_solve(wk, p, p_side, wk->v);
     vn = sqrt(lac_dot(wk->v, wk->v, k0 * LAC_NQ));
     slack = lac_row_slack(x, p, p_side, lo, hi, vlo, vhi);
@@ -558,9 +580,9 @@ done:
 
 /* The QP from the unconstrained start (no guess of the active set). */
 static int lac_qp_solve(lac_qp_work* wk, const lac_blk HB[LAC_N][4], const double* g, const double* lo,
-                        const double* hi, const double* vlo, const double* vhi, int max_iter, double* d,
-                        double* lam_box, double* lam_vel, lac_qp_info* info) {
-  return lac_qp_solve_warm(wk, HB, g, lo, hi, vlo, vhi, max_iter, 0, 0, 0, d, lam_box, lam_vel, info);
+                        const double* hi, const double* vlo, const double* vhi, int max_iter, double deadline,
+                        double* d, double* lam_box, double* lam_vel, lac_qp_info* info) {
+  return lac_qp_solve_warm(wk, HB, g, lo, hi, vlo, vhi, max_iter, deadline, 0, 0, 0, d, lam_box, lam_vel, info);
 }
 
 #endif

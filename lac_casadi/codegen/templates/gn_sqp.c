@@ -69,11 +69,7 @@
 #define LAC_NV (LAC_N * LAC_NQ)
 #include "gn_qp.h"
 
-static double lac_now(void) {
-  struct timespec ts;
-  clock_gettime(CLOCK_MONOTONIC, &ts);
-  return (double) ts.tv_sec + 1e-9 * (double) ts.tv_nsec;
-}
+static double lac_now(void) { return lac_clock(); }
 
 static const double lac_jc[4] = {1.0, -3.0, 3.0, -1.0};
 
@@ -114,6 +110,10 @@ struct lac_solver {
   int cache_valid, cache_hits;
   int sc_on; /* some correction is not zero */
   double eval_time, qp_time;
+  double deadline; /* seconds a solve may take before it returns its last accepted iterate (0: no limit) */
+  double t_full, t_cost; /* the last full evaluation's seconds with no stage reused, the last cost-only's */
+  double t_finish;       /* the last lac_finish's seconds (the plan's position errors, the checks) */
+  double t_qp_setup;     /* the last QP's seconds (assembly included) that added no constraint */
   double* err_out; /* where each solve writes its plan's position errors (NULL: nowhere) */
   double p[LAC_NP], x0[LAC_NV]; /* lac_plan's packed inputs */
 };
@@ -159,8 +159,8 @@ static int lac_all_finite(const double* v, int n) {
 static int lac_eval_full(lac_solver* s, const double* x, const double* p, double* f, double* g,
                          double hs[LAC_N][LAC_NQ * LAC_NQ], lac_record* rec) {
   const double* w = p + 3 * LAC_NQ + LAC_N * LAC_NT;
-  double fk = 0.0, t0 = lac_now();
-  int k, ret = 0;
+  double fk = 0.0, t0 = lac_now(), dt;
+  int k, ret = 0, reused = 0;
   const int same_w = s->cache_valid && !memcmp(w, s->cache.w, sizeof(s->cache.w));
   *f = 0.0;
   for (k = 0; k < LAC_N && !ret; ++k) {
@@ -171,6 +171,7 @@ static int lac_eval_full(lac_solver* s, const double* x, const double* p, double
       memcpy(g + k * LAC_NQ, s->cache.g[k + 1], sizeof(s->cache.g[0]));
       memcpy(hs[k], s->cache_h[k + 1], sizeof(s->cache_h[0]));
       ++s->cache_hits;
+      ++reused;
     } else {
       s->arg[0] = x + k * LAC_NQ;
       s->arg[1] = tk;
@@ -191,7 +192,9 @@ static int lac_eval_full(lac_solver* s, const double* x, const double* p, double
   if (!ret) *f += lac_jerk(x, p, w[4], g);
   if (!ret && !(isfinite(*f) && lac_all_finite(g, LAC_NV) && lac_all_finite(&hs[0][0], LAC_N * LAC_NQ * LAC_NQ)))
     ret = -1;
-  s->eval_time += lac_now() - t0;
+  dt = lac_now() - t0;
+  s->eval_time += dt;
+  if (!reused && !ret) s->t_full = dt;
   return ret;
 }
 
@@ -219,6 +222,7 @@ static int lac_eval_cost(lac_solver* s, const double* x, const double* p, double
   if (!ret) *f += lac_jerk(x, p, w[4], 0);
   if (!ret && !isfinite(*f)) ret = -1;
   s->eval_time += lac_now() - t0;
+  if (!ret) s->t_cost = lac_now() - t0;
   return ret;
 }
 
@@ -308,6 +312,7 @@ static void lac_secant(lac_solver* s) {
  * any other start does not depend on what the instance solved before. Called before s->x changes. */
 static void lac_start_secant(lac_solver* s, const double* x0) {
   int i, same = s->sc_on;
+  if (!same) return; /* every correction is zero already */
   for (i = 0; same && i < LAC_NV - LAC_NQ; ++i) same = fabs(x0[i] - s->x[i + LAC_NQ]) <= 1e-8;
   if (same) {
     memmove(s->sc[0], s->sc[1], (LAC_N - 1) * sizeof(s->sc[0]));
@@ -439,11 +444,20 @@ int lac_position_errors(lac_solver* s, const double* x, const double* p, double*
 
 void lac_set_position_error_output(lac_solver* s, double* err) { s->err_out = err; }
 
+int lac_set_deadline(lac_solver* s, double seconds) {
+  if (!(seconds >= 0.0) || !isfinite(seconds)) return 1;
+  s->deadline = seconds;
+  return 0;
+}
+
+/* No time left before the solve's deadline (t_end on lac_clock; 0: none) for work that takes `need` s? */
+static int lac_late(double t_end, double need) { return t_end > 0.0 && lac_now() + need > t_end; }
+
 /* Fill stats and return the usable flag (0 usable). */
 static int lac_finish(lac_solver* s, const double* p, double* x_out, double* lam_x, lac_stats* stats, int status,
                       int it, int ret, double du, double step_inf, double cost, int qp_iters, int qp_status,
                       int qp_active, int n_eval, int n_cost, double t_start, int evaluated) {
-  double pr = 0.0, vel = 0.0;
+  double pr = 0.0, vel = 0.0, t_in = lac_now();
   int i, k, j;
   memcpy(x_out, s->x, sizeof(s->x));
   if (lam_x) memcpy(lam_x, s->lam, sizeof(s->lam));
@@ -486,6 +500,8 @@ static int lac_finish(lac_solver* s, const double* p, double* x_out, double* lam
     stats->qp_status = qp_status;
     stats->vel_inf = vel;
   }
+  s->t_finish = lac_now() - t_in;
+  if (status == 8) return 0; /* the last accepted iterate: feasible, and no worse than the start */
   return LAC_RTI ? status != 0 : status > 1;
 }
 
@@ -499,6 +515,11 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
   int poor = 0;
   const double w5 = p[3 * LAC_NQ + LAC_N * LAC_NT + 4];
   int i, it = 0, status = 2, ret, qp_iters = 0, qp_status = 0, qp_active = 0, n_eval = 0, n_cost = 0, evaluated = 0;
+  /* the deadline on lac_clock: no QP starts without the time to evaluate its step after it, no
+   * constraint is added to a QP past that time, and no evaluation starts that the last one of its
+   * kind says would end past the deadline (less the time the last solve took to finish); the solve
+   * then returns its last accepted iterate (status 8) */
+  const double t_end = s->deadline > 0.0 ? t_start + s->deadline - s->t_finish : 0.0;
   (void) lam_x0;
   s->eval_time = s->qp_time = 0.0;
   s->cache_hits = 0;
@@ -523,17 +544,23 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
   evaluated = !ret; /* rec, g and hs hold the evaluation at x */
   while (!ret && it < LAC_MAX_ITER) {
     double slope = 0.0, model = 0.0, alpha = 1.0, dd = 0.0, tq = lac_now();
-    int accepted = 0, ls, final, fits = 0;
+    int accepted = 0, late = 0, ls, final, fits = 0;
     lac_qp_info qi;
+    if (lac_late(t_end, s->t_qp_setup + s->t_full)) { /* no time for a QP and the evaluation of its step */
+      status = 8;
+      break;
+    }
     lac_qp_bounds(s, s->x);
     corrected = LAC_SECANT && s->sc_on && poor && !confirm;
     lac_assemble(s, s->hs, w5, lm, corrected);
     lac_qp_solve_warm(&s->qp, (const lac_blk(*)[4]) s->HB, s->g, s->lo, s->hi, s->vlo, s->vhi, LAC_QP_MAX_ITER,
-                      s->guess_rows, s->guess_sides, s->guess_n, s->d, s->lam, s->lam_v, &qi);
+                      t_end > 0.0 ? t_end - s->t_full : 0.0, s->guess_rows, s->guess_sides, s->guess_n, s->d, s->lam, s->lam_v, &qi);
     s->guess_n = qi.status == LAC_QP_OPTIMAL ? qi.n_active : 0;
     memcpy(s->guess_rows, s->qp.act, (size_t) s->guess_n * sizeof(int));
     memcpy(s->guess_sides, s->qp.side, (size_t) s->guess_n);
-    s->qp_time += lac_now() - tq;
+    tq = lac_now() - tq;
+    s->qp_time += tq;
+    if (qi.iterations == 0 && qi.status == LAC_QP_OPTIMAL) s->t_qp_setup = tq;
     qp_iters += qi.iterations + 1;
     qp_status = qi.status;
     qp_active = qi.n_active;
@@ -545,6 +572,10 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
       continue;
     }
 #endif
+    if (qi.status == LAC_QP_DEADLINE) { /* the QP's iterate is not a feasible step: none is taken */
+      status = 8;
+      break;
+    }
     if (qi.status == LAC_QP_INFEASIBLE) {
       status = 6;
       break;
@@ -604,6 +635,10 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
         ret = lac_eval_full(s, s->xt, p, &ft, s->gt, s->hst, &s->rect);
         ++n_eval;
       } else {
+        if (lac_late(t_end, s->t_cost)) {
+          late = 1;
+          break;
+        }
         ret = lac_eval_cost(s, s->xt, p, &ft);
         ++n_cost;
       }
@@ -622,6 +657,10 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
     fprintf(stderr, "it %d f %.10g model %.3e actual %.3e ls %d lm %.2e step %.3e du %.3e qp %d active %d\n", it, f,
             model, ft - f, ls, lm, step_inf, du, qp_iters, qp_active);
 #endif
+    if (late) { /* the iterate, its evaluation and its cost stand */
+      status = 8;
+      break;
+    }
     if (!accepted) {
       status = 4;
       break;
@@ -666,6 +705,10 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
     if (ls == 0) {
       f = ft;
       lac_take_trial(s);
+    } else if (lac_late(t_end, s->t_full)) { /* the step is taken; its full evaluation would only serve a next step */
+      f = cost = ft;
+      status = 8;
+      break;
     } else {
       ret = lac_eval_full(s, s->x, p, &f, s->g, s->hs, &s->rec);
       ++n_eval;

@@ -27,9 +27,10 @@ extern "C" {
 #define LAC_DEFAULT_WEIGHTS {@DEFAULT_WEIGHTS@}
 
 /* Solve statuses (lac_stats.status). A plan is usable for status 0 or 1 (kinds 'gn' and 'sqp'), or
- * 0 (kind 'gn-rti': its steps were taken; kind 'rti': 0, 1 or 2). Everything else is a failure, and
- * the return value of lac_plan / lac_solve_packed is then non-zero. The sqpmethod kinds ('sqp',
- * 'rti') report 0-3 and 7; statuses 4-6 and the QP fields are the gn kinds'. */
+ * 0 (kind 'gn-rti': its steps were taken; kind 'rti': 0, 1 or 2), and for status 8 (the gn kinds).
+ * Everything else is a failure, and the return value of lac_plan / lac_solve_packed is then non-zero.
+ * The sqpmethod kinds ('sqp', 'rti') report 0-3 and 7; statuses 4-6, 8 and the QP fields are the gn
+ * kinds'. */
 #define LAC_STATUS_CONVERGED 0        /* the step fell below the step tolerance */
 #define LAC_STATUS_CONVERGED_DECREASE 1 /* no decrease left (predicted or achieved below tolerance) */
 #define LAC_STATUS_ITERATION_CAP 2    /* the SQP iteration cap was reached */
@@ -38,6 +39,9 @@ extern "C" {
 #define LAC_STATUS_QP_FAILED 5        /* the QP hit its iteration cap or lost positive definiteness (qp_status) */
 #define LAC_STATUS_INFEASIBLE 6       /* no plan meets the joint bounds and rate limits (q_0 far outside the bounds) */
 #define LAC_STATUS_INVALID_INPUT 7    /* NaN or inf in the inputs, or a negative weight: nothing was solved */
+#define LAC_STATUS_DEADLINE 8         /* the deadline (lac_set_deadline) passed: the plan is the last accepted
+                                         iterate, within the bounds and rate limits, its cost no higher than
+                                         the (feasible) start's; not converged */
 
 typedef struct {
   int status;           /* LAC_STATUS_* */
@@ -57,7 +61,7 @@ typedef struct {
   int stage_reuses;     /* stage evaluations copied from the previous solve's (bitwise the same inputs) */
   int qp_active;        /* active constraints (joint bounds and rate limits) at the last QP's solution */
   int qp_status;        /* the last QP's status: 0 optimal, 1 iteration cap, 2 not positive definite,
-                           3 infeasible, 4 non-finite input */
+                           3 infeasible, 4 non-finite input, 5 deadline */
   double vel_inf;       /* rate-limit violation of the returned plan, max_k |q_k - q_{k-1}| - s [rad] */
 } lac_stats;
 
@@ -98,6 +102,13 @@ int lac_position_errors(lac_solver* solver, const double* x, const double* p, do
 /* From now on this instance's lac_solve_packed also writes the position errors of the plan it returns
  * to err (as lac_position_errors does; NaN if they cannot be computed); NULL stops it. */
 void lac_set_position_error_output(lac_solver* solver, double* err);
+
+/* The gn kinds: from now on each solve of this instance returns by `seconds` after it starts (0: no
+ * limit, the default) with status LAC_STATUS_DEADLINE and its last accepted iterate. The time is
+ * checked before each QP, at each constraint a QP adds and before each backtracking evaluation, so a
+ * solve overruns it by at most one stage evaluation of the horizon. Returns 0, or 1 (nothing changed)
+ * for a negative or non-finite value. The sqpmethod kinds have no deadline: always 1. */
+int lac_set_deadline(lac_solver* solver, double seconds);
 
 /* sizeof(lac_stats); offsets (may be NULL) receives each field's offset, in declaration order. */
 int lac_stats_layout(int* offsets);
