@@ -373,3 +373,29 @@ def test_a_deadline_is_refused_where_it_means_nothing(small, cache):
         _load(small, cache, "sqp", options=SolverOptions(deadline=1e-3))
     with pytest.raises(InputError, match="generated gn kinds"):
         small.solver("ipopt", options=SolverOptions(deadline=1e-3))
+
+
+def test_one_slow_measurement_does_not_stop_every_later_solve(small, cache):
+    """The deadline's reserves come from measured times. One slow measurement (a preempted thread)
+    may cut the next solves before their first QP, which measure nothing; the reserves must still
+    shrink back, so that the solves iterate and converge again within a few updates."""
+    hooked = _load(small, cache, options=SolverOptions(deadline=2e-3), extra_flags=("-DLAC_TEST_HOOKS",))
+    set_reserves = hooked._backend._lib.lac_test_set_reserves
+    set_reserves.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_double]
+    set_reserves.restype = None
+    requests = _moving_requests(small, 30, 11)
+    w, last = Weights(), None
+    for req in requests[:5]:
+        last = hooked.solve(req, w, warm=last)
+    set_reserves(hooked._backend._handle, 0.05, 0.05, 0.05)  # 50 ms each, against a 2 ms deadline
+    statuses, iterations = [], []
+    for req in requests[5:]:
+        last = hooked.solve(req, w, warm=last)
+        statuses.append(hooked.last_stats.status)
+        iterations.append(hooked.last_stats.iterations)
+        assert last.success or last.best_effort, last.status  # a cut plan: usable, maybe short of the target
+    assert statuses[0] == 8 and iterations[0] == 0, (statuses, iterations)  # the reserves were taken
+    # halved at each solve that cannot measure them, they fit the deadline after log2(50 / 2) ~ 5
+    # solves: from then on every solve iterates again, and most converge
+    assert all(it > 0 for it in iterations[8:]), f"{statuses} {iterations}"
+    assert sum(s in (0, 1) for s in statuses[8:]) > len(statuses[8:]) / 2, f"{statuses} {iterations}"

@@ -114,6 +114,7 @@ struct lac_solver {
   double t_full, t_cost; /* the last full evaluation's seconds with no stage reused, the last cost-only's */
   double t_finish;       /* the last lac_finish's seconds (the plan's position errors, the checks) */
   double t_qp_setup;     /* the last QP's seconds (assembly included) that added no constraint */
+  int t_fresh;           /* which of t_full (1), t_cost (2), t_qp_setup (4) this solve measured */
   double* err_out; /* where each solve writes its plan's position errors (NULL: nowhere) */
   double p[LAC_NP], x0[LAC_NV]; /* lac_plan's packed inputs */
 };
@@ -194,7 +195,10 @@ static int lac_eval_full(lac_solver* s, const double* x, const double* p, double
     ret = -1;
   dt = lac_now() - t0;
   s->eval_time += dt;
-  if (!reused && !ret) s->t_full = dt;
+  if (!reused && !ret) {
+    s->t_full = dt;
+    s->t_fresh |= 1;
+  }
   return ret;
 }
 
@@ -222,7 +226,10 @@ static int lac_eval_cost(lac_solver* s, const double* x, const double* p, double
   if (!ret) *f += lac_jerk(x, p, w[4], 0);
   if (!ret && !isfinite(*f)) ret = -1;
   s->eval_time += lac_now() - t0;
-  if (!ret) s->t_cost = lac_now() - t0;
+  if (!ret) {
+    s->t_cost = lac_now() - t0;
+    s->t_fresh |= 2;
+  }
   return ret;
 }
 
@@ -450,6 +457,15 @@ int lac_set_deadline(lac_solver* s, double seconds) {
   return 0;
 }
 
+#ifdef LAC_TEST_HOOKS
+/* Tests only: the reserves as one slow measurement of each would leave them [s]. */
+void lac_test_set_reserves(lac_solver* s, double t_full, double t_cost, double t_qp_setup) {
+  s->t_full = t_full;
+  s->t_cost = t_cost;
+  s->t_qp_setup = t_qp_setup;
+}
+#endif
+
 /* No time left before the solve's deadline (t_end on lac_clock; 0: none) for work that takes `need` s? */
 static int lac_late(double t_end, double need) { return t_end > 0.0 && lac_now() + need > t_end; }
 
@@ -500,6 +516,12 @@ static int lac_finish(lac_solver* s, const double* p, double* x_out, double* lam
     stats->qp_status = qp_status;
     stats->vel_inf = vel;
   }
+  /* A reserve this solve did not measure again is halved. Otherwise one slow measurement (the
+   * thread preempted, a page fault) would stop every later solve before its first QP: such a
+   * solve measures nothing, so its reserves would never shrink back. */
+  if (!(s->t_fresh & 1)) s->t_full *= 0.5;
+  if (!(s->t_fresh & 2)) s->t_cost *= 0.5;
+  if (!(s->t_fresh & 4)) s->t_qp_setup *= 0.5;
   s->t_finish = lac_now() - t_in;
   if (status == 8) return 0; /* the last accepted iterate: feasible, and no worse than the start */
   return LAC_RTI ? status != 0 : status > 1;
@@ -523,6 +545,7 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
   (void) lam_x0;
   s->eval_time = s->qp_time = 0.0;
   s->cache_hits = 0;
+  s->t_fresh = 0;
   memset(s->lam, 0, sizeof(s->lam));
   memset(s->lam_v, 0, sizeof(s->lam_v));
   lac_start_secant(s, x0);
@@ -560,7 +583,10 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
     memcpy(s->guess_sides, s->qp.side, (size_t) s->guess_n);
     tq = lac_now() - tq;
     s->qp_time += tq;
-    if (qi.iterations == 0 && qi.status == LAC_QP_OPTIMAL) s->t_qp_setup = tq;
+    if (qi.iterations == 0 && qi.status == LAC_QP_OPTIMAL) {
+      s->t_qp_setup = tq;
+      s->t_fresh |= 4;
+    }
     qp_iters += qi.iterations + 1;
     qp_status = qi.status;
     qp_active = qi.n_active;
