@@ -120,10 +120,11 @@ def planner(robot):
     domain = fresh_domain()
     peer = Peer(domain)
     with node_process(["ros", "planner", "--scenario", "collision", "--domain", str(domain)], domain) as proc:
-        # The planner is up once it reports on the first sample it sees.
+        # The planner is up once it answers a sample: its first report (the solver it built) comes
+        # before its subscriptions exist, and a bad sample sent then would be lost.
         def probe():
             peer.js.write(joint_state_msg(list(robot.joint_names), now_ns(), np.zeros(robot.nq)))
-            return any(n == "lac/planner" for _, n, _ in peer.collect())
+            return any(n == "lac/planner" and "no target path" in m for _, n, m in peer.collect())
 
         assert wait_for(probe, 90, step=0.2), "the planner never reported"
         yield peer, proc, robot
