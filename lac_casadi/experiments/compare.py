@@ -45,6 +45,7 @@ import numpy as np
 from ..control.impedance import ControllerGains
 from ..errors import DependencyError, InputError, LacError
 from ..paths import cache_dir
+from ..symbolic.threads import CASADI_LOCK
 from .compare_jobs import ABLATIONS, HORIZONLESS, LAWS, PLANNER_MODES, CompareJob, expand_jobs, parse_horizons
 from .compare_report import COLUMNS, OVER_NONE, format_table, with_increase_over_none, write_outputs
 
@@ -203,8 +204,16 @@ def closed_loop_cost(
 
 def run_job(job: CompareJob) -> Row:
     """Run one combination; never raises: a failure becomes the row's status (see the module notes)."""
-    t0 = time.perf_counter()
     row: Row = {**asdict(job), "status": "ok", "metrics": {}, "extra": {}, "notices": [], "series": {}}
+    with CASADI_LOCK:  # the threads of one Dask worker run their jobs one at a time (see CASADI_LOCK)
+        t0 = time.perf_counter()
+        _run_job_into(job, row)
+        row["metrics"]["wall_s"] = time.perf_counter() - t0
+    return row
+
+
+def _run_job_into(job: CompareJob, row: Row) -> None:
+    """Simulate ``job`` into ``row``; a failure becomes the row's status."""
     try:
         _simulate_job(job, row)
     except LacError as exc:  # invalid input met in the worker (a scenario file, a weights file, a spec)
@@ -212,8 +221,6 @@ def run_job(job: CompareJob) -> Row:
     except Exception as exc:  # noqa: BLE001 - the crash boundary of one run: recorded with its traceback, so one
         # broken run does not end the sweep, and counted as a crash, never as a solver failure
         row.update(_crash_fields(exc))
-    row["metrics"]["wall_s"] = time.perf_counter() - t0
-    return row
 
 
 def _crash_fields(exc: BaseException) -> Row:

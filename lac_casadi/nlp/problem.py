@@ -13,7 +13,6 @@ never becomes one inlined SX graph.
 
 from __future__ import annotations
 
-import threading
 from dataclasses import dataclass
 
 import casadi as ca
@@ -23,6 +22,7 @@ from numpy.typing import ArrayLike
 from ..geometry import matrix_to_quat, quat_to_matrix
 from ..robots.model import RobotModel
 from ..symbolic.kinematics import SymbolicModel
+from ..symbolic.threads import CASADI_LOCK, casadi_locked
 from .config import ProblemConfig, SolverOptions, Weights
 from .request import PlanRequest, make_request
 from .result import StepMetrics
@@ -76,6 +76,7 @@ class LacProblem:
         stage: The SX stage functions (:class:`~lac_casadi.nlp.objectives.StageFunctions`).
     """
 
+    @casadi_locked
     def __init__(self, model: RobotModel | SymbolicModel, config: ProblemConfig | None = None):
         self.sym = model if isinstance(model, SymbolicModel) else SymbolicModel(model)
         self.robot = self.sym.robot
@@ -106,9 +107,9 @@ class LacProblem:
         outs.append(self.sym.capsule_distances(q))
         self._exact = ca.Function("lac_exact_metrics", [q], [ca.vertcat(*outs)])
         self._exact_map = self._exact.map(self.horizon)
-        # CasADi's numeric evaluation of one Function object from two threads at once corrupts
-        # its work memory (the call releases the GIL): the problem's own evaluations take turns.
-        self._eval_lock = threading.Lock()
+        # CasADi's objects are not thread-safe, and its calls release the GIL: evaluations on
+        # two threads at once (of any CasADi function, NumPy inputs become DM) take turns.
+        self._eval_lock = CASADI_LOCK
         flanges = ca.vertcat(*[self.sym.flange_pose(arm.name)(q)[0] for arm in self.robot.arms])
         self._flange_map = ca.Function("lac_flange_positions", [q], [flanges]).expand().map(self.horizon)
         self._terms_map = self.stage.terms.map(self.horizon)
@@ -253,18 +254,21 @@ class LacProblem:
         D = ca.sparsify(ca.DM(D))
         return 2 * ca.mtimes(D.T, D)
 
+    @casadi_locked
     def horizon_functions(self) -> HorizonFunctions:
         """The whole-horizon NLP in MX, composed with ``map(N)`` (built once, cached)."""
         if self._horizon_fns is None:
             self._horizon_fns = self._nlp_functions(self.horizon, "lac_horizon")
         return self._horizon_fns
 
+    @casadi_locked
     def fused_stage(self) -> FusedStage:
         """The one-pass SX stage functions of the generated Gauss-Newton solver (built once, cached)."""
         if self._fused is None:
             self._fused = build_fused_stage(self.sym, self.config)
         return self._fused
 
+    @casadi_locked
     def sequential_functions(self) -> HorizonFunctions:
         """The one-step NLP of Algorithm 1: x = q_k, p = (3 previous q, target_k, w, sqrt(w)).
 

@@ -6,6 +6,8 @@
 * :mod:`~lac_casadi.symbolic.linalg`: small SX helpers (transforms, Cholesky, segment
   closest points, the capsule distance).
 * :mod:`~lac_casadi.symbolic.control_law`: the impedance law of the compiled loop.
+* :mod:`~lac_casadi.symbolic.threads`: :data:`CASADI_LOCK`, held around CasADi work on
+  threads (CasADi's objects are not thread-safe).
 
 No weights and no horizon live here.
 """
@@ -14,8 +16,10 @@ from .control_law import GAIN_SCALARS, controller_function, flange_bias_function
 from .dynamics import mass_matrix_function, nonlinear_effects_function, rnea_expr
 from .kinematics import SymbolicModel
 from .linalg import NORM_EPS, capsule_distance_function, cholesky_sx, segment_closest_parameters
+from .threads import CASADI_LOCK
 
 __all__ = [
+    "CASADI_LOCK",
     "GAIN_SCALARS",
     "NORM_EPS",
     "SymbolicModel",

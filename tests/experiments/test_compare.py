@@ -130,8 +130,9 @@ def test_dask_local_cluster_equals_sequential(tiny_jobs, tiny_rows):
 
 def test_threaded_dask_workers_give_the_rows_of_one_process(tmp_path):
     """Generated solvers and the compiled loop on the threads of one Dask worker: what an external
-    ``--scheduler`` with multi-threaded workers runs. Every instance owns its C memory, so the rows
-    equal those of a single process, bit for bit outside the timings."""
+    ``--scheduler`` with multi-threaded workers runs. The jobs take turns on CasADi's lock, and
+    every instance owns its C memory, so the rows equal those of a single process, bit for bit
+    outside the timings."""
     distributed = pytest.importorskip("distributed", reason="the Dask path needs the optional extra [cluster]")
     from lac_casadi import load_robot
     from lac_casadi.codegen.loop_lib import build_loop
@@ -148,6 +149,37 @@ def test_threaded_dask_workers_give_the_rows_of_one_process(tmp_path):
     ) as cluster:
         threaded = run_sweep(jobs, scheduler=cluster.scheduler_address, progress=lambda m: None)
     assert _comparable(threaded) == _comparable(single)
+
+
+def test_jobs_on_threads_of_one_process_take_turns(monkeypatch):
+    """CasADi is not thread-safe (building or evaluating its objects on two threads at once can
+    crash the process), so the jobs on the threads of one worker never overlap."""
+    import threading
+    import time
+
+    from lac_casadi.experiments import compare
+
+    inside, most, guard = [0], [0], threading.Lock()
+
+    def job_body(job, row):
+        with guard:
+            inside[0] += 1
+            most[0] = max(most[0], inside[0])
+        time.sleep(0.05)
+        with guard:
+            inside[0] -= 1
+
+    monkeypatch.setattr(compare, "_simulate_job", job_body)
+    jobs = expand_jobs(["collision"], ["none"], [], duration=0.1) * 4
+    rows: list = []
+    threads = [threading.Thread(target=lambda j=j: rows.append(compare.run_job(j))) for j in jobs]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(rows) == 4 and all(r["status"] == "ok" for r in rows)
+    assert most[0] == 1, f"{most[0]} jobs ran at once"
+    assert all(r["metrics"]["wall_s"] >= 0.05 for r in rows)
 
 
 def test_unreachable_scheduler_names_the_address(tiny_jobs):
