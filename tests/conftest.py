@@ -59,6 +59,7 @@ METRIC_KEYS = frozenset(
         "solve_ms_p99",
         "failed_solves",
         "best_effort_solves",
+        "deadline_cut_solves",
         "real_time_factor",
         "qd_velocity_ratio_max",
         "qd_rate_limited_steps",

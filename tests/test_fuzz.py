@@ -435,6 +435,8 @@ def test_the_cli_check_tells_a_crashed_run_from_bad_input(raised, tmp_path, caps
 def test_the_campaign_is_big_enough():
     """Runs last in this module: the cases above add up to at least 1000, and the NLP fuzz solved
     with every solver kind and formulation, cold and warm."""
+    if not COUNTS:
+        pytest.skip("counts the cases of the tests above it in this module, which did not run")
     assert sum(n for (_, o), n in COUNTS.items() if o in ("result", "LacError")) >= 1000, COUNTS
     labels = {f"{f}/{k}-generated" if g else f"{f}/{k}" for k, f, g in FUZZ_SOLVERS}
     assert {k for k, _ in REACHED} == labels

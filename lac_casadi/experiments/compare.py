@@ -354,7 +354,7 @@ def _run_dask(jobs: list[CompareJob], workers: int, scheduler: str, done: Callab
         client = Client(cluster)
     else:
         try:
-            client = Client(scheduler, timeout="5s")
+            client = Client(scheduler, timeout="15s")
         except (OSError, TimeoutError) as exc:
             raise InputError(
                 f"could not reach the Dask scheduler at {scheduler!r} ({exc}); start one with "

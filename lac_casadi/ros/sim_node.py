@@ -245,6 +245,7 @@ class _Sim:
             if "solve_ms" in values:
                 self.metrics.add_solve(float(values["solve_ms"]) / 1e3)
                 self.metrics.best_effort_solves += values.get("best_effort") == "True"
+                self.metrics.deadline_cut_solves += values.get("deadline_cut") == "True"
             if "latency_ms" in values:
                 self.planner_latency_ms.append(float(values["latency_ms"]))
                 marks = {k[:-3]: float(v) for k, v in values.items() if k[:-3] in PLANNER_STAGES}

@@ -45,6 +45,7 @@ class MetricsAccumulator:
         solve_ms: Wall time of every planner solve [ms].
         failures: ``(t [s], status)`` of every discarded solve.
         best_effort_solves: Best-effort plans applied.
+        deadline_cut_solves: Plans applied that the solve deadline cut (the last accepted iterate).
         velocity_ratio_max: Fastest planned joint speed over its limit, over every accepted plan [-].
         velocity_jump_max: Largest change of the applied dq_d between two control steps, any
             joint [rad/s] (dq_d: the applied q_d's finite difference; zero before the first step).
@@ -64,6 +65,7 @@ class MetricsAccumulator:
     solve_ms: list[float] = field(default_factory=list)
     failures: list[tuple[float, str]] = field(default_factory=list)
     best_effort_solves: int = 0
+    deadline_cut_solves: int = 0
     velocity_ratio_max: float = 0.0
     velocity_jump_max: float = 0.0
 
@@ -123,6 +125,7 @@ class MetricsAccumulator:
             "solve_ms_p99": float(np.percentile(solve_ms, 99)) if solve_ms else 0.0,
             "failed_solves": len(self.failures),
             "best_effort_solves": int(self.best_effort_solves),
+            "deadline_cut_solves": int(self.deadline_cut_solves),
             # The fastest planned joint speed over velocity_fraction * v_max, over every plan accepted
             # (applied, or pending with realtime); <= 1 when the planner met its limits.
             "qd_velocity_ratio_max": float(self.velocity_ratio_max),

@@ -160,9 +160,12 @@ def test_two_threads_give_the_results_of_one_loop_alone(robot, folder):
     barrier = threading.Barrier(2, timeout=60)
     results, errors = {}, []
 
+    # the models are built and compiled here, on one thread; the threads only run the loops
+    loops = {name: _loop(robot, folder) for name in ("a", "b")}
+
     def drive(name: str) -> None:
         try:
-            loop, d, qa, _ = _loop(robot, folder)
+            loop, d, qa, _ = loops[name]
             loop.set_plan(*first)
             for i0, i1 in zip(bounds[:-1], bounds[1:]):
                 barrier.wait()  # both threads enter the library together

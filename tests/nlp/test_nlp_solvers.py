@@ -329,7 +329,7 @@ def test_in_process_kinds_report_their_evaluation_time_within_the_call(problem, 
     assert isinstance(st, SolveStats), type(st)
     # the solver's own figures lie inside the call timed here by an independent clock
     assert st.t_eval > 0 and st.t_solver >= 0, st
-    assert st.t_eval + st.t_solver <= wall, (st, wall)
+    assert st.t_eval + st.t_solver <= wall + 1e-4, (st, wall)  # CasADi's clocks, not this one: 0.1 ms slack
 
 
 def test_a_lifted_method_refuses_the_sequential_formulation_when_built_directly(problem):

@@ -102,13 +102,17 @@ def test_the_sim_holds_when_the_planner_goes_silent_and_never_applies_nan(sim):
     peer, proc, out, robot = sim
     states = wait_for(lambda: Bus.take(peer.states), 10)
     q_now = np.array(states[-1].position)
+    bad = _plan(list(robot.joint_names), np.full(robot.nq, 5.0))  # its own refused plan: this test runs alone too
+    bad.points[1].positions[2] = float("nan")
+    peer.plans.write(bad)
+    peer.expect("lac/sim", ERROR, "non-finite value nan")
     peer.plans.write(_plan(list(robot.joint_names), q_now))  # a good plan, then nothing more
     peer.expect("lac/sim", WARN, "holding q_d")
     assert wait_for(lambda: Bus.take(peer.states), 5), "the sim stopped publishing"
     proc.wait(timeout=60)
     assert proc.returncode == 0
     ros = json.loads((out / "ros.json").read_text())
-    assert ros["plans_applied"] >= 1 and ros["plans_rejected"] >= 4 and ros["plan_holds"] >= 1
+    assert ros["plans_applied"] >= 1 and ros["plans_rejected"] >= 1 and ros["plan_holds"] >= 1
     log = np.load(out / "log.npz")
     assert np.all(np.isfinite(log["q_d"]))
     # None of the refused plans (5 rad everywhere) reached q_d.
@@ -126,7 +130,8 @@ def planner(robot):
             peer.js.write(joint_state_msg(list(robot.joint_names), now_ns(), np.zeros(robot.nq)))
             return any(n == "lac/planner" and "no target path" in m for _, n, m in peer.collect())
 
-        assert wait_for(probe, 90, step=0.2), "the planner never reported"
+        # on a fresh checkout the planner first builds its solver (a compile of up to a minute or more)
+        assert wait_for(probe, 300, step=0.2), "the planner never reported"
         yield peer, proc, robot
 
 

@@ -26,3 +26,29 @@ def test_the_planner_gets_the_deadline_and_the_other_nodes_do_not(tmp_path):
 
 def test_without_a_deadline_the_planner_has_none(tmp_path):
     assert _parsed("planner", LaunchOptions(scenario="collision"), tmp_path).deadline_ms is None
+
+
+@pytest.mark.parametrize(("status", "counted"), [("Deadline_Reached", 1), ("Solve_Succeeded", 0)])
+def test_a_cut_solve_reaches_the_sims_metrics_through_the_planners_diagnostics(status, counted):
+    """The planner's diagnostic of a solve, sent as CDR, read by the sim into metrics.json's counts."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from lac_casadi.ros.convert import diagnostic_array
+    from lac_casadi.ros.messages import DiagnosticArray
+    from lac_casadi.ros.planner_node import _Planner
+    from lac_casadi.ros.sim_node import _Sim
+    from lac_casadi.sim.metrics import MetricsAccumulator
+
+    published: list = []
+    node = SimpleNamespace(status_name="lac/planner", publish=published.extend)
+    planner = SimpleNamespace(distances=lambda q: np.array([0.1, 0.2]), failed=0, node=node)
+    res = SimpleNamespace(wall_time=4e-4, status=status, best_effort=False, success=True, q_traj=np.zeros((3, 14)))
+    _Planner._diagnose(planner, res, True, 7, np.zeros(14), 0.5, {})
+    wire = DiagnosticArray.deserialize(diagnostic_array(0, published).serialize())
+    sim = SimpleNamespace(metrics=MetricsAccumulator(2), planner_latency_ms=[], planner_marks={})
+    _Sim._planner_diagnostics(sim, wire, 0.0)
+    metrics = sim.metrics.metrics(0.001, 1.0)
+    assert metrics["deadline_cut_solves"] == counted and metrics["failed_solves"] == 0
+    assert sim.metrics.solve_ms == [pytest.approx(0.4)]
