@@ -29,6 +29,7 @@ import numpy as np
 from ..errors import BuildError, InputError
 from ..nlp import LacProblem, SolverOptions, Weights
 from ..nlp.solvers import sqp_options
+from ..symbolic.threads import casadi_locked
 
 __all__ = ["KINDS", "emit"]
 
@@ -271,6 +272,7 @@ int lac_set_deadline(lac_solver* s, double seconds) { (void) s; (void) seconds; 
 """
 
 
+@casadi_locked
 def emit(problem: LacProblem, kind: str, options: SolverOptions, name: str) -> dict[str, str]:
     """C source files of a generated solver, as ``{filename: text}``.
 

@@ -19,6 +19,7 @@ from ..errors import BuildError
 from ..nlp import LacProblem, SolverOptions
 from ..nlp.backend import Backend, BackendBase, BackendResult, WarmStart
 from ..nlp.nlp_backend import ipopt_options, run_nlpsol
+from ..symbolic.threads import casadi_locked
 from .build import BuildInfo
 from .cache import validate_entry
 from .emit import GN_KINDS
@@ -282,6 +283,7 @@ class IpoptBackend(BackendBase):
 
     uses_step_multipliers = True  # the rate-limit multipliers warm-start Ipopt like the bound ones
 
+    @casadi_locked
     def __init__(self, build: BuildInfo, problem: LacProblem, options: SolverOptions) -> None:
         so = str(_checked_library(build))
         name = build.name
@@ -300,6 +302,7 @@ class IpoptBackend(BackendBase):
         self.lbg, self.ubg = problem.step_constraint_bounds()
         self.options = options
 
+    @casadi_locked
     def solve(self, x0: np.ndarray, p: np.ndarray, warm: WarmStart | None = None) -> BackendResult:
         """One Ipopt solve; ``warm`` (bound and step multipliers) selects Ipopt's warm start."""
         result = run_nlpsol(

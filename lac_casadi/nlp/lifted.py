@@ -24,6 +24,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import InputError
+from ..symbolic.threads import casadi_locked
 from .backend import BackendBase, BackendResult, WarmStart, nlpsol_stats
 from .config import SolverOptions
 from .nlp_backend import sqp_options
@@ -58,6 +59,7 @@ class LiftedBackend(BackendBase):
 
     uses_multipliers = False
 
+    @casadi_locked
     def __init__(self, problem: LacProblem, method: str, options: SolverOptions | None = None) -> None:
         if method not in LIFTED_METHODS:
             raise InputError(f"unknown lifted method {method!r}; use one of: {', '.join(LIFTED_METHODS)}")
@@ -74,6 +76,7 @@ class LiftedBackend(BackendBase):
         plugin = "fatrop" if method == "fatrop" else "sqpmethod"
         self._solver = ca.nlpsol(f"lac_lifted_{method.replace('-', '_')}", plugin, nlp, opts)
 
+    @casadi_locked
     def solve(self, x0: np.ndarray, p: np.ndarray, warm: WarmStart | None = None) -> BackendResult:
         """One solve from the plan ``x0`` (vec(q_1..q_N)); the lifted initial guess comes from it and ``p``."""
         nq, N = self.nq, self.N

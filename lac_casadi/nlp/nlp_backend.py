@@ -17,6 +17,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from ..errors import InputError
+from ..symbolic.threads import casadi_locked
 from .backend import BackendBase, BackendResult, SolveStats, WarmStart, nlpsol_stats
 from .config import SolverOptions
 
@@ -192,6 +193,7 @@ class NlpBackend(BackendBase):
         InputError: only one of ``lbg`` and ``ubg``, or sqpmethod with the exact Hessian.
     """
 
+    @casadi_locked
     def __init__(
         self,
         fns: HorizonFunctions,
@@ -260,6 +262,7 @@ class NlpBackend(BackendBase):
             self._upper, self._lower = np.isfinite(self.ubg), np.isfinite(self.lbg)
             self._g_jac = np.vstack([-A[self._upper], A[self._lower]])
 
+    @casadi_locked
     def solve(
         self,
         x0: np.ndarray,

@@ -13,6 +13,7 @@ import numpy as np
 from ..errors import InputError
 from ..robots.model import RobotModel
 from .kinematics import SymbolicModel, mass_matrix_function, nonlinear_effects_function
+from .threads import casadi_locked
 
 __all__ = ["GAIN_SCALARS", "controller_function", "flange_bias_function", "log3_expr"]
 
@@ -99,6 +100,7 @@ def _jdot_dq(twist: ca.SX, q: ca.SX, dq: ca.SX) -> ca.SX:
     return ca.jtimes(twist, q, dq)
 
 
+@casadi_locked
 def flange_bias_function(robot: RobotModel) -> ca.Function:
     """``flange_bias: (q, dq) -> jdot_dq``: per arm Jdot dq (6 each, linear then angular) [m/s^2, rad/s^2].
 
@@ -176,6 +178,7 @@ def _arm_law(
     return ca.mtimes(J.T, F), ns, ca.norm_2(e_p), ca.norm_2(e_r), J
 
 
+@casadi_locked
 def controller_function(robot: RobotModel, projector: str = "kinematic") -> ca.Function:
     """The control law of the impedance controller with the given projector, as one SX function.
 

@@ -18,6 +18,7 @@ import pinocchio as pin
 
 from ..robots.model import RobotModel
 from .linalg import joint_motion, snap
+from .threads import casadi_locked
 
 __all__ = ["mass_matrix_function", "nonlinear_effects_function", "rnea_expr"]
 
@@ -96,6 +97,7 @@ def rnea_expr(robot: RobotModel, q: ca.SX, dq: ca.SX, ddq: ca.SX | None = None, 
     return ca.vertcat(*tau)
 
 
+@casadi_locked
 def nonlinear_effects_function(robot: RobotModel) -> ca.Function:
     """``nonlinear_effects: (q, dq) -> tau``: gravity, Coriolis and centrifugal torques of the arm joints.
 
@@ -105,6 +107,7 @@ def nonlinear_effects_function(robot: RobotModel) -> ca.Function:
     return ca.Function("nonlinear_effects", [q, dq], [rnea_expr(robot, q, dq)], ["q", "dq"], ["tau"])
 
 
+@casadi_locked
 def mass_matrix_function(robot: RobotModel) -> ca.Function:
     """``mass_matrix: q -> M``: the arm joints' joint-space inertia, armature included (``pinocchio.crba``)."""
     q, ddq = ca.SX.sym("q", robot.nq), ca.SX.sym("ddq", robot.nq)

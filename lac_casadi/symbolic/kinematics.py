@@ -33,6 +33,7 @@ from ..errors import InputError
 from ..robots.model import RobotModel
 from .dynamics import mass_matrix_function, nonlinear_effects_function, rnea_expr
 from .linalg import capsule_distance_function, compose, joint_motion, segment_closest_parameters, snap
+from .threads import casadi_locked
 
 # mass_matrix_function, nonlinear_effects_function, rnea_expr (dynamics) and
 # capsule_distance_function, segment_closest_parameters (linalg) are re-exported
@@ -65,6 +66,7 @@ class SymbolicModel:
         capsule_distances: Distances of the inter-arm pairs ``robot.pairs``.
     """
 
+    @casadi_locked
     def __init__(self, robot: RobotModel):
         self.robot = robot
         model = robot.pin_model
@@ -155,6 +157,7 @@ class SymbolicModel:
 
     # --- named functions ---------------------------------------------------
 
+    @casadi_locked
     def fk(self, frame: str) -> ca.Function:
         """``fk_<frame>: q -> (p, R)``, the world pose of ``frame``.
 
@@ -166,6 +169,7 @@ class SymbolicModel:
             self._fk[frame] = ca.Function(f"fk_{_c_name(frame)}", [self.q], [p, R], ["q"], ["p", "R"])
         return self._fk[frame]
 
+    @casadi_locked
     def jacobian(self, arm: str) -> ca.Function:
         """``jacobian_<arm>: q -> J``, the 6 x n_arm world-aligned Jacobian of the arm's flange."""
         if arm not in self._jac:

@@ -12,6 +12,7 @@ import casadi as ca
 import numpy as np
 
 from ..robots.model import JointKind
+from .threads import casadi_locked
 
 __all__ = [
     "NORM_EPS",
@@ -214,6 +215,7 @@ def capsule_distance_expr(
     return norm - r1 - r2, gap * reciprocal(norm), s, t
 
 
+@casadi_locked
 def capsule_distance_function() -> ca.Function:
     """``capsule_distance(a1, b1, r1, a2, b2, r2) -> d``: signed distance of two capsules [m].
 

@@ -8,9 +8,11 @@ crash the process. The generated ``gn`` libraries and the compiled loop do not u
 run time and keep all their state per instance, so separate instances of those may run on
 separate threads without it.
 
-Code that runs CasADi work on threads of one process holds :data:`CASADI_LOCK` around it:
-``compare``'s jobs on the threads of one Dask worker do (each job whole, so those threads
-run one job at a time; worker processes run in parallel).
+The library's builders (the symbolic model and functions, :class:`~lac_casadi.nlp.LacProblem`,
+the in-process backends, code generation) and its CasADi evaluations and in-process solves hold
+:data:`CASADI_LOCK` (:func:`casadi_locked`). ``compare``'s jobs on the threads of one Dask worker
+hold it whole, so those threads run one job at a time (worker processes run in parallel). Code
+that calls CasADi itself on threads holds it too.
 """
 
 from __future__ import annotations
