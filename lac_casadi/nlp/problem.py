@@ -107,9 +107,6 @@ class LacProblem:
         outs.append(self.sym.capsule_distances(q))
         self._exact = ca.Function("lac_exact_metrics", [q], [ca.vertcat(*outs)])
         self._exact_map = self._exact.map(self.horizon)
-        # CasADi's objects are not thread-safe, and its calls release the GIL: evaluations on
-        # two threads at once (of any CasADi function, NumPy inputs become DM) take turns.
-        self._eval_lock = CASADI_LOCK
         flanges = ca.vertcat(*[self.sym.flange_pose(arm.name)(q)[0] for arm in self.robot.arms])
         self._flange_map = ca.Function("lac_flange_positions", [q], [flanges]).expand().map(self.horizon)
         self._terms_map = self.stage.terms.map(self.horizon)
@@ -415,14 +412,14 @@ class LacProblem:
         q_traj = np.asarray(q_traj, dtype=float).reshape(N, nq)
         hist = np.vstack([request.q_commanded, q_traj])
         args = (hist[3:].T, hist[2:-1].T, hist[1:-2].T, hist[:-3].T, self.pack_targets(request))
-        with self._eval_lock:
+        with CASADI_LOCK:  # CasADi is not thread-safe (NumPy inputs become DM)
             f = np.asarray(self._terms_map(*args))  # (5, N) unweighted
         w = np.asarray(weights.as_tuple())
         terms = {name: float(w[i] * f[i].sum()) for i, name in enumerate(TERM_NAMES)}
         cost = float(sum(terms.values()))
         stage_costs = w @ f
 
-        with self._eval_lock:
+        with CASADI_LOCK:  # CasADi is not thread-safe (NumPy inputs become DM)
             raw = np.asarray(self._exact_map(q_traj.T)).T  # (N, n_out)
         offs, per_arm = 0, []
         for arm in self.robot.arms:
@@ -461,7 +458,7 @@ class LacProblem:
     def position_errors(self, q_traj: np.ndarray, target_p: np.ndarray) -> np.ndarray:
         """(N, n_arms) flange position errors ||x_d - x|| [m] of a plan: the cheap part of :meth:`evaluate`."""
         N, na = self.horizon, self.n_arms
-        with self._eval_lock:
+        with CASADI_LOCK:  # CasADi is not thread-safe (NumPy inputs become DM)
             x = np.asarray(self._flange_map(np.asarray(q_traj, dtype=float).reshape(N, self.nq).T)).T
         return np.linalg.norm(np.asarray(target_p).reshape(N, na, 3) - x.reshape(N, na, 3), axis=2)
 
