@@ -377,6 +377,31 @@ def test_a_deadline_is_refused_where_it_means_nothing(small, cache):
         small.solver("ipopt", options=SolverOptions(deadline=1e-3))
 
 
+def test_an_indefinite_correction_is_dropped_and_the_solve_goes_on(small, cache):
+    """A secant correction that makes the QP's Hessian indefinite (planted with a test-hook build:
+    -1e6 I in every stage block, used from the first QP of the next, warm-started solve) is
+    dropped, and the solve converges to the plan of a solver without it."""
+    hooked = _load(small, cache, extra_flags=("-DLAC_TEST_HOOKS",))
+    lib, handle = hooked._backend._lib, hooked._backend._handle
+    plant, drops = lib.lac_test_plant_correction, lib.lac_test_correction_drops
+    plant.argtypes, plant.restype = [ctypes.c_void_p, ctypes.c_double], None
+    drops.argtypes, drops.restype = [ctypes.c_void_p], ctypes.c_int
+    plain = _load(small, cache)
+    requests, w = _moving_requests(small, 3, 12), Weights()
+    first = hooked.solve(requests[0], w)
+    assert hooked.last_stats.status in (0, 1) and drops(handle) == 0, first.status
+    plant(handle, -1e6)
+    res = hooked.solve(requests[1], w, warm=first)
+    # the planted correction is dropped at the first QP; corrections learnt later in this solve, used
+    # from then on at every QP (the plain model counts as poor here), may be dropped again
+    assert drops(handle) >= 1, (hooked.last_stats.status, hooked.last_stats.qp_status)
+    assert hooked.last_stats.status in (0, 1), res.status  # converged, not QP_Failed
+    ref = plain.solve(requests[1], w, warm=plain.solve(requests[0], w))
+    cost, ref_cost = small.evaluate(res.q_traj, requests[1], w)[0], small.evaluate(ref.q_traj, requests[1], w)[0]
+    assert abs(cost - ref_cost) <= 1e-6 * (1 + abs(ref_cost)), (cost, ref_cost)
+    assert np.abs(res.q_traj - ref.q_traj).max() <= 1e-4
+
+
 def test_one_slow_measurement_does_not_stop_every_later_solve(small, cache):
     """The deadline's reserves come from measured times. One slow measurement (a preempted thread)
     may cut the next solves before their first QP, which measure nothing; the reserves must still

@@ -117,6 +117,10 @@ struct lac_solver {
   int t_fresh;           /* which of t_full (1), t_cost (2), t_qp_setup (4) this solve measured */
   double* err_out; /* where each solve writes its plan's position errors (NULL: nowhere) */
   double p[LAC_NP], x0[LAC_NV]; /* lac_plan's packed inputs */
+#ifdef LAC_TEST_HOOKS
+  int test_poor;  /* the next solve treats the plain model as poor from its first QP */
+  int test_drops; /* corrections dropped for an indefinite QP Hessian, over the instance's life */
+#endif
 };
 
 lac_solver* lac_create(void) { return (lac_solver*) calloc(1, sizeof(lac_solver)); }
@@ -464,6 +468,20 @@ void lac_test_set_reserves(lac_solver* s, double t_full, double t_cost, double t
   s->t_cost = t_cost;
   s->t_qp_setup = t_qp_setup;
 }
+
+/* Tests only: a correction c I in every stage block, which the next solve keeps when it continues
+ * this one (lac_start_secant) and uses from its first QP. */
+void lac_test_plant_correction(lac_solver* s, double c) {
+  int k, i;
+  memset(s->sc, 0, sizeof(s->sc));
+  for (k = 0; k < LAC_N; ++k)
+    for (i = 0; i < LAC_NQ; ++i) s->sc[k][i * LAC_NQ + i] = c;
+  s->sc_on = 1;
+  s->test_poor = 1;
+}
+
+/* Tests only: how often a solve of this instance dropped its corrections for an indefinite QP. */
+int lac_test_correction_drops(const lac_solver* s) { return s->test_drops; }
 #endif
 
 /* No time left before the solve's deadline (t_end on lac_clock; 0: none) for work that takes `need` s? */
@@ -535,6 +553,10 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
   /* a step of this solve was backtracked or delivered less than half or more than twice its
    * prediction: from then on the QPs use the corrected model (see lac_secant) */
   int poor = 0;
+#ifdef LAC_TEST_HOOKS
+  poor = s->test_poor;
+  s->test_poor = 0;
+#endif
   const double w5 = p[3 * LAC_NQ + LAC_N * LAC_NT + 4];
   int i, it = 0, status = 2, ret, qp_iters = 0, qp_status = 0, qp_active = 0, n_eval = 0, n_cost = 0, evaluated = 0;
   /* the deadline on lac_clock: no QP starts without the time to evaluate its step after it, no
@@ -595,6 +617,9 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
     if (qi.status == LAC_QP_NOT_PD && s->sc_on) { /* the correction made the model indefinite: drop it */
       memset(s->sc, 0, sizeof(s->sc));
       s->sc_on = 0;
+#ifdef LAC_TEST_HOOKS
+      ++s->test_drops;
+#endif
       continue;
     }
 #endif
