@@ -22,6 +22,7 @@ from typing import IO
 
 from ..errors import InputError, closest_names
 from ..nlp import LacProblem, Solver, SolverOptions
+from ..nlp.config import deadline_refused
 from ..nlp.solvers import FORMULATIONS
 from ..nlp.solvers import make_solver as in_process_solver
 from .build import generate, lookup
@@ -197,10 +198,7 @@ def make_solver(
         raise InputError("generated solvers cover the horizon formulation only; use formulation='horizon'")
     options = options or SolverOptions()
     if options.deadline is not None and kind not in GN_KINDS:
-        raise InputError(
-            f"SolverOptions.deadline is a setting of the generated gn kinds (gn, gn-rti); kind {kind!r} has none "
-            "(leave it None, or bound the work with max_iter)"
-        )
+        raise deadline_refused(f"kind {kind!r}")
     build = generate(problem, kind, options, out=folder, flags=flags, compiler=compiler, progress=progress, log=log)
     backend = open_backend(build, problem, options)
     solver = Solver(problem, kind, "horizon", options, backend=backend, label=f"{kind}-generated")

@@ -5,9 +5,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-from ..errors import LacError
+from ..errors import InputError, LacError
 
-__all__ = ["ProblemConfig", "SolverOptions", "Weights"]
+__all__ = ["ProblemConfig", "SolverOptions", "Weights", "deadline_refused"]
 
 
 def _check_nonneg(obj, names):
@@ -175,3 +175,11 @@ class SolverOptions:
         d = self.deadline
         if d is not None and (isinstance(d, bool) or not isinstance(d, (int, float)) or not math.isfinite(d) or d <= 0):
             raise LacError(f"SolverOptions.deadline = {d!r}; it must be None (no limit) or a finite time > 0 [s]")
+
+
+def deadline_refused(owner: str) -> InputError:
+    """The error for ``SolverOptions.deadline`` given to ``owner`` (a solver kind that has none)."""
+    return InputError(
+        f"SolverOptions.deadline is a setting of the generated gn kinds (gn, gn-rti); {owner} has none "
+        "(leave it None, or bound the work with max_iter)"
+    )

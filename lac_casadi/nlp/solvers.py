@@ -29,7 +29,7 @@ import numpy as np
 
 from ..errors import InputError
 from .backend import Backend, SolveStats, WarmStart
-from .config import SolverOptions, Weights
+from .config import SolverOptions, Weights, deadline_refused
 from .lifted import LIFTED_METHODS, LiftedBackend
 from .nlp_backend import (
     METHODS,
@@ -429,8 +429,5 @@ def make_solver(
     if formulation not in FORMULATIONS:
         raise InputError(f"unknown formulation {formulation!r}; valid formulations are: {', '.join(FORMULATIONS)}")
     if options is not None and options.deadline is not None:
-        raise InputError(
-            f"SolverOptions.deadline is a setting of the generated gn kinds (gn, gn-rti); the in-process {method!r} "
-            "has none (leave it None, or bound the work with max_iter)"
-        )
+        raise deadline_refused(f"the in-process {method!r}")
     return Solver(problem, method, formulation, options or SolverOptions())
