@@ -215,6 +215,9 @@ class GnBackend(BackendBase):
     """
 
     uses_multipliers = False  # lam_x0 is not used: the dual QP starts from the unconstrained step
+    # the C solve projects x0 as LacProblem.feasible_plan does and measures the plan's excess over
+    # the limits (lac_stats.pr_inf, vel_inf), so Solver.solve need not
+    checks_limits = True
 
     def __init__(self, build: BuildInfo, problem: LacProblem, deadline: float | None = None) -> None:
         self.build, self.kind = build, build.kind
@@ -260,7 +263,8 @@ class GnBackend(BackendBase):
         return self._pos_err.copy()
 
     def solve(self, x0: np.ndarray, p: np.ndarray, warm: WarmStart | None = None) -> BackendResult:
-        """One call of the banded Gauss-Newton SQP (``warm`` is not used: see :attr:`uses_multipliers`)."""
+        """One call of the banded Gauss-Newton SQP from ``x0``, which it makes feasible (see
+        :attr:`checks_limits`; ``warm`` is not used: see :attr:`uses_multipliers`)."""
         self._x0[:] = x0
         if p is not self._p:
             self._p[:] = p
@@ -275,7 +279,16 @@ class GnBackend(BackendBase):
             status += f" ({st.iterations} iterations, {self.deadline:g} s)"
         # a deadline's plan is the last accepted iterate: feasible and no worse than the start
         ok = st.status in ((0, 8) if self.kind == "gn-rti" else (0, 1, 8))
-        return BackendResult(self._x.copy(), self._lam.copy(), None, int(st.iterations), status, ok, _stats_copy(st))
+        return BackendResult(
+            self._x.copy(),
+            self._lam.copy(),
+            None,
+            int(st.iterations),
+            status,
+            ok,
+            _stats_copy(st),
+            (st.pr_inf, st.vel_inf),
+        )
 
 
 class IpoptBackend(BackendBase):

@@ -45,6 +45,9 @@ class BackendResult:
         success: The returned point is usable (what counts depends on the kind).
         stats: The backend's own statistics of this call (a generated kind's
             :class:`~lac_casadi.codegen.solver_lib.LacStats` copy), or ``None``.
+        limit_excess: ``(bounds, steps)``: by how much ``x`` leaves the joint bounds and the
+            velocity limits [rad] (each the largest excess, 0 within them), measured by a
+            backend that :attr:`Backend.checks_limits`; else ``None``.
     """
 
     x: np.ndarray
@@ -54,6 +57,7 @@ class BackendResult:
     status: str
     success: bool
     stats: Any = None
+    limit_excess: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -89,6 +93,11 @@ class Backend(Protocol):
         uses_multipliers: :meth:`solve` uses ``warm.lam_x`` (the generated gn kinds
             do not: their dual QP starts from the unconstrained step).
         uses_step_multipliers: :meth:`solve` uses ``warm.lam_g`` and returns ``lam_g``.
+        checks_limits: :meth:`solve` makes any finite ``x0`` feasible itself, with the projection of
+            :meth:`~lac_casadi.nlp.problem.LacProblem.feasible_plan` (so it may be given the
+            unprojected guess), and returns the plan's ``limit_excess``. The
+            :class:`~lac_casadi.nlp.solvers.Solver` then skips its own projection and limit
+            reductions (tested to give the same plans and statuses as with them).
         params: A parameter buffer of length ``n_params`` that :meth:`solve` reads
             when it is passed as ``p`` (the caller packs into it, no copy), or ``None``.
         last_stats: The statistics of the last call (generated gn kinds: the struct the
@@ -98,6 +107,7 @@ class Backend(Protocol):
 
     uses_multipliers: bool
     uses_step_multipliers: bool
+    checks_limits: bool
     params: np.ndarray | None
     last_stats: Any
 
@@ -112,10 +122,11 @@ class Backend(Protocol):
 
 class BackendBase:
     """Defaults of the optional capabilities of :class:`Backend`: multipliers taken, no step
-    multipliers, no parameter buffer, no statistics, no position errors."""
+    multipliers, limits checked by the solver, no parameter buffer, no statistics, no position errors."""
 
     uses_multipliers: bool = True
     uses_step_multipliers: bool = False
+    checks_limits: bool = False
     params: np.ndarray | None = None
     last_stats: Any = None
 

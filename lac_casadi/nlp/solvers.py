@@ -102,6 +102,7 @@ class _Plan:
     iterations: int
     status: str
     ok: bool
+    limit_excess: tuple[float, float] | None = None  # (bounds, steps) [rad], from a backend that checks_limits
 
 
 class Solver:
@@ -226,20 +227,30 @@ class Solver:
         t0 = time.perf_counter()  # wall_time is the whole call: checks, warm start, solve, limits, result
         request, weights = self._checked(request, weights, skip_checks)
         q_last = request.q_commanded[-1]
-        guess, lam, lam_g = self._initial_guess(request, warm)
         # checked once here: no solver runs when no first step can reach the bounds
         infeasible = self.problem.start_infeasibility(q_last)
+        # a backend that checks the limits itself is given the unprojected guess (it projects it
+        # as feasible_plan does) and reports the plan's excess; the projected guess is then made
+        # only where a failed plan falls back to it
+        in_backend = infeasible is None and self._backend.checks_limits and self.formulation == "horizon"
+        raw, lam, lam_g = self._initial_guess(request, warm)
+        guess = None if in_backend else self.problem.feasible_plan(raw, q_last)
         if infeasible is not None:
             plan = _Plan(guess, None, None, 0, infeasible, False)
         else:
             try:
-                plan = self._run(request, weights, guess, lam, lam_g)
+                plan = self._run(request, weights, raw if in_backend else guess, lam, lam_g)
             except RuntimeError as exc:
                 # CasADi reports a numerical failure inside a solve (an evaluation that fails, a
                 # factorisation) as RuntimeError: a failed solve, with its text. Any other
                 # exception is a programming error and propagates, never disguised as a failure.
+                guess = self.problem.feasible_plan(raw, q_last) if guess is None else guess
                 plan = _Plan(guess, None, None, 0, f"solver error: {exc}", False)
-        self._check_limits(plan, guess, q_last, check_steps=infeasible is None)
+        if plan.limit_excess is not None and np.isfinite(plan.q_traj).all():
+            self._judge_excess(plan, *plan.limit_excess)
+        else:  # measured here; a non-finite plan is replaced by the projected guess
+            guess = self.problem.feasible_plan(raw, q_last) if guess is None else guess
+            self._check_limits(plan, guess, q_last, check_steps=infeasible is None)
         return self._result(plan, request, weights, t0, evaluate)
 
     def _checked(self, request: PlanRequest, weights: Weights | None, skip_checks: bool) -> tuple[PlanRequest, Weights]:
@@ -263,15 +274,21 @@ class Solver:
             plan.status, plan.ok = f"{plan.status}; non-finite solution discarded", False
             plan.q_traj, plan.lam_x, plan.lam_g = guess, None, None
             violation = float(np.max(np.maximum(lo - plan.q_traj, plan.q_traj - hi)))
-        if violation > LIMIT_TOL:
-            plan.status, plan.ok = f"{plan.status}; joint bounds violated by {violation:.3g} rad", False
+        excess = -math.inf
         if check_steps:  # an infeasible start's status already says why its plan cannot keep them
             # one reduction over all N steps, the first against the last command; -inf where unlimited
             steps = np.abs(np.diff(plan.q_traj, axis=0, prepend=q_last[None]))
             excess = float(np.max(steps - self._max_step))
-            if excess > LIMIT_TOL:
-                plan.status = f"{plan.status}; joint velocity limits violated by {excess:.3g} rad per step"
-                plan.ok = False
+        self._judge_excess(plan, violation, excess)
+
+    @staticmethod
+    def _judge_excess(plan: _Plan, bounds: float, steps: float) -> None:
+        """Fail a plan (in place) whose joint-bound or velocity-limit excess [rad] is beyond LIMIT_TOL."""
+        if bounds > LIMIT_TOL:
+            plan.status, plan.ok = f"{plan.status}; joint bounds violated by {bounds:.3g} rad", False
+        if steps > LIMIT_TOL:
+            plan.status = f"{plan.status}; joint velocity limits violated by {steps:.3g} rad per step"
+            plan.ok = False
 
     def _position_errors(self, q_traj: np.ndarray, request: PlanRequest) -> np.ndarray:
         """(N, n_arms) flange position errors [m]: the backend's if it has them, else the problem's."""
@@ -317,8 +334,9 @@ class Solver:
     def _initial_guess(
         self, request: PlanRequest, warm: LacResult | None
     ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
-        """(N, nq) feasible initial plan, and the shifted multipliers (lam_x, lam_g) or ``None``."""
-        prob, N = self.problem, self.problem.horizon
+        """(N, nq) initial plan (not yet made feasible: :meth:`LacProblem.feasible_plan`), and the
+        shifted multipliers (lam_x, lam_g) or ``None``."""
+        N = self.problem.horizon
         # a backend that takes no multipliers (the generated gn kinds) is not given shifted ones
         lam = lam_g = None
         if warm is not None:
@@ -330,8 +348,9 @@ class Solver:
         else:
             guess = np.tile(request.q_current, (N, 1))
         # the shifted plan's extrapolated last step, or a cold start away from the last command,
-        # may break the velocity limits: every kind starts from a feasible point
-        return prob.feasible_plan(guess, request.q_commanded[-1]), lam, lam_g
+        # may break the velocity limits: every kind starts from a feasible point (solve projects
+        # it, or the backend does: Backend.checks_limits)
+        return guess, lam, lam_g
 
     def _run(
         self,
@@ -362,6 +381,7 @@ class Solver:
             out.iterations,
             out.status,
             out.success,
+            out.limit_excess if self._backend.checks_limits else None,
         )
 
     def _solve_sequential(

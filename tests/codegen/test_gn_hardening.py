@@ -19,7 +19,8 @@ from conftest import HOME, failure_reasons, hold_request, mirrored
 from lac_casadi.codegen import load_solver
 from lac_casadi.codegen.build import NATIVE_FLAGS
 from lac_casadi.codegen.solver_lib import LacStats, check_stats_layout
-from lac_casadi.nlp import LacProblem, ProblemConfig, SolverOptions, Weights
+from lac_casadi.nlp import LacProblem, ProblemConfig, Solver, SolverOptions, Weights
+from lac_casadi.nlp.backend import BackendBase
 
 N = 5
 
@@ -427,3 +428,92 @@ def test_one_slow_measurement_does_not_stop_every_later_solve(small, cache):
     # machine, which the wall clock counts), and most converge
     assert sum(it == 0 for it in iterations[8:]) <= 1, f"{statuses} {iterations}"
     assert sum(s in (0, 1) for s in statuses[8:]) > len(statuses[8:]) / 2, f"{statuses} {iterations}"
+
+
+# --- the limits checked in C: the Solver's fast path against its own reference --------------
+
+
+class _ReferenceChecks(BackendBase):
+    """A gn backend with Backend.checks_limits off: Solver.solve projects each guess and reduces
+    the plan's limits in numpy, as it does for every in-process kind."""
+
+    uses_multipliers = False
+    checks_limits = False
+
+    def __init__(self, inner):
+        self.inner, self.params = inner, inner.params
+
+    @property
+    def last_stats(self):
+        return self.inner.last_stats
+
+    def solve(self, x0, p, warm=None):
+        return self.inner.solve(x0, p, warm)
+
+    def position_errors(self, x):
+        return self.inner.position_errors(x)
+
+
+def _awkward_requests(problem, seed):
+    """Warm updates that bind the rate limits, cold starts far from the last command, a start just
+    outside a bound (the first step clips it back), one no step can bring back, and warm updates after it."""
+    reqs = _moving_requests(problem, 60, seed)
+    lo, _ = problem.bounds()
+    s = problem.max_step()
+    q = mirrored(HOME)
+    base = hold_request(problem, q)
+    j = problem.robot.joint_names.index("right_joint_2")
+    far = problem.request(q + 4 * s, q, base.target_p, base.target_R)
+    near = q.copy()
+    near[j] = lo[j] - 0.5 * s[j]
+    outside = q.copy()
+    outside[j] = lo[j] - 5 * s[j]
+    extra = [far, problem.request(near, near, base.target_p, base.target_R)]
+    extra += [problem.request(outside, outside, base.target_p, base.target_R), far]
+    return reqs[:30] + extra + reqs[30:]
+
+
+def _fast_and_reference(small, cache, requests):
+    """Each request solved by two instances of one library, one through each path, warm-started on its own plans."""
+    fast = _load(small, cache)
+    reference = Solver(small, "gn", "horizon", SolverOptions(), backend=_ReferenceChecks(_load(small, cache).backend))
+    projections = {"fast": 0, "reference": 0}
+    lo, hi = small.bounds()
+    s = small.max_step()
+    out = []
+    warm = {"fast": None, "reference": None}
+    for req in requests:
+        pair = {}
+        for name, solver in (("fast", fast), ("reference", reference)):
+            calls = []
+            original = small.feasible_plan
+            small.feasible_plan = lambda *a, _c=calls, _f=original: _c.append(1) or _f(*a)
+            try:
+                res = solver.solve(req, Weights(), warm=warm[name], skip_checks=True, evaluate=False)
+            finally:
+                del small.feasible_plan
+            projections[name] += len(calls)
+            pair[name] = res
+            warm[name] = res if res.success or res.best_effort else warm[name]
+            if name == "fast" and not res.status.startswith("infeasible"):
+                # the excess the C solve reports is the numpy reduction of the plan it returned
+                q, st = res.q_traj, solver.last_stats
+                bounds = max(0.0, float(np.max(np.maximum(lo - q, q - hi))))
+                steps = np.abs(np.diff(q, axis=0, prepend=req.q_commanded[-1][None]))
+                assert st.pr_inf == bounds and st.vel_inf == max(0.0, float(np.max(steps - s))), req
+        out.append(pair)
+    return out, projections
+
+
+def test_limits_checked_in_c_give_the_plans_and_statuses_of_the_numpy_checks(small, cache):
+    pairs, projections = _fast_and_reference(small, cache, _awkward_requests(small, 7))
+    statuses = [p["fast"].status for p in pairs]
+    for p in pairs:
+        f, r = p["fast"], p["reference"]
+        assert np.array_equal(f.q_traj, r.q_traj), (f.status, r.status)
+        assert (f.status, f.success, f.best_effort, f.iterations) == (r.status, r.success, r.best_effort, r.iterations)
+    # the sequence reached what it is for, and the two paths differ where they should
+    assert any(s.startswith("infeasible") for s in statuses) and any("Solve_Succeeded" in s for s in statuses)
+    assert projections["reference"] == len(pairs), "the reference path projects every guess"
+    infeasible = sum(s.startswith("infeasible") for s in statuses)
+    assert projections["fast"] == infeasible, "the fast path projects only where no C solve runs"

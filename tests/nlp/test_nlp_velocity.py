@@ -371,3 +371,61 @@ def test_a_plan_that_breaks_the_limits_is_not_a_success(limited, step):
 def test_velocity_fraction_must_be_positive_and_finite(fraction):
     with pytest.raises(LacError, match="ProblemConfig.velocity_fraction"):
         ProblemConfig(velocity_fraction=fraction)
+
+
+# --- a backend that checks the limits itself (Backend.checks_limits) ----------------------
+
+
+class _SelfCheckingBackend(BackendBase):
+    """Declares checks_limits: records its guesses, returns a fixed plan and the excess it is told to report."""
+
+    checks_limits = True
+
+    def __init__(self, plan, excess):
+        self.plan, self.excess, self.guesses = plan, excess, []
+
+    def solve(self, x0, p, warm=None):
+        self.guesses.append(np.array(x0).reshape(N, -1))
+        x = self.plan.reshape(-1).copy()
+        return BackendResult(x, None, None, 1, "Solve_Succeeded", True, None, self.excess)
+
+
+def test_a_backend_that_checks_the_limits_gets_the_raw_guess_and_is_judged_by_its_excess(limited):
+    s = limited.max_step()
+    q_last = mirrored(HOME)
+    base = hold_request(limited, q_last)
+    cold = limited.request(q_last + 3 * s, q_last, base.target_p, base.target_R)  # 3 steps from the last command
+    plan = np.tile(q_last, (N, 1))
+    # within the tolerance: a success, and the guess reached the backend unprojected
+    backend = _SelfCheckingBackend(plan, (0.0, 0.5e-8))
+    res = Solver(limited, "sqp", "horizon", SolverOptions(), backend=backend).solve(cold)
+    assert res.success, res.status
+    assert np.array_equal(backend.guesses[-1], np.tile(q_last + 3 * s, (N, 1))), "no projection by the Solver"
+    # the reported excess decides, not a reduction of the Solver's own (this plan keeps every limit)
+    for excess, text in [
+        ((0.0, 2e-8), "; joint velocity limits violated by 2e-08 rad per step"),
+        ((3e-6, 0.0), "; joint bounds violated by 3e-06 rad"),
+    ]:
+        res = Solver(limited, "sqp", "horizon", SolverOptions(), backend=_SelfCheckingBackend(plan, excess)).solve(cold)
+        assert not res.success and text in res.status, res.status
+
+
+def test_a_non_finite_plan_of_a_self_checking_backend_falls_back_to_the_projected_guess(limited):
+    s = limited.max_step()
+    q_last = mirrored(HOME)
+    base = hold_request(limited, q_last)
+    cold = limited.request(q_last + 3 * s, q_last, base.target_p, base.target_R)
+    plan = np.tile(q_last, (N, 1))
+    plan[2, 4] = np.nan
+    res = Solver(limited, "sqp", "horizon", SolverOptions(), backend=_SelfCheckingBackend(plan, (0.0, 0.0))).solve(cold)
+    assert not res.success and "non-finite solution discarded" in res.status, res.status
+    _check_feasible(limited, res.q_traj, q_last)
+    assert np.array_equal(res.q_traj, limited.feasible_plan(np.tile(q_last + 3 * s, (N, 1)), q_last))
+
+
+def test_an_infeasible_start_reaches_no_self_checking_backend(limited):
+    backend = _SelfCheckingBackend(np.zeros((N, limited.nq)), (0.0, 0.0))
+    res = Solver(limited, "sqp", "horizon", SolverOptions(), backend=backend).solve(_outside_request(limited, 0.1))
+    assert not backend.guesses and res.status.startswith("infeasible:"), res.status
+    lo, hi = limited.bounds()
+    assert np.all(res.q_traj >= lo) and np.all(res.q_traj <= hi)

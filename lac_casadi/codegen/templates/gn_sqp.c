@@ -317,10 +317,11 @@ static void lac_secant(lac_solver* s) {
 }
 
 /* The corrections at the start of a solve (see lac_secant): the previous solve's, moved one step
- * earlier with its plan, when this solve continues it (its initial guess x0 is that plan shifted
- * by one step, to 1e-8 rad, the rows a feasible start clips to the rate limits included, up to the
- * extrapolated last step); otherwise none, so that a solve from
- * any other start does not depend on what the instance solved before. Called before s->x changes. */
+ * earlier with its plan, when this solve continues it (its feasible start, x0 after
+ * lac_feasible_start, is that plan shifted by one step, to 1e-8 rad, up to the extrapolated last
+ * step: whether the caller or the solver made x0 feasible, the decision is the same); otherwise
+ * none, so that a solve from any other start does not depend on what the instance solved before.
+ * Called before s->x changes. */
 static void lac_start_secant(lac_solver* s, const double* x0) {
   int i, same = s->sc_on;
   if (!same) return; /* every correction is zero already */
@@ -379,9 +380,10 @@ static double lac_kkt_residual(const lac_solver* s) {
 }
 
 /* The start: x0 moved into the feasible set step by step (each q_k into the joint bounds and
- * within the rate limit of q_{k-1}). Returns 0, or 1 if q_0 lies so far outside the joint
- * bounds that no first step reaches them. */
-static int lac_feasible_start(lac_solver* s, const double* x0, const double* p) {
+ * within the rate limit of q_{k-1}), written to `out` (the projection LacProblem.feasible_plan
+ * makes: a feasible x0 is returned unchanged). Returns 0, or 1 if q_0 lies so far outside the
+ * joint bounds that no first step reaches them (`out` is then not written). */
+static int lac_feasible_start(lac_solver* s, const double* x0, const double* p, double* out) {
   const double* q0 = p + 2 * LAC_NQ;
   int k, j;
   for (j = 0; j < LAC_NQ; ++j) {
@@ -392,7 +394,7 @@ static int lac_feasible_start(lac_solver* s, const double* x0, const double* p) 
   }
   for (k = 0; k < LAC_N; ++k)
     for (j = 0; j < LAC_NQ; ++j) {
-      const double prev = k ? s->x[(k - 1) * LAC_NQ + j] : q0[j];
+      const double prev = k ? out[(k - 1) * LAC_NQ + j] : q0[j];
       double lo = prev - lac_max_step[j], hi = prev + lac_max_step[j], v = x0[k * LAC_NQ + j];
       if (k == 0) {
         lo = s->step_lo[j];
@@ -401,7 +403,7 @@ static int lac_feasible_start(lac_solver* s, const double* x0, const double* p) 
         if (lo < lac_lbx[j]) lo = lac_lbx[j];
         if (hi > lac_ubx[j]) hi = lac_ubx[j];
       }
-      s->x[k * LAC_NQ + j] = v < lo ? lo : (v > hi ? hi : v);
+      out[k * LAC_NQ + j] = v < lo ? lo : (v > hi ? hi : v);
     }
   return 0;
 }
@@ -570,17 +572,17 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
   s->t_fresh = 0;
   memset(s->lam, 0, sizeof(s->lam));
   memset(s->lam_v, 0, sizeof(s->lam_v));
-  lac_start_secant(s, x0);
-  if (lac_check_inputs(x0, p)) { /* the plan returned holds q_0 where it is finite */
+  /* the feasible start goes to the trial buffer first: lac_start_secant compares it with the
+   * previous plan, which s->x still holds */
+  status = lac_check_inputs(x0, p) ? 7 : lac_feasible_start(s, x0, p, s->xt) ? 6 : 0;
+  lac_start_secant(s, status ? x0 : s->xt);
+  if (status) { /* invalid input, or no first step reaches the bounds: the plan returned holds q_0 */
     for (i = 0; i < LAC_NV; ++i) s->x[i] = p[2 * LAC_NQ + i % LAC_NQ];
     s->cache_valid = 0;
-    return lac_finish(s, p, x_out, lam_x, stats, 7, 0, 0, du, 0.0, NAN, 0, 0, 0, 0, 0, t_start, 0);
+    return lac_finish(s, p, x_out, lam_x, stats, status, 0, 0, du, 0.0, NAN, 0, 0, 0, 0, 0, t_start, 0);
   }
-  if (lac_feasible_start(s, x0, p)) {
-    for (i = 0; i < LAC_NV; ++i) s->x[i] = p[2 * LAC_NQ + i % LAC_NQ];
-    s->cache_valid = 0;
-    return lac_finish(s, p, x_out, lam_x, stats, 6, 0, 0, du, 0.0, NAN, 0, 0, 0, 0, 0, t_start, 0);
-  }
+  memcpy(s->x, s->xt, sizeof(s->x));
+  status = 2;
   lac_shift_guess(s);
   ret = lac_eval_full(s, s->x, p, &f, s->g, s->hs, &s->rec);
   ++n_eval;
