@@ -11,6 +11,7 @@ Quaternions are (w, x, y, z) in the arrays here and x, y, z, w on the wire (geom
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Sequence
 
 import numpy as np
@@ -46,7 +47,9 @@ __all__ = [
     "diagnostic_array",
     "joint_state_msg",
     "path_msg",
+    "PlanEncoder",
     "plan_msg",
+    "plan_slopes",
     "quats_of",
     "read_joint_state",
     "read_path",
@@ -207,13 +210,92 @@ def plan_msg(names: Sequence[str], t_ns: int, times_s: np.ndarray, values: np.nd
     The velocities are each segment's slope [rad/s] (zero at the last knot, where the plan holds).
     """
     values = np.asarray(values, dtype=float)
-    slopes = np.zeros_like(values)
-    slopes[:-1] = np.diff(values, axis=0) / np.diff(times_s)[:, None]
+    slopes = plan_slopes(np.asarray(times_s, dtype=float), values)
     points = [
         JointTrajectoryPoint(positions=q, velocities=s, time_from_start=duration_msg(ts))
         for q, s, ts in zip(values.tolist(), slopes.tolist(), np.asarray(times_s, dtype=float).tolist(), strict=True)
     ]
     return JointTrajectory(header=Header(stamp=time_msg(t_ns), frame_id=""), joint_names=list(names), points=points)
+
+
+def plan_slopes(times_s: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Each plan segment's slope [rad/s] at its first knot (zero at the last knot, where the plan holds)."""
+    slopes = np.empty_like(values)
+    slopes[:-1] = (values[1:] - values[:-1]) / (times_s[1:] - times_s[:-1])[:, None]
+    slopes[-1] = 0.0
+    return slopes
+
+
+class PlanEncoder:
+    """The CDR bytes of :func:`plan_msg` written straight from the arrays, for plans of one shape.
+
+    The planner publishes a plan of the same joint names and knot count at every update. The
+    message's layout then never changes: the encoder lays it out once (with the codec of
+    :mod:`~lac_casadi.ros.cdr`) and keeps it as a prefix (the header, the names, the point count)
+    and the points as rows of 8-byte words; per plan it fills the rows' positions, slopes and
+    times and joins the bytes, without building the message's point objects. The bytes are those
+    of ``plan_msg(...).serialize()`` (the tests compare them, and with Cyclone DDS's serializer);
+    :func:`~lac_casadi.ros.dds.write_cdr` publishes them.
+
+    Layout of one point (plain CDR; P is its positions' first byte, which the alignment of
+    doubles puts at a multiple of 8 after the encapsulation header): positions at P, the
+    velocities' count (and 4 bytes of padding) at P + 8 nq, the velocities at P + 8 nq + 8, the
+    empty accelerations' and effort's counts at P + 16 nq + 8, time_from_start (int32 sec, uint32
+    nanosec) at P + 16 nq + 16, the next point's count and padding at P + 16 nq + 24, and its
+    positions at P + 16 nq + 32, whatever the names before them. So the points, from the first
+    one's positions on, are rows of 2 nq + 4 words (the last row one word short).
+
+    Args:
+        names: The joint names, in the order of the values' columns.
+        n_points: The knot count of every plan.
+
+    Raises:
+        InputError: No names, or fewer than two knots.
+    """
+
+    def __init__(self, names: Sequence[str], n_points: int) -> None:
+        if not names or n_points < 2:
+            raise InputError(f"a plan needs joint names and at least 2 knots; got {len(names)} names, {n_points} knots")
+        self.names = list(names)
+        self.n_points = int(n_points)
+        nq = len(self.names)
+        zeros = [0.0] * nq
+        proto = JointTrajectory(
+            header=Header(stamp=time_msg(0), frame_id=""),
+            joint_names=self.names,
+            points=[JointTrajectoryPoint(positions=zeros, velocities=zeros) for _ in range(self.n_points)],
+        )
+        template = bytes(proto.serialize())
+        width = 2 * nq + 4
+        first = len(template) - (self.n_points * width - 1) * 8  # the first point's positions
+        self._prefix = template[:first]
+        self._rows = np.frombuffer(template[first:] + bytes(8), dtype="<f8").reshape(self.n_points, width).copy()
+
+    def encode(self, t_ns: int, times_s: np.ndarray, values: np.ndarray) -> bytes:
+        """The message of ``plan_msg(names, t_ns, times_s, values)`` as CDR with its header.
+
+        Raises:
+            InputError: ``values`` not (n_points, nq), or ``times_s`` not (n_points,).
+        """
+        values = np.asarray(values, dtype=float)
+        times_s = np.asarray(times_s, dtype=float)
+        nq = len(self.names)
+        if values.shape != (self.n_points, nq) or times_s.shape != (self.n_points,):
+            raise InputError(
+                f"PlanEncoder for {self.n_points} knots of {nq} joints got values of shape {values.shape} "
+                f"and times of shape {times_s.shape}"
+            )
+        rows = self._rows.copy()
+        rows[:, :nq] = values
+        rows[:, nq + 1 : 2 * nq + 1] = plan_slopes(times_s, values)
+        ns = np.rint(times_s * 1e9).astype(np.int64)
+        sec = ns // 1_000_000_000
+        rows.view("<i8")[:, 2 * nq + 2] = sec + ((ns - sec * 1_000_000_000) << 32)  # int32 sec, uint32 nanosec
+        sec0, nanosec0 = divmod(int(t_ns), 1_000_000_000)
+        return self._prefix[:4] + _STAMP.pack(sec0, nanosec0) + self._prefix[12:] + rows.tobytes()[:-8]
+
+
+_STAMP = struct.Struct("<iI")
 
 
 def read_plan(msg: JointTrajectory, names: Sequence[str]) -> tuple[int, np.ndarray, np.ndarray]:

@@ -13,7 +13,8 @@ import os
 import time
 from typing import Any
 
-from cyclonedds.core import Qos
+from cyclonedds._clayer import ddspy_write
+from cyclonedds.core import DDSException, Qos
 from cyclonedds.domain import DomainParticipant
 from cyclonedds.pub import DataWriter
 from cyclonedds.qos import Policy
@@ -38,6 +39,7 @@ __all__ = [
     "stamp_ns",
     "target_path_topic",
     "time_msg",
+    "write_cdr",
 ]
 
 JOINT_STATES_TOPIC = "/joint_states"
@@ -112,6 +114,23 @@ def duration_seconds(d: Duration) -> float:
     if not 0 <= int(d.nanosec) < 1_000_000_000:
         return math.nan
     return int(d.sec) + int(d.nanosec) * 1e-9
+
+
+def write_cdr(writer: DataWriter, data: bytes) -> None:
+    """Publish one sample on ``writer`` that is already encoded: ``data`` is its CDR with the
+    encapsulation header (as ``msg.serialize()`` returns it, or a
+    :class:`~lac_casadi.ros.convert.PlanEncoder`).
+
+    This is what :meth:`DataWriter.write` does after it has serialized its sample: the bytes padded
+    to a multiple of 4 and handed to Cyclone DDS's C write. A reader gets the sample
+    ``writer.write(msg)`` would give it (tested against it).
+
+    Raises:
+        DDSException: The write failed.
+    """
+    ret = ddspy_write(writer._ref, data.ljust((len(data) + 3) & ~3, b"\0"))
+    if ret < 0:
+        raise DDSException(ret, f"Occurred while writing encoded sample in {writer!r}")
 
 
 class Bus:

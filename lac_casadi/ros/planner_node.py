@@ -31,8 +31,19 @@ from ..sim.plan import Plan
 from ..sim.planners import LacPlanner, PlanInput, PlannerResult
 from ..sim.settings import RunSettings
 from ..tasks.scenarios import load_scenario
-from .convert import ERROR, OK, WARN, BadMessage, LateMessage, StampGuard, plan_msg, read_joint_state, read_path, status
-from .dds import JOINT_STATES_TOPIC, PLAN_TOPIC, Bus, now_ns, target_path_topic
+from .convert import (
+    ERROR,
+    OK,
+    WARN,
+    BadMessage,
+    LateMessage,
+    PlanEncoder,
+    StampGuard,
+    read_joint_state,
+    read_path,
+    status,
+)
+from .dds import JOINT_STATES_TOPIC, PLAN_TOPIC, Bus, now_ns, target_path_topic, write_cdr
 from .messages import JointState, JointTrajectory
 from .messages import Path as PathMsg
 from .node import Node
@@ -88,6 +99,7 @@ class _Planner:
         self.js_reader = bus.reader(JOINT_STATES_TOPIC, JointState)
         self.path_readers = {a: bus.reader(target_path_topic(a), PathMsg) for a in self.paths.arms}
         self.plan_writer = bus.writer(PLAN_TOPIC, JointTrajectory)
+        self.plan_encoder = PlanEncoder(self.names, self.horizon + 1)
         self.waitset = WaitSet(bus.participant)
         self.waitset.attach(ReadCondition(self.js_reader, SampleState.Any | ViewState.Any | InstanceState.Any))
         self.next_update_ns: int | None = None
@@ -170,9 +182,9 @@ class _Planner:
         if usable:
             times = self.period * np.arange(self.horizon + 1)
             values = np.vstack([q_d_now[None], res.q_traj])
-            msg = plan_msg(self.names, stamp, times, values)
+            data = self.plan_encoder.encode(stamp, times, values)
             marks["encoded"] = now_ns()
-            self.plan_writer.write(msg)
+            write_cdr(self.plan_writer, data)
             marks["published"] = now_ns()
             latency_ms = (marks["published"] - stamp) * 1e-6
             self.last_plan, self.warm = Plan(t + times, values), res

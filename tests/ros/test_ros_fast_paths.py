@@ -1,7 +1,9 @@
 """The nodes' fast paths against their slow twins: the numpy CDR codec against Cyclone DDS's own
-serializer, the batched target sampling against one time at a time (and Pinocchio's SO(3) maps),
-the batched quaternions against geometry.matrix_to_quat, and the live loops' target rows
-written in batches against one row at a time."""
+serializer, the planner's plan encoder against plan_msg (and Cyclone DDS's serializer), the
+write of encoded bytes against DataWriter.write, the batched target sampling against one time
+at a time (and Pinocchio's SO(3) maps), the batched quaternions against
+geometry.matrix_to_quat, and the live loops' target rows written in batches against one row at
+a time."""
 
 from __future__ import annotations
 
@@ -13,10 +15,12 @@ pytest.importorskip("cyclonedds")
 import pinocchio as pin  # noqa: E402
 from cyclonedds.idl import Endianness  # noqa: E402
 
+from lac_casadi.errors import InputError  # noqa: E402
 from lac_casadi.geometry import matrix_to_quat  # noqa: E402
 from lac_casadi.ros import messages as M  # noqa: E402
 from lac_casadi.ros.cdr import CdrError, CdrReader  # noqa: E402
-from lac_casadi.ros.convert import quats_of  # noqa: E402
+from lac_casadi.ros.convert import PlanEncoder, plan_msg, quats_of  # noqa: E402
+from lac_casadi.ros.dds import Bus, write_cdr  # noqa: E402
 from lac_casadi.ros.targets import ArmPath, TargetPaths, exp_so3, log_so3  # noqa: E402
 
 RNG_SEED = 20
@@ -78,6 +82,58 @@ def test_buffers_the_codec_does_not_take_go_to_cyclone_dds():
     for cut in (len(data) - 3, 30, 13):
         with pytest.raises(CdrError):
             M.JointState._read(CdrReader(data[:cut]))
+
+
+def test_the_plan_encoder_writes_the_bytes_of_plan_msg():
+    rng = np.random.default_rng(RNG_SEED)
+    for _ in range(300):
+        # 1-9 names of 0-6 characters (non-ASCII too): every alignment of the first point
+        names = ["".join(rng.choice(list("abz_ü7"), int(rng.integers(0, 7)))) for _ in range(int(rng.integers(1, 10)))]
+        k = int(rng.integers(2, 13))
+        times = np.concatenate([[0.0], np.cumsum(rng.uniform(1e-4, 0.7, k - 1))])
+        if rng.random() < 0.3:
+            times += int(rng.integers(1, 4))  # whole seconds in time_from_start
+        values = rng.normal(scale=2.0, size=(k, len(names)))
+        stamp = int(rng.integers(0, 2**31 - 1)) * 1_000_000_000 + int(rng.integers(0, 10**9))
+        encoder = PlanEncoder(names, k)
+        got = encoder.encode(stamp, times, values)
+        msg = plan_msg(names, stamp, times, values)
+        assert got == msg.serialize() == msg.__idl__.serialize(msg, use_version_2=False)
+        assert encoder.encode(stamp, times, values) == got  # the template is not changed by a call
+    decoded = M.JointTrajectory.deserialize(got)
+    assert decoded.joint_names == names and len(decoded.points) == k
+    np.testing.assert_array_equal(np.array([p.positions for p in decoded.points]), values)
+
+
+def test_the_plan_encoder_refuses_other_shapes():
+    encoder = PlanEncoder(["a", "b"], 3)
+    with pytest.raises(InputError, match=r"3 knots of 2 joints got values of shape \(3, 3\)"):
+        encoder.encode(0, np.arange(3.0), np.zeros((3, 3)))
+    with pytest.raises(InputError, match=r"times of shape \(4,\)"):
+        encoder.encode(0, np.arange(4.0), np.zeros((3, 2)))
+    with pytest.raises(InputError, match="at least 2 knots"):
+        PlanEncoder(["a"], 1)
+
+
+def test_encoded_bytes_written_arrive_as_the_written_message():
+    from ros_helpers import fresh_domain, wait_for
+
+    bus = Bus(fresh_domain())
+    try:
+        writer = bus.writer("/lac/test_encoded", M.JointTrajectory)
+        reader = bus.reader("/lac/test_encoded", M.JointTrajectory, depth=10)
+        names, times = ["j1", "j2", "ü3"], np.array([0.0, 0.01, 0.02])
+        values = np.arange(9.0).reshape(3, 3) / 7
+        msg = plan_msg(names, 1_766_400_000_123_456_789, times, values)
+        # a raw write before a matched reader exists would be lost: wait for the match
+        assert wait_for(lambda: writer.get_matched_subscriptions(), 10.0)
+        write_cdr(writer, PlanEncoder(names, 3).encode(1_766_400_000_123_456_789, times, values))
+        writer.write(msg)
+        got: list = []
+        assert wait_for(lambda: got.extend(Bus.take(reader)) or len(got) >= 2, 10.0)
+        assert got == [msg, msg]
+    finally:
+        bus.close()
 
 
 def test_batched_so3_maps_match_pinocchio():
