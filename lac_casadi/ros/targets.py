@@ -6,8 +6,12 @@ the position and the rotation vector r (of R R_k^T, world axes) follow
     x(s) = h00(s) x_k + h10(s) h m_k + h01(s) x_(k+1) + h11(s) h m_(k+1)
 
 with h00 = 2s^3 - 3s^2 + 1, h10 = s^3 - 2s^2 + s, h01 = 3s^2 - 2s^3, h11 = s^3 - s^2 and the
-slopes m_k the central differences (x_(k+1) - x_(k-1)) / (t_(k+1) - t_(k-1)) (one-sided at the
-ends), so that the twist is continuous across poses. R = exp(r) R_k; the twist is
+slopes m_k the derivative at t_k of the polynomial through the five poses around k (the
+nearest five at the ends; all of them in a shorter path), so that the twist is continuous
+across poses. Slopes of that order matter for the acceleration: a slope off by e bends the
+segment's second derivative by up to 4 e / h, so central differences of three poses (error
+h^2 / 6 max|d^3x/dt^3|) leave an acceleration error of order h max|d^3x/dt^3|, a few percent of
+the target's acceleration at h = 10 ms, against order h^2 with five. R = exp(r) R_k; the twist is
 (dp/dt, dr/dt) and the acceleration (d^2p/dt^2, d^2r/dt^2) (world axes; dr/dt is the angular
 velocity up to second order in |r|, which stays below one pose interval's rotation). Before
 the first pose and after the last the target holds that pose at rest.
@@ -22,7 +26,10 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-__all__ = ["ArmPath", "TargetPaths", "exp_so3", "log_so3"]
+__all__ = ["SLOPE_POSES", "ArmPath", "TargetPaths", "exp_so3", "log_so3", "slope_weights"]
+
+# The poses each knot's slope is the derivative of the interpolating polynomial of.
+SLOPE_POSES = 5
 
 # Beyond this angle [rad] a rotation's logarithm is taken one by one with Pinocchio: the batched
 # formula divides by sin(angle), which vanishes at pi.
@@ -58,6 +65,46 @@ def exp_so3(vectors: np.ndarray) -> np.ndarray:
     return np.eye(3) + a[:, None, None] * K + b[:, None, None] * (K @ K)
 
 
+def _slope_weights(rel: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+    ts = np.array(rel)
+    K = len(ts)
+    n = min(SLOPE_POSES, K)
+    lo = np.clip(np.arange(K) - n // 2, 0, K - n)
+    nodes = ts[lo[:, None] + np.arange(n)]  # (K, n): the stencil of each knot
+    w = np.zeros((K, n))
+    # L_i'(t_j) = sum over m != i of 1 / (t_i - t_m) times the product over q != i, m of (t_j - t_q) / (t_i - t_q)
+    for i in range(n):
+        for m in range(n):
+            if m == i:
+                continue
+            term = 1.0 / (nodes[:, i] - nodes[:, m])
+            for q in range(n):
+                if q not in (i, m):
+                    term = term * (ts - nodes[:, q]) / (nodes[:, i] - nodes[:, q])
+            w[:, i] += term
+    return lo, w
+
+
+_WEIGHTS: dict[tuple[float, ...], tuple[np.ndarray, np.ndarray]] = {}
+
+
+def slope_weights(times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The slope of each knot as weights of poses: ``(lo (K,), w (K, n))`` with
+    m_j = sum_i w[j, i] x_(lo[j] + i), n = min(5, K): the derivative at t_j of the polynomial
+    through the n knots from lo[j] (Lagrange's basis), exact for polynomials of degree n - 1.
+
+    Cached by the times relative to the first (the trajectory node's paths repeat one spacing).
+    """
+    ts = np.asarray(times, dtype=float)
+    key = tuple((ts - ts[0]).tolist())
+    got = _WEIGHTS.get(key)
+    if got is None:
+        if len(_WEIGHTS) > 64:
+            _WEIGHTS.clear()
+        got = _WEIGHTS[key] = _slope_weights(key)
+    return got
+
+
 class ArmPath:
     """One arm's received path.
 
@@ -84,12 +131,14 @@ class ArmPath:
         if self._segment is not None and self._segment[0] == k:
             return self._segment[1]
         ts, R_k = self.times, self.rotations[k]
-        lo, hi = max(k - 1, 0), min(k + 2, len(ts) - 1)
-        x = {j: np.concatenate([self.positions[j], pin.log3(self.rotations[j] @ R_k.T)]) for j in range(lo, hi + 1)}
+        lo, w = slope_weights(ts)
+        x = {
+            j: np.concatenate([self.positions[j], pin.log3(self.rotations[j] @ R_k.T)])
+            for j in range(lo[k], lo[k + 1] + w.shape[1])
+        }
 
         def slope(j: int) -> np.ndarray:
-            a, b = max(j - 1, lo), min(j + 1, hi)
-            return (x[b] - x[a]) / (ts[b] - ts[a])
+            return sum(w[j, i] * x[lo[j] + i] for i in range(w.shape[1]))
 
         h = ts[k + 1] - ts[k]
         coef = np.stack([x[k], h * slope(k), x[k + 1], h * slope(k + 1)])
@@ -101,17 +150,19 @@ class ArmPath:
         ts, P, R = self.times, self.positions, self.rotations
         last = len(ts) - 1
         k = np.arange(last)
-
-        def x(j: np.ndarray) -> np.ndarray:  # pose j in segment k's coordinates: p_j, log(R_j R_k^T)
-            return np.concatenate([P[j], log_so3(R[j] @ np.transpose(R[k], (0, 2, 1)))], axis=1)
-
-        before, after, after2 = np.maximum(k - 1, 0), k + 1, np.minimum(k + 2, last)
-        x_k = np.concatenate([P, np.zeros_like(P)], axis=1)[k]  # log(R_k R_k^T) = 0
-        x_before, x_after, x_after2 = x(before), x(after), x(after2)
-        h = (ts[after] - ts[k])[:, None]
-        m_k = (x_after - x_before) / (ts[after] - ts[before])[:, None]
-        m_after = (x_after2 - x_k) / (ts[after2] - ts[k])[:, None]
-        return np.stack([x_k, h * m_k, x_after, h * m_after], axis=1)
+        lo, w = slope_weights(ts)
+        n = w.shape[1]
+        R_kT = np.transpose(R[k], (0, 2, 1))
+        # (K - 1, n + 1, 6): the poses lo_k .. lo_k + n (the stencils of knots k and k + 1) in
+        # segment k's coordinates: p_j, log(R_j R_k^T)
+        j = np.minimum(lo[k][:, None] + np.arange(n + 1), last)
+        X = np.stack([np.concatenate([P[j[:, o]], log_so3(R[j[:, o]] @ R_kT)], axis=1) for o in range(n + 1)], axis=1)
+        X[k, k - lo[k], 3:] = 0.0  # log(R_k R_k^T) = 0
+        rows = k[:, None]
+        m_k = np.einsum("ki,kic->kc", w[k], X[rows, np.arange(n)])
+        m_after = np.einsum("ki,kic->kc", w[k + 1], X[rows, (lo[k + 1] - lo[k])[:, None] + np.arange(n)])
+        h = (ts[k + 1] - ts[k])[:, None]
+        return np.stack([X[k, k - lo[k]], h * m_k, X[k, k + 1 - lo[k]], h * m_after], axis=1)
 
     def sample_many(self, t_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`sample` at each of ``t_ns`` (T,): p (T, 3), R (T, 3, 3), twists and accelerations (T, 6)."""

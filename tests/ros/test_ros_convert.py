@@ -143,14 +143,35 @@ def test_path_interpolation_follows_the_trajectory_it_was_sampled_from():
     ts = np.arange(0.0, 3.0, 0.01)  # the update period of the scenario
     p, R, v = traj.sample_many(ts)
     path = ArmPath((ts * 1e9).astype(np.int64), p[:, 0], R[:, 0])
-    worst_p = worst_v = 0.0
+    worst_p = worst_v = worst_a = top_a = 0.0
+    eps = 1e-5  # the reference acceleration: central differences of the trajectory's twist
     for t in np.arange(0.2, 2.8, 0.0007):
-        pi, Ri, vi, _ = path.sample(int(round(t * 1e9)))
+        pi, Ri, vi, ai = path.sample(int(round(t * 1e9)))
         pr, Rr, vr = traj.sample(t)
+        ar = (traj.sample(t + eps)[2][0] - traj.sample(t - eps)[2][0]) / (2 * eps)
         worst_p = max(worst_p, float(np.linalg.norm(pi - pr[0])))
         worst_v = max(worst_v, float(np.linalg.norm(vi - vr[0])))
+        worst_a, top_a = max(worst_a, float(np.linalg.norm(ai - ar))), max(top_a, float(np.linalg.norm(ar)))
         np.testing.assert_allclose(Ri, Rr[0], atol=1e-9)
     # The flange errors of a run are ~2e-5 m: the interpolation must stay well below them,
-    # and the twist within 1 % of the path's top speed (~0.11 m/s).
+    # the twist within 1 % of the path's top speed (~0.11 m/s), and the acceleration (the
+    # feed-forward) within 2 % of the top acceleration (~0.17 m/s^2; slopes from central
+    # differences of three poses were off by 5 %, which moved the flange error by 10 %).
     assert worst_p < 1e-6
     assert worst_v < 1e-3
+    assert top_a > 0.1 and worst_a < 0.02 * top_a
+
+
+def test_slope_weights_differentiate_quartics_exactly():
+    from lac_casadi.ros.targets import slope_weights
+
+    rng = np.random.default_rng(7)
+    for K in (2, 3, 4, 5, 6, 14):
+        ts = np.cumsum(rng.uniform(0.005, 0.02, K))  # uneven spacing
+        deg = min(K, 5) - 1
+        coef = rng.normal(size=deg + 1)
+        lo, w = slope_weights(ts)
+        x, dx = np.polyval(coef, ts), np.polyval(np.polyder(coef), ts)
+        slopes = np.array([w[j] @ x[lo[j] : lo[j] + w.shape[1]] for j in range(K)])
+        np.testing.assert_allclose(slopes, dx, rtol=1e-6, atol=1e-6 * np.abs(dx).max(), err_msg=f"K = {K}")
+        assert np.all(lo <= np.arange(K)) and np.all(np.arange(K) < lo + w.shape[1])  # each stencil holds its knot
