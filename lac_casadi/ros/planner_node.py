@@ -114,15 +114,18 @@ class _Planner:
 
     def poll_paths(self, now: int) -> None:
         for arm, reader in self.path_readers.items():
+            newest = None  # each path waiting is checked; only the newest good one is interpolated
             for msg in Bus.take(reader):
                 try:
-                    times, positions, rotations = read_path(msg, self.horizon + 1)
-                    self.path_guards[arm].check(int(times[0]), now)
+                    checked = read_path(msg, self.horizon + 1)
+                    self.path_guards[arm].check(int(checked[0][0]), now)
                 except (BadMessage, LateMessage) as exc:
                     level = ERROR if isinstance(exc, BadMessage) else WARN
                     self.node.report(level, f"{arm} target_path rejected: {exc}")
                     continue
-                self.paths.update(arm, ArmPath(times, positions, rotations))
+                newest = checked
+            if newest is not None:
+                self.paths.update(arm, ArmPath(*newest))
 
     def latest_sample(self, marks: dict[str, int]) -> tuple[int, np.ndarray] | None:
         """The newest valid joint state waiting, or ``None``; each one waiting is checked (and a bad one reported)."""
@@ -162,6 +165,8 @@ class _Planner:
     def update(self, stamp: int, q: np.ndarray, marks: dict[str, int]) -> None:
         """A look-ahead update from the sample ``(stamp, q)``; ``marks``: the wall times [ns] of its stages so far."""
         horizon_ns = stamp + self.period_ns * np.arange(1, self.horizon + 1)
+        if not self.paths.covers(int(horizon_ns[-1])):
+            self.poll_paths(now_ns())  # the paths are read after each solve; before the first, one may be waiting
         if not self.paths.covers(int(horizon_ns[-1])):
             self.node.report(WARN, "no target path reaches the horizon yet; not planning")
             return

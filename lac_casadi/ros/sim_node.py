@@ -175,13 +175,15 @@ class _Sim:
         """The wall time of control step i [ns since the epoch]: the start, plus the time slipped."""
         return self.node.start_ns + self.slip_ns + i * self.dt_ns
 
-    def slip(self, lag_ns: int) -> None:
-        """The node fell ``lag_ns`` behind the wall clock: its clock moves on by that much."""
+    def slip(self, lag_ns: int, t_s: float) -> None:
+        """The node fell ``lag_ns`` behind the wall clock at step time ``t_s`` [s]: its clock moves on by that much."""
         self.slip_ns += lag_ns
         self.slips += 1
         self.rows_until = 0
         self.node.report(
-            WARN, f"the simulation fell {lag_ns / 1e6:.1f} ms behind the wall clock (CPU starved); it paused"
+            WARN,
+            f"at t = {t_s:.3f} s the simulation fell {lag_ns / 1e6:.1f} ms behind the wall clock (CPU starved); "
+            "it paused",
         )
 
     # ---- receiving --------------------------------------------------------------------------
@@ -201,8 +203,14 @@ class _Sim:
         for msg in plans:
             self._plan(msg, now, t_s)
         for arm, reader in self.path_readers.items():
+            # each path waiting is checked; only the newest good one is interpolated (a burst of
+            # paths queued while this node was busy costs one spline, not one each)
+            newest = None
             for msg in Bus.take(reader):
-                self._path(arm, msg, now)
+                newest = self._path(arm, msg, now) or newest
+            if newest is not None:
+                self.paths.update(arm, ArmPath(*newest))
+                self.rows_until = 0
         for msg in Bus.take(self.diag_reader, 200):
             self._planner_diagnostics(msg, t_s)
 
@@ -225,16 +233,16 @@ class _Sim:
         self.latency_ms.append((now - stamp) * 1e-6)
         self.arrived_ns[stamp] = now
 
-    def _path(self, arm: str, msg: PathMsg, now: int) -> None:
+    def _path(self, arm: str, msg: PathMsg, now: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The checked path ``(stamps, positions, rotations)``, or ``None`` (rejected and reported)."""
         try:
             times, positions, rotations = read_path(msg, self.min_poses)
             self.path_guards[arm].check(int(times[0]), now)
         except (BadMessage, LateMessage) as exc:
             self.paths_rejected += 1
             self.node.report(ERROR if isinstance(exc, BadMessage) else WARN, f"{arm} target_path rejected: {exc}")
-            return
-        self.paths.update(arm, ArmPath(times, positions, rotations))
-        self.rows_until = 0
+            return None
+        return times, positions, rotations
 
     def _planner_diagnostics(self, msg: DiagnosticArray, t_s: float) -> None:
         """The planner's solve times, failures and latencies, into the run's metrics."""
@@ -361,7 +369,7 @@ def _drive(sim: _Sim, node: Node, publish_every: int) -> str | None:
             if lag_ns > MAX_LAG_NS:
                 # Starved of CPU: the simulated world pauses rather than fall behind the stamps
                 # every other node works with.
-                sim.slip(lag_ns)
+                sim.slip(lag_ns, i * sim.dt)
         sim.poll(i * sim.dt)
         stopped = sim.step(i)
         if stopped is not None:

@@ -156,7 +156,8 @@ class ArmPath:
         # (K - 1, n + 1, 6): the poses lo_k .. lo_k + n (the stencils of knots k and k + 1) in
         # segment k's coordinates: p_j, log(R_j R_k^T)
         j = np.minimum(lo[k][:, None] + np.arange(n + 1), last)
-        X = np.stack([np.concatenate([P[j[:, o]], log_so3(R[j[:, o]] @ R_kT)], axis=1) for o in range(n + 1)], axis=1)
+        logs = log_so3((R[j] @ R_kT[:, None]).reshape(-1, 3, 3)).reshape(last, n + 1, 3)  # one batch
+        X = np.concatenate([P[j], logs], axis=2)
         X[k, k - lo[k], 3:] = 0.0  # log(R_k R_k^T) = 0
         rows = k[:, None]
         m_k = np.einsum("ki,kic->kc", w[k], X[rows, np.arange(n)])

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+import time
 
 import numpy as np
 import pytest
@@ -119,6 +120,44 @@ def test_the_sim_holds_when_the_planner_goes_silent_and_never_applies_nan(sim):
     assert np.all(np.abs(log["q_d"]) < 4.0)
 
 
+def test_the_sim_checks_every_queued_path_and_interpolates_only_the_newest(robot, monkeypatch):
+    """A burst of paths queued while the sim was busy (the launch's start): each is checked, one
+    spline per arm is built, from the newest good one."""
+    from lac_casadi.ros import sim_node
+    from lac_casadi.ros.node import Node
+
+    built: list[int] = []
+
+    class CountingPath(sim_node.ArmPath):
+        def __init__(self, times, positions, rotations):
+            built.append(int(times[0]))
+            super().__init__(times, positions, rotations)
+
+    monkeypatch.setattr(sim_node, "ArmPath", CountingPath)
+    domain = fresh_domain()
+    peer, node = Peer(domain), Node("sim", domain, quiet=True)
+    try:
+        sim = sim_node._Sim(sim_node.SimOptions(scenario="collision", duration=1.0, domain=domain, quiet=True), node)
+        assert wait_for(lambda: all(w.get_matched_subscriptions() for w in peer.paths.values()), 10)
+        base = now_ns()
+        p, quats = np.tile([0.5, 0.2, 1.0], (12, 1)), np.tile([1.0, 0.0, 0.0, 0.0], (12, 1))
+        for j in range(5):
+            for arm in ("left", "right"):
+                bad = arm == "left" and j == 4  # the newest left path is bad: the one before it is kept
+                peer.paths[arm].write(path_msg(base + 10_000_000 * (j + np.arange(12)), p, 2 * quats if bad else quats))
+        readers = sim.path_readers.values()
+        assert wait_for(lambda: all(len(r.read(N=64)) == 5 for r in readers), 10), "the paths did not all arrive"
+        sim.poll(0.0)
+        assert sorted(built) == [base + 30_000_000, base + 40_000_000]
+        assert (
+            sim.paths.paths["left"].t0_ns == base + 30_000_000 and sim.paths.paths["right"].t0_ns == base + 40_000_000
+        )
+        assert sim.paths_rejected == 1
+    finally:
+        node.close()
+        peer.bus.close()
+
+
 @pytest.fixture(scope="module")
 def planner(robot):
     domain = fresh_domain()
@@ -189,4 +228,29 @@ def test_the_planner_still_plans_after_bad_input(planner, robot):
     assert plans, f"no plan after good input; diagnostics {peer.seen[-5:]}"
     values = np.array([pt.positions for pt in plans[-1].points])
     assert values.shape == (11, robot.nq) and np.all(np.isfinite(values))
+    assert proc.poll() is None
+
+
+def test_the_planner_plans_from_a_sample_that_arrives_before_its_paths_are_read(planner, robot):
+    """The planner reads paths after each solve: a sample that wakes it with fresh paths waiting
+    unread (the first sample of a launch) is planned from, not skipped for want of a path."""
+    from lac_casadi.ros.convert import quats_of
+    from lac_casadi.ros.dds import stamp_ns
+    from lac_casadi.tasks.scenarios import load_scenario
+
+    peer, proc, _ = planner
+    sc = load_scenario("collision", robot=robot)
+    time.sleep(3 / sc.lac_rate)  # past the update period of any sample before: this one is due
+    Bus.take(peer.plans_in)
+    start = now_ns()
+    stamps = start + 10_000_000 * np.arange(-1, 14)
+    p, R, _ = sc.trajectory.sample_many(np.zeros(len(stamps)))
+    for a, arm in enumerate(("left", "right")):
+        peer.paths[arm].write(path_msg(stamps, p[:, a], quats_of(R[:, a])))
+    stamp = now_ns()
+    peer.js.write(joint_state_msg(list(robot.joint_names), stamp, sc.q_init))  # once: no retry
+    got: list = []
+    assert wait_for(
+        lambda: got.extend(Bus.take(peer.plans_in)) or any(stamp_ns(m.header.stamp) == stamp for m in got), 10
+    ), f"no plan from the sample; diagnostics {peer.collect()[-5:]}"
     assert proc.poll() is None
