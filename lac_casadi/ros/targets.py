@@ -26,6 +26,8 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from ..errors import InputError
+
 __all__ = ["SLOPE_POSES", "ArmPath", "TargetPaths", "exp_so3", "log_so3", "slope_weights"]
 
 # The poses each knot's slope is the derivative of the interpolating polynomial of.
@@ -65,10 +67,10 @@ def exp_so3(vectors: np.ndarray) -> np.ndarray:
     return np.eye(3) + a[:, None, None] * K + b[:, None, None] * (K @ K)
 
 
-def _slope_weights(rel: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+def _slope_weights(rel: tuple[float, ...], poses: int) -> tuple[np.ndarray, np.ndarray]:
     ts = np.array(rel)
     K = len(ts)
-    n = min(SLOPE_POSES, K)
+    n = min(poses, K)
     lo = np.clip(np.arange(K) - n // 2, 0, K - n)
     nodes = ts[lo[:, None] + np.arange(n)]  # (K, n): the stencil of each knot
     w = np.zeros((K, n))
@@ -85,23 +87,28 @@ def _slope_weights(rel: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
     return lo, w
 
 
-_WEIGHTS: dict[tuple[float, ...], tuple[np.ndarray, np.ndarray]] = {}
+_WEIGHTS: dict[tuple[int, tuple[float, ...]], tuple[np.ndarray, np.ndarray]] = {}
 
 
-def slope_weights(times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def slope_weights(times: np.ndarray, poses: int = SLOPE_POSES) -> tuple[np.ndarray, np.ndarray]:
     """The slope of each knot as weights of poses: ``(lo (K,), w (K, n))`` with
-    m_j = sum_i w[j, i] x_(lo[j] + i), n = min(5, K): the derivative at t_j of the polynomial
+    m_j = sum_i w[j, i] x_(lo[j] + i), n = min(poses, K): the derivative at t_j of the polynomial
     through the n knots from lo[j] (Lagrange's basis), exact for polynomials of degree n - 1.
 
     Cached by the times relative to the first (the trajectory node's paths repeat one spacing).
+
+    Raises:
+        InputError: ``poses`` below 2.
     """
+    if poses < 2:
+        raise InputError(f"a slope needs at least 2 poses; got slope_poses={poses}")
     ts = np.asarray(times, dtype=float)
-    key = tuple((ts - ts[0]).tolist())
+    key = (int(poses), tuple((ts - ts[0]).tolist()))
     got = _WEIGHTS.get(key)
     if got is None:
         if len(_WEIGHTS) > 64:
             _WEIGHTS.clear()
-        got = _WEIGHTS[key] = _slope_weights(key)
+        got = _WEIGHTS[key] = _slope_weights(key[1], key[0])
     return got
 
 
@@ -112,9 +119,14 @@ class ArmPath:
         times_ns: (K,) increasing stamps [ns since the epoch].
         positions: (K, 3) flange positions [m].
         rotations: (K, 3, 3) flange rotations (world from flange).
+        slope_poses: The poses each slope is taken from (:func:`slope_weights`; 3 gives central
+            differences).
     """
 
-    def __init__(self, times_ns: np.ndarray, positions: np.ndarray, rotations: np.ndarray) -> None:
+    def __init__(
+        self, times_ns: np.ndarray, positions: np.ndarray, rotations: np.ndarray, *, slope_poses: int = SLOPE_POSES
+    ) -> None:
+        self.slope_poses = int(slope_poses)
         self.t0_ns = int(times_ns[0])
         self.times = (np.asarray(times_ns, dtype=np.int64) - self.t0_ns) * 1e-9  # [s] after t0_ns
         self.positions, self.rotations = np.asarray(positions, float), np.asarray(rotations, float)
@@ -131,7 +143,7 @@ class ArmPath:
         if self._segment is not None and self._segment[0] == k:
             return self._segment[1]
         ts, R_k = self.times, self.rotations[k]
-        lo, w = slope_weights(ts)
+        lo, w = slope_weights(ts, self.slope_poses)
         x = {
             j: np.concatenate([self.positions[j], pin.log3(self.rotations[j] @ R_k.T)])
             for j in range(lo[k], lo[k + 1] + w.shape[1])
@@ -150,7 +162,7 @@ class ArmPath:
         ts, P, R = self.times, self.positions, self.rotations
         last = len(ts) - 1
         k = np.arange(last)
-        lo, w = slope_weights(ts)
+        lo, w = slope_weights(ts, self.slope_poses)
         n = w.shape[1]
         R_kT = np.transpose(R[k], (0, 2, 1))
         # (K - 1, n + 1, 6): the poses lo_k .. lo_k + n (the stencils of knots k and k + 1) in
