@@ -12,6 +12,7 @@ SIGTERM stop it too.
 
 from __future__ import annotations
 
+import gc
 import re
 import signal
 import sys
@@ -58,7 +59,15 @@ class Node:
             signal.signal(sig, lambda *_: self.stop.set())
 
     def ready(self, default_delay_s: float = 0.2) -> None:
-        """Set up: with ``wait_start`` say ``ready`` and wait for the start line; else start in ``default_delay_s``."""
+        """Set up: with ``wait_start`` say ``ready`` and wait for the start line; else start in ``default_delay_s``.
+
+        Everything the node made so far (models, solvers, buffers) is moved out of the garbage
+        collector's reach first (``gc.collect``, then ``gc.freeze``): a full collection would
+        otherwise walk that whole heap, 10-60 ms measured in each node, and stall the paced loop
+        or the solve that it falls in.
+        """
+        gc.collect()
+        gc.freeze()
         if not self.wait_start:
             self.start_ns = now_ns() + int(default_delay_s * 1e9)
             self.started.set()
