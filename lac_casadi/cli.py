@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from collections.abc import Iterable
 from pathlib import Path
@@ -215,7 +216,15 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_ros(args: argparse.Namespace) -> int:
     from .ros import run_node
 
-    return run_node(args.node, vars(args))
+    code = run_node(args.node, vars(args))
+    if args.node == "launch":
+        return code
+    # A node's process ends here, its work done and its files written. It skips the interpreter's
+    # teardown: Cyclone DDS's can block there (once in about 30 launches a finished node stayed
+    # alive until the launcher terminated it, 10 s later), and the node has nothing left to save.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 def cmd_compare(args: argparse.Namespace) -> int:

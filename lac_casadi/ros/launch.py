@@ -30,6 +30,8 @@ __all__ = ["NODES", "LaunchOptions", "LaunchResult", "launch", "node_command"]
 NODES = ("sim", "planner", "trajectory")
 # The time between the start line and the run's time 0, for every node to read it [s].
 START_LEAD_S = 0.5
+# How long a node has to exit after each request to stop (the stop line, then SIGTERM) [s].
+STOP_WAIT_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -114,8 +116,9 @@ def _wait_ready(procs: dict[str, subprocess.Popen], lines: dict[str, queue.Queue
     return [f"{name} not ready after {timeout_s:.0f} s" for name in sorted(waiting)]
 
 
-def _stop(procs: dict[str, subprocess.Popen], names: list[str]) -> None:
-    """Ask the nodes to stop (stdin), then terminate and kill those that do not."""
+def _stop(procs: dict[str, subprocess.Popen], names: list[str]) -> list[str]:
+    """Ask the nodes to stop (stdin), then terminate and kill those that do not; the problems (a node
+    that had to be terminated or killed)."""
     for name in names:
         proc = procs[name]
         if proc.poll() is None and proc.stdin is not None:
@@ -124,16 +127,20 @@ def _stop(procs: dict[str, subprocess.Popen], names: list[str]) -> None:
                 proc.stdin.close()
             except (BrokenPipeError, OSError):  # already gone
                 pass
+    problems = []
     for name in names:
         proc = procs[name]
-        for action in (None, proc.terminate, proc.kill):
+        for action, what in ((None, ""), (proc.terminate, "terminated"), (proc.kill, "killed")):
             if action is not None:
+                if proc.poll() is None:
+                    problems.append(f"{name} did not exit within {STOP_WAIT_S:g} s of being asked to stop; {what}")
                 action()
             try:
-                proc.wait(timeout=10.0)
+                proc.wait(timeout=STOP_WAIT_S)
                 break
             except subprocess.TimeoutExpired:
                 continue
+    return problems
 
 
 def _start(opts: LaunchOptions, out: Path) -> tuple[dict[str, subprocess.Popen], dict[str, queue.Queue], list[IO]]:
@@ -182,7 +189,7 @@ def launch(opts: LaunchOptions) -> LaunchResult:
                 proc.stdin.flush()
             problems += _wait_sim(procs["sim"], opts)
     finally:
-        _stop(procs, list(procs))
+        problems += _stop(procs, list(procs))
         if recorder is not None:
             recorder.stop()
         for log in logs:

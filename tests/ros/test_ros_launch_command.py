@@ -52,3 +52,28 @@ def test_a_cut_solve_reaches_the_sims_metrics_through_the_planners_diagnostics(s
     metrics = sim.metrics.metrics(0.001, 1.0)
     assert metrics["deadline_cut_solves"] == counted and metrics["failed_solves"] == 0
     assert sim.metrics.solve_ms == [pytest.approx(0.4)]
+
+
+def test_a_node_that_does_not_stop_is_terminated_then_killed_and_named(monkeypatch):
+    import subprocess
+    import sys
+
+    from lac_casadi.ros import launch as launch_module
+
+    monkeypatch.setattr(launch_module, "STOP_WAIT_S", 0.5)
+    stubborn = (
+        "import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); print('up', flush=True); time.sleep(60)"
+    )
+    procs = {
+        "planner": subprocess.Popen([sys.executable, "-c", "input()"], stdin=subprocess.PIPE, text=True),
+        "trajectory": subprocess.Popen(
+            [sys.executable, "-c", stubborn], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+        ),
+    }
+    assert procs["trajectory"].stdout.readline().strip() == "up"  # its SIGTERM is ignored from here on
+    problems = launch_module._stop(procs, list(procs))
+    assert problems == [
+        "trajectory did not exit within 0.5 s of being asked to stop; terminated",
+        "trajectory did not exit within 0.5 s of being asked to stop; killed",
+    ]
+    assert procs["planner"].returncode == 0 and procs["trajectory"].returncode == -9
