@@ -63,8 +63,8 @@ class Node:
 
         Everything the node made so far (models, solvers, buffers) is moved out of the garbage
         collector's reach first (``gc.collect``, then ``gc.freeze``): a full collection would
-        otherwise walk that whole heap, 10-60 ms measured in each node, and stall the paced loop
-        or the solve that it falls in.
+        otherwise walk that whole heap (10-100 ms measured at set-up in each node,
+        ``benchmarks/gc_probe``) and stall the paced loop or the solve it fell in.
         """
         gc.collect()
         gc.freeze()
