@@ -12,7 +12,7 @@ Quaternions are (w, x, y, z) in the arrays here and x, y, z, w on the wire (geom
 from __future__ import annotations
 
 import struct
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -46,6 +46,7 @@ __all__ = [
     "StampGuard",
     "diagnostic_array",
     "joint_state_msg",
+    "newest_path",
     "path_msg",
     "PlanEncoder",
     "plan_msg",
@@ -202,6 +203,27 @@ def read_path(msg: Path, min_poses: int) -> tuple[np.ndarray, np.ndarray, np.nda
         j = int(np.flatnonzero(off)[0])
         raise BadMessage(f"target path pose {j}: quaternion norm {norms[j]:.6f}, not 1; give unit quaternions")
     return times, p, quat_to_matrix(quats)
+
+
+def newest_path(
+    msgs: Sequence[Path], min_poses: int, guard: StampGuard, now: int, reject: Callable[[Exception], None]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The newest good path of ``msgs`` (oldest first), as :func:`read_path` returns it, or ``None``.
+
+    Each one is checked (:func:`read_path`, then ``guard`` at ``now``); each refused one goes to
+    ``reject`` (a :class:`BadMessage` or :class:`LateMessage`). A node that took a burst of paths
+    interpolates only the one this returns.
+    """
+    newest = None
+    for msg in msgs:
+        try:
+            checked = read_path(msg, min_poses)
+            guard.check(int(checked[0][0]), now)
+        except (BadMessage, LateMessage) as exc:
+            reject(exc)
+            continue
+        newest = checked
+    return newest
 
 
 def plan_msg(names: Sequence[str], t_ns: int, times_s: np.ndarray, values: np.ndarray) -> JointTrajectory:

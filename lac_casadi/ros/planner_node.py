@@ -39,8 +39,8 @@ from .convert import (
     LateMessage,
     PlanEncoder,
     StampGuard,
+    newest_path,
     read_joint_state,
-    read_path,
     status,
 )
 from .dds import JOINT_STATES_TOPIC, PLAN_TOPIC, Bus, now_ns, target_path_topic, write_cdr
@@ -114,16 +114,12 @@ class _Planner:
 
     def poll_paths(self, now: int) -> None:
         for arm, reader in self.path_readers.items():
-            newest = None  # each path waiting is checked; only the newest good one is interpolated
-            for msg in Bus.take(reader):
-                try:
-                    checked = read_path(msg, self.horizon + 1)
-                    self.path_guards[arm].check(int(checked[0][0]), now)
-                except (BadMessage, LateMessage) as exc:
-                    level = ERROR if isinstance(exc, BadMessage) else WARN
-                    self.node.report(level, f"{arm} target_path rejected: {exc}")
-                    continue
-                newest = checked
+
+            def reject(exc: Exception, arm: str = arm) -> None:
+                level = ERROR if isinstance(exc, BadMessage) else WARN
+                self.node.report(level, f"{arm} target_path rejected: {exc}")
+
+            newest = newest_path(Bus.take(reader), self.horizon + 1, self.path_guards[arm], now, reject)
             if newest is not None:
                 self.paths.update(arm, ArmPath(*newest))
 

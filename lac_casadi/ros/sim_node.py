@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -42,7 +43,7 @@ from ..sim.plan import Plan, VelocityLimits
 from ..sim.scene import Scene
 from ..sim.settings import RunSettings
 from ..tasks.scenarios import load_scenario
-from .convert import ERROR, OK, WARN, BadMessage, LateMessage, StampGuard, joint_state_msg, read_path, read_plan
+from .convert import ERROR, OK, WARN, BadMessage, LateMessage, StampGuard, joint_state_msg, newest_path, read_plan
 from .dds import DIAGNOSTICS_TOPIC, JOINT_STATES_TOPIC, PLAN_TOPIC, Bus, now_ns, target_path_topic
 from .loop import LiveCompiledLoop, LiveLoop, LivePythonLoop
 from .messages import DiagnosticArray, JointState, JointTrajectory
@@ -203,11 +204,8 @@ class _Sim:
         for msg in plans:
             self._plan(msg, now, t_s)
         for arm, reader in self.path_readers.items():
-            # each path waiting is checked; only the newest good one is interpolated (a burst of
-            # paths queued while this node was busy costs one spline, not one each)
-            newest = None
-            for msg in Bus.take(reader):
-                newest = self._path(arm, msg, now) or newest
+            # a burst of paths queued while this node was busy costs one spline, not one each
+            newest = newest_path(Bus.take(reader), self.min_poses, self.path_guards[arm], now, self._path_rejected(arm))
             if newest is not None:
                 self.paths.update(arm, ArmPath(*newest))
                 self.rows_until = 0
@@ -233,16 +231,14 @@ class _Sim:
         self.latency_ms.append((now - stamp) * 1e-6)
         self.arrived_ns[stamp] = now
 
-    def _path(self, arm: str, msg: PathMsg, now: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """The checked path ``(stamps, positions, rotations)``, or ``None`` (rejected and reported)."""
-        try:
-            times, positions, rotations = read_path(msg, self.min_poses)
-            self.path_guards[arm].check(int(times[0]), now)
-        except (BadMessage, LateMessage) as exc:
+    def _path_rejected(self, arm: str) -> Callable[[Exception], None]:
+        """What is done with a refused path of ``arm``: counted and reported."""
+
+        def reject(exc: Exception) -> None:
             self.paths_rejected += 1
             self.node.report(ERROR if isinstance(exc, BadMessage) else WARN, f"{arm} target_path rejected: {exc}")
-            return None
-        return times, positions, rotations
+
+        return reject
 
     def _planner_diagnostics(self, msg: DiagnosticArray, t_s: float) -> None:
         """The planner's solve times, failures and latencies, into the run's metrics."""
