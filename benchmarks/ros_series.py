@@ -10,7 +10,8 @@ Runs, one after another (``uptime`` before each pair),
 and prints one table row per run: the minimum distance, the flange errors, the message rates,
 the latencies (``ros.json``), the solve times, the largest joint difference from the ``run``
 of the same deadline over the run (from the two ``log.npz``), and the counts that explain a
-difference (clock slips, late plans rejected, holds, failed and best-effort solves).
+difference (clock slips, late plans rejected, holds, failed and best-effort solves, plans computed
+from a sample off the update grid).
 
     python benchmarks/ros_series.py [--scenario collision] [--duration 3] [--pairs 5] [--out runs/series]
 """
@@ -57,7 +58,7 @@ def main() -> None:
     print(
         "| | min distance [m] | flange RMS / max error [mm] | `/joint_states` [Hz] | plans [Hz] "
         "| sample to plan, median / p99 [ms] | to the sim, median / p99 [ms] | solve, median / p99 [ms] "
-        "| joints from `run`, max [rad] | slips / rejected / holds / failed / best effort |"
+        "| joints from `run`, max [rad] | slips / rejected / holds / failed / best effort / off grid |"
     )
     print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
 
@@ -71,7 +72,7 @@ def main() -> None:
         m = metrics(name)
         print(
             f"| {label} | {errors(m)} | - | 100 | - | - | {m['solve_ms_median']:.2f} / - | - "
-            f"| - / - / - / {m['failed_solves']} / {m['best_effort_solves']} |"
+            f"| - / - / - / {m['failed_solves']} / {m['best_effort_solves']} / - |"
         )
     for name, label, ref, code in launches:
         if code != 0 or not (out / name / "metrics.json").exists():
@@ -87,7 +88,7 @@ def main() -> None:
             f"| {r['latency_from_write_ms_median']:.2f} / {r['latency_from_write_ms_p99']:.2f} "
             f"| {b['median']:.2f} / {b['p99']:.2f} | {np.abs(q[:n] - q_ref[:n]).max():.1e} "
             f"| {r['clock_slips']} / {r['plans_rejected']} / {r['plan_holds']} / {m['failed_solves']} / "
-            f"{m['best_effort_solves']} |"
+            f"{m['best_effort_solves']} / {r.get('plans_off_grid', '-')} |"
         )
 
 

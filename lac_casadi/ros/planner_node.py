@@ -49,7 +49,37 @@ from .messages import Path as PathMsg
 from .node import Node
 from .targets import ArmPath, TargetPaths
 
-__all__ = ["PlannerOptions", "run_planner"]
+__all__ = ["PlannerOptions", "UpdateGrid", "run_planner"]
+
+
+class UpdateGrid:
+    """When the planner's updates are due: on a fixed grid of sample stamps, one period apart.
+
+    The first update is due at the first sample; update k at ``first + k period``. A sample
+    within a twentieth of a period before a grid time counts as that time's (stamps are whole
+    control steps, the period a whole number of them). An update made from a later sample than
+    its grid time (the planner busy, or the due sample rejected) does not move the grid: the
+    next is due at the next grid time after that sample, as ``run --realtime`` updates at fixed
+    times whatever its solves take.
+
+    Args:
+        period_ns: The update period [ns] (> 0).
+    """
+
+    def __init__(self, period_ns: int) -> None:
+        self.period_ns = int(period_ns)
+        self.next_ns: int | None = None
+
+    def due(self, stamp: int) -> bool:
+        """Whether a sample stamped ``stamp`` [ns] is due for an update."""
+        return self.next_ns is None or stamp >= self.next_ns - self.period_ns // 20
+
+    def advance(self, stamp: int) -> None:
+        """An update was made from the sample stamped ``stamp``: the next is due at the grid time after it."""
+        if self.next_ns is None:
+            self.next_ns = stamp
+        skipped = (stamp + self.period_ns // 20 - self.next_ns) // self.period_ns  # grid times it is at or past
+        self.next_ns += (max(skipped, 0) + 1) * self.period_ns
 
 
 @dataclass(frozen=True)
@@ -102,7 +132,7 @@ class _Planner:
         self.plan_encoder = PlanEncoder(self.names, self.horizon + 1)
         self.waitset = WaitSet(bus.participant)
         self.waitset.attach(ReadCondition(self.js_reader, SampleState.Any | ViewState.Any | InstanceState.Any))
-        self.next_update_ns: int | None = None
+        self.grid = UpdateGrid(self.period_ns)
         # The targets sampled ahead for the next update: (stamp, paths version, (p, R, v)).
         self.prepared: tuple[int, int, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
         self.last_plan: Plan | None = None  # in seconds after `base_ns`
@@ -148,15 +178,11 @@ class _Planner:
 
     def prepare(self) -> None:
         """Sample the targets of the next update ahead (its sample is expected at the stamp it is due)."""
-        stamp = self.next_update_ns
+        stamp = self.grid.next_ns
         if stamp is None or not self.paths.covers(stamp + self.period_ns * self.horizon):
             return
         if self.prepared is None or self.prepared[:2] != (stamp, self.paths.version):
             self.prepared = (stamp, self.paths.version, self.horizon_targets(stamp))
-
-    def due(self, stamp: int) -> bool:
-        """The update period has passed since the last update's sample."""
-        return self.next_update_ns is None or stamp >= self.next_update_ns - self.period_ns // 20
 
     def update(self, stamp: int, q: np.ndarray, marks: dict[str, int]) -> None:
         """A look-ahead update from the sample ``(stamp, q)``; ``marks``: the wall times [ns] of its stages so far."""
@@ -177,7 +203,7 @@ class _Planner:
         res = self.planner.plan(inputs, self.warm)
         marks["solved"] = now_ns()
         self.solves += 1
-        self.next_update_ns = stamp + self.period_ns
+        self.grid.advance(stamp)
         usable = (res.success or res.best_effort) and bool(np.all(np.isfinite(res.q_traj)))
         latency_ms = float("nan")
         if usable:
@@ -233,7 +259,7 @@ def run_planner(opts: PlannerOptions) -> int:
         planner.waitset.wait(duration(milliseconds=50))
         marks: dict[str, int] = {}
         sample = planner.latest_sample(marks)
-        if sample is not None and planner.due(sample[0]):
+        if sample is not None and planner.grid.due(sample[0]):
             planner.update(*sample, marks)
         # After the solve: the path in hand reaches past the horizon (the trajectory node sends N + 2 periods).
         planner.poll_paths(now_ns())

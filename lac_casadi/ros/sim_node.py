@@ -303,6 +303,12 @@ class _Sim:
                 stages[name].append(end - start)
         return {name: _percentiles(values) for name, values in stages.items()}
 
+    def off_grid(self) -> int:
+        """How many applied plans were computed from a sample off the grid of the first one's stamp."""
+        period_ns = int(round(1e9 / self.scenario.lac_rate))
+        stamps = sorted(self.arrived_ns)
+        return sum(1 for s in stamps if (s - stamps[0]) % period_ns) if stamps else 0
+
     def ros_figures(self, wall: float) -> dict[str, Any]:
         """ros.json: the rates [Hz], the latencies [ms] and the counts."""
         sim_lat, planner_lat = _percentiles(self.latency_ms), _percentiles(self.planner_latency_ms)
@@ -333,6 +339,9 @@ class _Sim:
             "latency_from_write_ms_p99": from_write["p99"],
             "latency_breakdown_ms": self.breakdown(),
             "plans_applied": self.plans_applied,
+            # plans computed from a sample off the planner's update grid (the first plan's stamp plus whole
+            # periods): each one a sample taken after the one due (planner_node.UpdateGrid)
+            "plans_off_grid": self.off_grid(),
             "plans_rejected": self.plans_rejected,
             "paths_rejected": self.paths_rejected,
             "plan_holds": self.holds,

@@ -1,0 +1,48 @@
+"""The planner node's update times (:class:`lac_casadi.ros.planner_node.UpdateGrid`)."""
+
+from __future__ import annotations
+
+import pytest
+
+from lac_casadi.ros.planner_node import UpdateGrid
+
+MS = 1_000_000
+PERIOD = 10 * MS
+
+
+def _updates(stamps: list[int]) -> list[int]:
+    """The stamps of the samples a planner taking ``stamps`` in order updates from."""
+    grid, made = UpdateGrid(PERIOD), []
+    for s in stamps:
+        if grid.due(s):
+            grid.advance(s)
+            made.append(s)
+    return made
+
+
+def test_updates_every_period_from_the_first_sample():
+    t0 = 1_700_000_000 * 1_000_000_000 + 3 * MS
+    samples = [t0 + 2 * MS * i for i in range(26)]  # 500 Hz for 50 ms
+    assert _updates(samples) == [t0 + k * PERIOD for k in range(6)]
+
+
+def test_a_late_sample_does_not_move_the_grid():
+    """The sample due at 10 ms is missed (taken at 12 ms): the next update is still due at 20 ms, not 22 ms."""
+    samples = [0, 2 * MS, 4 * MS, 6 * MS, 8 * MS, 12 * MS, 14 * MS, 16 * MS, 18 * MS, 20 * MS, 22 * MS]
+    assert _updates(samples) == [0, 12 * MS, 20 * MS]
+
+
+def test_a_gap_of_several_periods_resumes_on_the_grid():
+    """Nothing between 5 and 37 ms: the update from 37 ms stands for 30 ms, the next is at 40 ms."""
+    samples = [0, 5 * MS, 37 * MS, 39 * MS, 40 * MS, 41 * MS]
+    assert _updates(samples) == [0, 37 * MS, 40 * MS]
+
+
+@pytest.mark.parametrize("early", [0, 1, PERIOD // 20])
+def test_a_sample_just_before_a_grid_time_counts_as_it(early: int):
+    grid = UpdateGrid(PERIOD)
+    grid.advance(0)
+    assert grid.due(PERIOD - early)
+    assert not grid.due(PERIOD - PERIOD // 20 - 1)
+    grid.advance(PERIOD - early)
+    assert grid.next_ns == 2 * PERIOD
