@@ -7,7 +7,8 @@ Runs, one after another (``uptime`` before each pair),
     lac-casadi ros launch --scenario S --duration D --out OUT/ros-c-i                    (i = 1 .. pairs)
     lac-casadi ros launch --scenario S --duration D --deadline-ms 0.8 --out OUT/ros-d-i
 
-and prints one table row per run: the minimum distance, the flange errors, the message rates,
+and prints one table row per run (after the bench's machine reference, a fixed Python loop timed
+before and after the launches): the minimum distance, the flange errors, the message rates,
 the latencies (``ros.json``), the solve times, the largest joint difference from the ``run``
 of the same deadline over the run (from the two ``log.npz``), and the counts that explain a
 difference (clock slips, late plans rejected, holds, failed and best-effort solves, plans computed
@@ -24,6 +25,8 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
+
+from lac_casadi.experiments.bench import machine_reference_ms
 
 
 def lac(*args: str) -> int:
@@ -44,6 +47,8 @@ def main() -> None:
     for name, (_, extra) in runs.items():
         if lac("run", *common, "--realtime", *extra, "--out", str(out / name)):
             raise SystemExit(f"{name} failed")
+    # the bench's fixed Python loop: how fast the machine ran (lower is faster)
+    print(f"# machine reference before the launches: {machine_reference_ms():.1f} ms")
     launches = []
     for i in range(1, args.pairs + 1):
         print("#", subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip())
@@ -54,6 +59,7 @@ def main() -> None:
             code = lac("ros", "launch", *common, *extra, "--out", str(out / f"ros-{tag}-{i}"))
             launches.append((f"ros-{tag}-{i}", label, "rt" if tag == "c" else "rt-dl", code))
     print("#", subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip())
+    print(f"# machine reference after the launches: {machine_reference_ms():.1f} ms")
     print()
     print(
         "| | min distance [m] | flange RMS / max error [mm] | `/joint_states` [Hz] | plans [Hz] "
