@@ -6,9 +6,17 @@ is a random one; its unconstrained step sets the reference. Then joint bounds ar
 (k = 5, 10, 20, 40) are active at the solution, and, separately,
 rate limits between neighbouring steps are tightened so that k of them bind (each case takes the
 fewest cuts, each to a tenth of the free value, that leave k constraints active). Each QP is solved
-``--reps`` times, timed in C around the whole lac_qp_solve call (the factorisation, every working-set
-change, the multipliers), and the median time is printed with its ratio to the QP with nothing binding
-(the baseline, run first, in the same process).
+``--reps`` times, timed in C around the whole solve (the factorisation, every working-set change,
+the multipliers), and the median time is printed with its ratio to the QP with nothing binding
+(the baseline, run first, in the same process):
+
+* ``cold``: from the unconstrained start, with no guess of the active set;
+* ``warm``: as the SQP solves it, from a guess of its active set (``gn_sqp.c`` passes each QP's
+  active set to the next). The guess is the QP's own active set less one row, and with one row
+  cut but not active: in the solver's rollouts (``benchmarks/qp_guess.py``) the QPs with at least
+  15 active constraints started from guesses 0.9-1.4 rows short of their active set, with 0.2-0.5
+  rows that were not active. The column ``guess`` says how many of the guessed rows are active,
+  of how many guessed.
 
     python benchmarks/qp_active_set.py [--reps 2000]
 """
@@ -58,16 +66,41 @@ def _hessian(problem: LacProblem) -> np.ndarray:
     return H + LM_MIN * np.eye(len(H))
 
 
-def _run(lib, H, g, lo, hi, vlo, vhi, reps):
+def _run(lib, H, g, lo, hi, vlo, vhi, reps, guess=None):
+    """Median seconds of ``reps`` solves, the last one's info (status, changes, factorisations, active),
+    its solution and its active set (rows, sides); ``guess``: the (rows, sides) each solve starts from."""
     nv = len(g)
     d, times, info = np.zeros(nv), np.zeros(reps), (ctypes.c_int * 4)()
+    rows_out, sides_out = np.zeros(nv, dtype=np.intc), np.zeros(nv, dtype=np.int8)
+    rows, sides = guess if guess is not None else (np.zeros(0, dtype=np.intc), np.zeros(0, dtype=np.int8))
+    rows, sides = np.ascontiguousarray(rows, dtype=np.intc), np.ascontiguousarray(sides, dtype=np.int8)
     arrays = [np.ascontiguousarray(a, dtype=float) for a in (H, g, lo, hi, vlo, vhi)]
-    dbl = ctypes.POINTER(ctypes.c_double)
-    rc = lib.qp_time(*[a.ctypes.data_as(dbl) for a in arrays], reps, d.ctypes.data_as(dbl),
-                     times.ctypes.data_as(dbl), info)  # fmt: skip
+    dbl, ints, chars = (ctypes.POINTER(t) for t in (ctypes.c_double, ctypes.c_int, ctypes.c_byte))
+    rc = lib.qp_time_warm(*[a.ctypes.data_as(dbl) for a in arrays], rows.ctypes.data_as(ints),
+                          sides.ctypes.data_as(chars), len(rows), reps, d.ctypes.data_as(dbl),
+                          times.ctypes.data_as(dbl), info, rows_out.ctypes.data_as(ints),
+                          sides_out.ctypes.data_as(chars))  # fmt: skip
     if rc:
-        raise MemoryError("qp_time: out of memory")
-    return float(np.median(times)), list(info), d
+        raise MemoryError("qp_time_warm: out of memory")
+    n = info[3]
+    return float(np.median(times)), list(info), d, (rows_out[:n].copy(), sides_out[:n].copy())
+
+
+def _guess(rows: np.ndarray, sides: np.ndarray, bounds: tuple, nv: int) -> tuple[np.ndarray, np.ndarray]:
+    """The active set ``(rows, sides)`` less its last row, with one cut row that is not active added
+    (constraint rows as gn_qp.h numbers them: box rows 0..nv-1, rate rows nv..2nv-1; sides -1 / +1)."""
+    lo, hi, vlo, vhi = bounds
+    active = set(zip(rows.tolist(), sides.tolist()))
+    cut = [
+        (offset + c, side)
+        for offset, low, high in ((0, lo, hi), (nv, vlo, vhi))
+        for side, bound in ((-1, low), (1, high))
+        for c in range(nv)
+        if np.isfinite(bound[c])
+    ]
+    wrong = [row for row in cut if row not in active][:1]
+    guessed = list(zip(rows.tolist(), sides.tolist()))[:-1] + wrong
+    return np.array([r for r, _ in guessed], dtype=np.intc), np.array([s for _, s in guessed], dtype=np.int8)
 
 
 def main(argv=None) -> None:
@@ -83,11 +116,12 @@ def main(argv=None) -> None:
     inf = np.full(nv, np.inf)
     with tempfile.TemporaryDirectory() as tmp:
         lib = _library(N, nq, Path(tmp))
-        base_ms, info, d_free = _run(lib, H, g, -inf, inf, -inf, inf, args.reps)
+        base_ms, info, d_free, _ = _run(lib, H, g, -inf, inf, -inf, inf, args.reps)
         base_ms *= 1e3
         print(f"QP N = {N}, nq = {nq} ({nv} variables), real Gauss-Newton Hessian; median of {args.reps} solves")
-        print(f"{'case':<34}{'active':>7}{'changes':>8}{'ms':>9}{'ratio':>7}")
-        print(f"{'nothing binds (baseline)':<34}{info[3]:>7}{info[1]:>8}{base_ms:>9.4f}{1.0:>7.2f}")
+        head = f"{'case':<34}{'active':>7}{'cold: changes':>14}{'ms':>9}{'ratio':>7}"
+        print(head + f"{'warm: guess':>13}{'changes':>8}{'ms':>9}{'ratio':>7}")
+        print(f"{'nothing binds (baseline)':<34}{info[3]:>7}{info[1]:>14}{base_ms:>9.4f}{1.0:>7.2f}")
         order = np.argsort(-np.abs(d_free))  # the largest components of the free step bind first
         step = np.diff(d_free.reshape(N, nq), axis=0).ravel()
         order_v = np.argsort(-np.abs(step))
@@ -115,15 +149,26 @@ def main(argv=None) -> None:
             for label, case in (("joint bounds", bounds_case), ("rate limits", rates_case)):
                 for k in range(target, 3 * nv):  # the fewest cuts that leave `target` constraints active
                     args_k = case(k)
-                    _, info, _ = _run(lib, H, g, *args_k, 1)
+                    _, info, _, _ = _run(lib, H, g, *args_k, 1)
                     if info[0] == 0 and info[3] >= target:
                         break
-                ms, info, _ = _run(lib, H, g, *args_k, args.reps)
-                results[(target, label)] = (info, 1e3 * ms)
+                ms, info, _, (rows, sides) = _run(lib, H, g, *args_k, args.reps)
+                guess = _guess(rows, sides, args_k, nv)
+                ms_w, info_w, _, _ = _run(lib, H, g, *args_k, args.reps, guess=guess)
+                if info_w[0] != 0 or info_w[3] != info[3]:
+                    raise SystemExit(f"the warm {label} case ended elsewhere (status {info_w[0]}, {info_w[3]} active)")
+                right = len(set(zip(guess[0].tolist(), guess[1].tolist())) & set(zip(rows.tolist(), sides.tolist())))
+                results[(target, label)] = (info, 1e3 * ms, 1e3 * ms_w)
                 name = f"{info[3]} active {label} ({k} cut)"
-                print(f"{name:<34}{info[3]:>7}{info[1]:>8}{1e3 * ms:>9.4f}{1e3 * ms / base_ms:>7.2f}")
-        info, ms = results[(20, "joint bounds")]
-        print(f"target: {info[3]} active joint bounds cost {ms / base_ms:.2f} x the QP with none (limit 2)")
+                print(
+                    f"{name:<34}{info[3]:>7}{info[1]:>14}{1e3 * ms:>9.4f}{1e3 * ms / base_ms:>7.2f}"
+                    f"{f'{right} of {len(guess[0])}':>13}{info_w[1]:>8}{1e3 * ms_w:>9.4f}{1e3 * ms_w / base_ms:>7.2f}"
+                )
+        info, ms, ms_w = results[(20, "joint bounds")]
+        print(
+            f"target: {info[3]} active joint bounds cost {ms / base_ms:.2f} x the QP with none from the "
+            f"unconstrained start, {ms_w / base_ms:.2f} x from a guess one row short and one wrong (limit 2)"
+        )
 
 
 if __name__ == "__main__":

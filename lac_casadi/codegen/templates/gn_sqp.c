@@ -602,6 +602,15 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
     lac_assemble(s, s->hs, w5, lm, corrected);
     lac_qp_solve_warm(&s->qp, (const lac_blk(*)[4]) s->HB, s->g, s->lo, s->hi, s->vlo, s->vhi, LAC_QP_MAX_ITER,
                       t_end > 0.0 ? t_end - s->t_full : 0.0, s->guess_rows, s->guess_sides, s->guess_n, s->d, s->lam, s->lam_v, &qi);
+#ifdef LAC_TRACE
+    { /* how good the QP's guess of its active set was (benchmarks/qp_guess.py) */
+      int a, b, right = 0;
+      for (a = 0; a < s->guess_n; ++a)
+        for (b = 0; b < qi.n_active; ++b) right += s->guess_rows[a] == s->qp.act[b] && s->guess_sides[a] == s->qp.side[b];
+      fprintf(stderr, "qp guess %d right %d active %d changes %d status %d\n", s->guess_n, right, qi.n_active,
+              qi.iterations, qi.status);
+    }
+#endif
     s->guess_n = qi.status == LAC_QP_OPTIMAL ? qi.n_active : 0;
     memcpy(s->guess_rows, s->qp.act, (size_t) s->guess_n * sizeof(int));
     memcpy(s->guess_sides, s->qp.side, (size_t) s->guess_n);
