@@ -21,7 +21,6 @@ import numpy as np
 
 from lac_casadi import load_robot
 from lac_casadi.codegen import load_solver
-from lac_casadi.codegen.solver_lib import deadline_cut
 from lac_casadi.experiments.bench_motion import bench_cycle_targets, binding_start_and_targets
 from lac_casadi.experiments.worst_case import WORST_CASE_HORIZON
 from lac_casadi.nlp import LacProblem, LacResult, PlanRequest, ProblemConfig, SolverOptions, Weights, rollout
@@ -44,7 +43,7 @@ class _Paired:
         if warm is not None and free.success:  # the first update starts cold: not counted
             start = self.problem.feasible_plan(shift_plan(warm.q_traj), request.q_commanded[-1])
             f0 = self.problem.evaluate(start, request, w)[0]
-            was_cut = deadline_cut(cut.status)
+            was_cut = cut.deadline_cut
             self.rows.append((was_cut, self.cut.last_stats.iterations, f0, free.cost, cut.cost))
         return free
 

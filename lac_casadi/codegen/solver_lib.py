@@ -25,7 +25,6 @@ from .cache import validate_entry
 from .emit import GN_KINDS
 
 __all__ = [
-    "DEADLINE_STATUS",
     "GN_QP_STATUS",
     "GN_STATUS",
     "GnBackend",
@@ -34,7 +33,6 @@ __all__ = [
     "LacStats",
     "SqpBackend",
     "check_stats_layout",
-    "deadline_cut",
     "open_backend",
 ]
 
@@ -52,14 +50,6 @@ GN_STATUS = {
     7: "Invalid_Input",
     8: "Deadline_Reached",
 }
-DEADLINE_STATUS = GN_STATUS[8]
-
-
-def deadline_cut(status: str) -> bool:
-    """Whether a solve's status text says the deadline cut it (its plan is the last accepted iterate)."""
-    return status.startswith(DEADLINE_STATUS)
-
-
 GN_QP_STATUS = {
     0: "optimal",
     1: "iteration cap",
@@ -288,6 +278,7 @@ class GnBackend(BackendBase):
             ok,
             _stats_copy(st),
             (st.pr_inf, st.vel_inf),
+            st.status == 8,
         )
 
 

@@ -19,7 +19,6 @@ from typing import Any
 
 import numpy as np
 
-from ..codegen.solver_lib import deadline_cut
 from ..errors import BuildError, InputError
 from ..nlp import LacProblem, LacResult, PlanRequest, Solver, Weights, rollout
 from .bench_motion import bench_cycle_targets, binding_start_and_targets
@@ -185,7 +184,7 @@ class _TimedSolver:
             self.rows.append(
                 (wall, *self.read_stats(), *plan_binding(result.q_traj, request.q_commanded[-1], *self.limits))
             )
-            cut = deadline_cut(result.status)
+            cut = result.deadline_cut
             self.outcomes.append((result.success or result.best_effort, cut, result.best_effort, result.status))
         return result
 

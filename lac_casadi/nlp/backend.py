@@ -48,6 +48,8 @@ class BackendResult:
         limit_excess: ``(bounds, steps)``: by how much ``x`` leaves the joint bounds and the
             velocity limits [rad] (each the largest excess, 0 within them), measured by a
             backend that :attr:`Backend.checks_limits`; else ``None``.
+        deadline_cut: The solve's deadline (``SolverOptions.deadline``) ended it before it
+            converged: ``x`` is its last accepted iterate.
     """
 
     x: np.ndarray
@@ -58,6 +60,7 @@ class BackendResult:
     success: bool
     stats: Any = None
     limit_excess: tuple[float, float] | None = None
+    deadline_cut: bool = False
 
 
 @dataclass(frozen=True)

@@ -59,6 +59,10 @@ class LacResult:
             (the constraints q_k - q_{k-1} in [-s, s]; CasADi's sign: > 0 where the
             upper limit is active, < 0 where the lower one is), used to warm-start
             Ipopt; ``None`` for the kinds that do not return them.
+        deadline_cut: The solve's deadline (``SolverOptions.deadline``, generated gn kinds) ended
+            it before it converged: the plan is its last accepted iterate (within the limits, no
+            costlier than its start; ``success`` says whether it is usable). The status then
+            begins with ``Deadline_Reached``.
     """
 
     q_traj: np.ndarray
@@ -76,6 +80,7 @@ class LacResult:
     solver: str
     lam_x: np.ndarray | None = field(default=None, repr=False)
     lam_g: np.ndarray | None = field(default=None, repr=False)
+    deadline_cut: bool = False
 
     def summary(self) -> str:
         """One line: status, iterations, time, and the worst exact metrics."""

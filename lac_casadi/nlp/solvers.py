@@ -103,6 +103,7 @@ class _Plan:
     status: str
     ok: bool
     limit_excess: tuple[float, float] | None = None  # (bounds, steps) [rad], from a backend that checks_limits
+    deadline_cut: bool = False  # the backend's deadline ended the solve (BackendResult.deadline_cut)
 
 
 class Solver:
@@ -329,6 +330,7 @@ class Solver:
             solver=self.label,
             lam_x=plan.lam_x,
             lam_g=plan.lam_g,
+            deadline_cut=plan.deadline_cut,
         )
 
     def _initial_guess(
@@ -382,6 +384,7 @@ class Solver:
             out.status,
             out.success,
             out.limit_excess if self._backend.checks_limits else None,
+            out.deadline_cut,
         )
 
     def _solve_sequential(

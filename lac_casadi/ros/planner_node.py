@@ -23,7 +23,6 @@ from dataclasses import dataclass
 import numpy as np
 from cyclonedds.core import InstanceState, ReadCondition, SampleState, ViewState, WaitSet
 
-from ..codegen.solver_lib import deadline_cut
 from ..robots import load_robot
 from ..sim.choice import pick_solver, planner_problem
 from ..sim.notices import Notices
@@ -230,7 +229,7 @@ class _Planner:
             "min_distance_m": float(distance.min()) if distance.size else float("nan"),
             "latency_ms": latency_ms,
             "best_effort": bool(res.best_effort),
-            "deadline_cut": deadline_cut(res.status),
+            "deadline_cut": bool(res.deadline_cut),
             "stamp_ns": stamp,
             # each stage's end, in ms after the sample's stamp: the latency's breakdown
             **{f"{stage}_ms": (t - stamp) * 1e-6 for stage, t in marks.items() if stage != "published"},

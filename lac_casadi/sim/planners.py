@@ -29,6 +29,7 @@ class PlannerResult(Protocol):
         status: Why not, or the solver's status text.
         best_effort: Converged, but the targets are out of reach (the plan is applied and counted).
         wall_time: The solve's measured time [s].
+        deadline_cut: The solve's deadline ended it first (the plan is its last accepted iterate).
     """
 
     @property
@@ -41,6 +42,8 @@ class PlannerResult(Protocol):
     def best_effort(self) -> bool: ...
     @property
     def wall_time(self) -> float: ...
+    @property
+    def deadline_cut(self) -> bool: ...
 
 
 @dataclass(frozen=True)

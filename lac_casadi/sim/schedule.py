@@ -15,7 +15,6 @@ import math
 
 import numpy as np
 
-from ..codegen.solver_lib import deadline_cut
 from .metrics import MetricsAccumulator
 from .plan import Plan, VelocityLimits, blend_switch
 from .planners import PlanInput, Planner, PlannerResult
@@ -120,7 +119,7 @@ class PlanSchedule:
         usable = res.success or res.best_effort
         m.best_effort_solves += bool(res.best_effort) and usable and not over
         if usable and not over and np.all(np.isfinite(res.q_traj)):
-            m.deadline_cut_solves += deadline_cut(res.status)
+            m.deadline_cut_solves += bool(res.deadline_cut)
             new = Plan(t + self._knots, np.concatenate([self._history[-1][None], res.q_traj]))
             ratio = self.limits.speed_ratio(new)
             if ratio is not None:

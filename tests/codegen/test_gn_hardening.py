@@ -328,6 +328,7 @@ def test_a_deadline_past_before_the_first_qp_returns_the_start_as_status_8(small
     res, status = _status_of(late, hold_request(small, q, shift=np.array([[0.004, 0.0, 0.0], [0.0, 0.0, 0.003]])))
     assert status == 8 and late.last_stats.iterations == 0 and late.last_stats.qp_iterations == 0
     assert res.success and res.status.startswith("Deadline_Reached (0 iterations, 1e-09 s)"), res.status
+    assert res.deadline_cut  # the result says so in its own field, not only in the text
     assert np.array_equal(res.q_traj, np.tile(q, (N, 1)))  # the cold start: q_current held
     assert np.isfinite(late.last_stats.cost)
 
@@ -345,6 +346,7 @@ def test_a_deadline_cut_solve_keeps_the_limits_and_lowers_the_cost(small, cache)
             st = cut.last_stats
             seen.add(st.status)
             assert st.status in (0, 1, 8) and (res.success or res.best_effort), res.status
+            assert res.deadline_cut == (st.status == 8), (res.deadline_cut, st.status)
             assert st.pr_inf <= 1e-12 and st.vel_inf <= 1e-12, (st.pr_inf, st.vel_inf)
             start = small.feasible_plan(np.tile(req.q_current, (N, 1)), req.q_commanded[-1])
             cost, cost_start = small.evaluate(res.q_traj, req, w)[0], small.evaluate(start, req, w)[0]

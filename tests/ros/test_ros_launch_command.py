@@ -28,8 +28,8 @@ def test_without_a_deadline_the_planner_has_none(tmp_path):
     assert _parsed("planner", LaunchOptions(scenario="collision"), tmp_path).deadline_ms is None
 
 
-@pytest.mark.parametrize(("status", "counted"), [("Deadline_Reached", 1), ("Solve_Succeeded", 0)])
-def test_a_cut_solve_reaches_the_sims_metrics_through_the_planners_diagnostics(status, counted):
+@pytest.mark.parametrize(("status", "cut", "counted"), [("Deadline_Reached", True, 1), ("Solve_Succeeded", False, 0)])
+def test_a_cut_solve_reaches_the_sims_metrics_through_the_planners_diagnostics(status, cut, counted):
     """The planner's diagnostic of a solve, sent as CDR, read by the sim into metrics.json's counts."""
     from types import SimpleNamespace
 
@@ -44,7 +44,9 @@ def test_a_cut_solve_reaches_the_sims_metrics_through_the_planners_diagnostics(s
     published: list = []
     node = SimpleNamespace(status_name="lac/planner", publish=published.extend)
     planner = SimpleNamespace(distances=lambda q: np.array([0.1, 0.2]), failed=0, node=node)
-    res = SimpleNamespace(wall_time=4e-4, status=status, best_effort=False, success=True, q_traj=np.zeros((3, 14)))
+    res = SimpleNamespace(
+        wall_time=4e-4, status=status, best_effort=False, success=True, q_traj=np.zeros((3, 14)), deadline_cut=cut
+    )
     _Planner._diagnose(planner, res, True, 7, np.zeros(14), 0.5, {})
     wire = DiagnosticArray.deserialize(diagnostic_array(0, published).serialize())
     sim = SimpleNamespace(metrics=MetricsAccumulator(2), planner_latency_ms=[], planner_marks={})

@@ -35,7 +35,9 @@ class JumpPlanner:
 
     def solve(self, request, weights, warm=None, skip_checks=False, evaluate=True):
         q_traj = np.tile(self.goal, (self.problem.horizon, 1))
-        return SimpleNamespace(q_traj=q_traj, success=True, best_effort=False, status="converged", wall_time=self.delay)
+        return SimpleNamespace(
+            q_traj=q_traj, success=True, best_effort=False, status="converged", wall_time=self.delay, deadline_cut=False
+        )
 
 
 def jump_goal(robot, q0, velocity_fraction: float, dt: float = 0.01):
