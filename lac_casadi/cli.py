@@ -434,6 +434,10 @@ def _add_ros(sub: SubParsers) -> None:
         node.add_argument("--domain", type=int, default=None, help="DDS domain (default: $ROS_DOMAIN_ID or 0)")
         if name in ("trajectory", "launch"):
             node.add_argument("--trajectory", metavar="CSV", help="a trajectory CSV instead of the scenario's")
+        if name == "sim":
+            node.add_argument(
+                "--trajectory", metavar="CSV", help="the trajectory CSV the trajectory node sends (sets the duration)"
+            )
         if name in ("sim", "launch"):
             node.add_argument("--duration", type=_positive_float, default=None, help="run time [s] (scenario's)")
             node.add_argument("--out", default=None, help="output folder (launch: default runs/ros-<scenario>)")

@@ -50,7 +50,13 @@ def run_node(node: str, args: dict[str, Any]) -> int:
     if node == "sim":
         from .sim_node import SimOptions, run_sim
 
-        opts = SimOptions(**common, duration=args.get("duration"), out=args.get("out"), wait_start=args["wait_start"])
+        opts = SimOptions(
+            **common,
+            duration=args.get("duration"),
+            trajectory=args.get("trajectory"),
+            out=args.get("out"),
+            wait_start=args["wait_start"],
+        )
         report = run_sim(opts)
         return 1 if report.ros.get("stopped_early") else 0
     if node == "planner":
@@ -89,7 +95,8 @@ def _launch(common: dict[str, Any], args: dict[str, Any]) -> int:
         if isinstance(value, dict):  # the latency's breakdown by stage
             print(f"  {key} (median / p99):")
             for stage, row in value.items():
-                print(f"    {stage:<26} {row['median']:.3g} / {row['p99']:.3g}")
+                median, p99 = (f"{row[k]:.3g}" if isinstance(row[k], float) else "-" for k in ("median", "p99"))
+                print(f"    {stage:<26} {median} / {p99}")
             continue
         print(f"  {key:<28} {value:.4g}" if isinstance(value, float) else f"  {key:<28} {value}")
     print(f"wrote {res.out / 'metrics.json'}, log.npz, ros.json" + (f" and {opts.mcap}" if opts.mcap else ""))

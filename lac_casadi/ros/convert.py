@@ -11,6 +11,7 @@ Quaternions are (w, x, y, z) in the arrays here and x, y, z, w on the wire (geom
 
 from __future__ import annotations
 
+import math
 import struct
 from collections.abc import Callable, Sequence
 
@@ -36,6 +37,8 @@ from .messages import (
 
 __all__ = [
     "ERROR",
+    "LIMIT_TOLERANCE",
+    "MAX_AHEAD_S",
     "OK",
     "QUATERNION_TOLERANCE",
     "STALE",
@@ -63,6 +66,12 @@ OK, WARN, ERROR, STALE = 0, 1, 2, 3
 # How far a received quaternion's norm may be from 1 [-].
 QUATERNION_TOLERANCE = 1e-3
 WORLD_FRAME = "world"
+# How far a received stamp may lie ahead of the receiver's clock [s]: the nodes of one machine
+# stamp at most about a control step (1 ms) ahead; more is a clock offset between machines.
+MAX_AHEAD_S = 0.01
+# How far a received plan's positions may lie beyond the joint limits [rad] (the planner's plans
+# keep them to within 1e-8 rad).
+LIMIT_TOLERANCE = 1e-6
 
 
 class BadMessage(InputError):
@@ -112,8 +121,12 @@ def joint_state_msg(
 def read_joint_state(msg: JointState, names: Sequence[str]) -> tuple[int, np.ndarray, np.ndarray | None]:
     """``(stamp [ns], q (nq,) [rad], dq (nq,) [rad/s] or None)`` in the model's joint order.
 
+    Efforts are not used; they must be one per name or none (NaN there, which some drivers send
+    for joints without torque sensing, is accepted).
+
     Raises:
-        BadMessage: Names that do not match the model, lengths that differ from ``name``, NaN or inf.
+        BadMessage: Names that do not match the model, lengths that differ from ``name``, NaN or inf
+            in the positions or velocities.
     """
     idx = _joint_index(msg.name, names, "joint_states.name")
     n = len(msg.name)
@@ -121,6 +134,8 @@ def read_joint_state(msg: JointState, names: Sequence[str]) -> tuple[int, np.nda
         raise BadMessage(f"joint_states has {n} names but {len(msg.position)} positions; give one per name")
     if len(msg.velocity) not in (0, n):
         raise BadMessage(f"joint_states has {n} names but {len(msg.velocity)} velocities; give one per name or none")
+    if len(msg.effort) not in (0, n):
+        raise BadMessage(f"joint_states has {n} names but {len(msg.effort)} efforts; give one per name or none")
     q = np.asarray(msg.position, dtype=float)[idx]
     _finite(q, "joint_states.position", list(names))
     dq = None
@@ -136,10 +151,12 @@ class StampGuard:
     Args:
         what: The stream's name, for the messages.
         max_age_s: The oldest a stamp may be on arrival [s].
-        max_ahead_s: How far a stamp may lie in the future [s] (clock offsets).
+        max_ahead_s: How far a stamp may lie in the future [s] (:data:`MAX_AHEAD_S`). An accepted
+            stamp is the one later stamps must follow, so a stamp far ahead would make every
+            genuine one until then look out of order: it is refused instead.
     """
 
-    def __init__(self, what: str, max_age_s: float, max_ahead_s: float = 0.5) -> None:
+    def __init__(self, what: str, max_age_s: float, max_ahead_s: float = MAX_AHEAD_S) -> None:
         self.what, self.max_age_ns, self.max_ahead_ns = what, int(max_age_s * 1e9), int(max_ahead_s * 1e9)
         self.last_ns: int | None = None
 
@@ -155,7 +172,10 @@ class StampGuard:
                 f"{self.max_age_ns / 1e6:.0f} ms); check the publisher's clock"
             )
         if t_ns - now > self.max_ahead_ns:
-            raise LateMessage(f"{self.what}: stamp {(t_ns - now) / 1e6:.1f} ms in the future; check the clocks")
+            raise LateMessage(
+                f"{self.what}: stamp {(t_ns - now) / 1e6:.1f} ms in the future (at most "
+                f"{self.max_ahead_ns / 1e6:.0f} ms); check the publisher's clock"
+            )
         if self.last_ns is not None and t_ns <= self.last_ns:
             raise LateMessage(
                 f"{self.what}: out-of-order stamp, {(self.last_ns - t_ns) / 1e6:.3f} ms before the last one accepted"
@@ -320,12 +340,24 @@ class PlanEncoder:
 _STAMP = struct.Struct("<iI")
 
 
-def read_plan(msg: JointTrajectory, names: Sequence[str]) -> tuple[int, np.ndarray, np.ndarray]:
+def read_plan(
+    msg: JointTrajectory,
+    names: Sequence[str],
+    lower: np.ndarray | None = None,
+    upper: np.ndarray | None = None,
+) -> tuple[int, np.ndarray, np.ndarray]:
     """``(stamp [ns], times (K,) [s] after it, values (K, nq) [rad] in the model's joint order)``.
+
+    Args:
+        msg: The plan.
+        names: The model's joint names.
+        lower, upper: (nq,) the model's joint limits [rad]; a position beyond them by more than
+            :data:`LIMIT_TOLERANCE` is refused (``None``: not checked).
 
     Raises:
         BadMessage: Names that do not match the model, no points, a point whose positions (or
-            velocities) have another length than ``joint_names``, NaN or inf, or times that do not increase.
+            velocities) have another length than ``joint_names``, NaN or inf, a position beyond
+            the joint limits, or times that do not increase.
     """
     idx = _joint_index(msg.joint_names, names, "nullspace_plan.joint_names")
     if not msg.points:
@@ -339,6 +371,14 @@ def read_plan(msg: JointTrajectory, names: Sequence[str]) -> tuple[int, np.ndarr
             )
     values = np.array([pt.positions for pt in msg.points], dtype=float)[:, idx]
     _finite(values, "nullspace_plan positions", list(names))
+    if lower is not None and upper is not None:
+        beyond = np.maximum(np.asarray(lower) - values, values - np.asarray(upper))
+        if beyond.max() > LIMIT_TOLERANCE:
+            k, j = np.unravel_index(int(np.argmax(beyond)), beyond.shape)
+            raise BadMessage(
+                f"nullspace_plan point {k}: {names[j]} at {values[k, j]:.4f} rad, outside its limits "
+                f"[{lower[j]:.4f}, {upper[j]:.4f}]; plan within the joint limits"
+            )
     vel = [pt.velocities for pt in msg.points if len(pt.velocities)]
     if vel:
         _finite(np.array(vel, dtype=float), "nullspace_plan velocities", list(msg.joint_names))
@@ -349,8 +389,13 @@ def read_plan(msg: JointTrajectory, names: Sequence[str]) -> tuple[int, np.ndarr
 
 
 def status(level: int, name: str, message: str, values: dict[str, object] | None = None) -> DiagnosticStatus:
-    """A diagnostic_msgs/DiagnosticStatus (``values`` as key/value strings)."""
-    kv = [KeyValue(key=str(k), value=f"{v:.6g}" if isinstance(v, float) else str(v)) for k, v in (values or {}).items()]
+    """A diagnostic_msgs/DiagnosticStatus (``values`` as key/value strings; a float that is not finite is
+    left out, so that no NaN is published, not even as text)."""
+    kv = [
+        KeyValue(key=str(k), value=f"{v:.6g}" if isinstance(v, float) else str(v))
+        for k, v in (values or {}).items()
+        if not (isinstance(v, float) and not math.isfinite(v))
+    ]
     return DiagnosticStatus(level=int(level), name=name, message=message, hardware_id="lac_casadi", values=kv)
 
 

@@ -87,7 +87,7 @@ def node_command(node: str, opts: LaunchOptions, out: Path) -> list[str]:
     cmd = [sys.executable, "-m", "lac_casadi.cli", "ros", node, "--scenario", opts.scenario, "--wait-start"]
     if node == "sim":
         cmd += ["--out", str(out)] + (["--duration", str(opts.duration)] if opts.duration else [])
-    if node == "trajectory" and opts.trajectory:
+    if node in ("trajectory", "sim") and opts.trajectory:
         cmd += ["--trajectory", str(opts.trajectory)]
     if node == "planner" and opts.deadline_ms is not None:
         cmd += ["--deadline-ms", repr(float(opts.deadline_ms))]
@@ -214,8 +214,8 @@ def _result(
     problems = list(problems) + [f"{n} exited with status {c}" for n, c in codes.items() if c not in (0, None)]
     metrics = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").exists() else {}
     ros = json.loads((out / "ros.json").read_text()) if (out / "ros.json").exists() else {}
-    if not metrics and not problems:
-        problems.append("the sim wrote no metrics.json")
+    if not problems:
+        problems += [f"the sim wrote no {name}" for name in ("metrics.json", "log.npz") if not (out / name).exists()]
     if ros.get("stopped_early"):
         problems.append(f"the sim stopped early: {ros['stopped_early']}")
     count = recorder.recorder.count if recorder is not None else 0

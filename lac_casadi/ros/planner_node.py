@@ -222,17 +222,17 @@ class _Planner:
         self, res: PlannerResult, usable: bool, stamp: int, q: np.ndarray, latency_ms: float, marks: dict[str, int]
     ) -> None:
         distance = np.asarray(self.distances(q)).reshape(-1)
-        values = {
+        values: dict[str, object] = {
             "solve_ms": 1e3 * res.wall_time,
             "status": res.status,
             "failed_solves": self.failed,
             "min_distance_m": float(distance.min()) if distance.size else float("nan"),
-            "latency_ms": latency_ms,
+            "latency_ms": latency_ms,  # NaN when no plan was published: status() leaves it out
             "best_effort": bool(res.best_effort),
             "deadline_cut": bool(res.deadline_cut),
             "stamp_ns": stamp,
             # each stage's end, in ms after the sample's stamp: the latency's breakdown
-            **{f"{stage}_ms": (t - stamp) * 1e-6 for stage, t in marks.items() if stage != "published"},
+            **{f"{stage}_ms": (t - stamp) * 1e-6 for stage, t in marks.items()},
         }
         if not usable:
             level, message = ERROR, f"solve failed, no plan published: {res.status}"

@@ -3,10 +3,11 @@
 MuJoCo steps at the MJCF's 1 kHz, paced to the wall clock: control step i runs at the wall time
 ``start + i dt``. A node starved of CPU that falls more than :data:`MAX_LAG_NS` behind lets that
 time pass unsimulated (a pause, reported with a WARN and counted in ros.json), so that its
-stamps stay current for the other nodes. Every step runs the Python loop of ``lac-casadi run``
-(:class:`~lac_casadi.sim.loops.PythonLoop`: the impedance law with the nullspace joint
-impedance, the q_d rate limit and the same metrics), with the flange targets of the received
-target paths (:mod:`~lac_casadi.ros.targets`) and q_d from the received nullspace plan.
+stamps stay current for the other nodes. Every step runs the control loop of ``lac-casadi run``
+(the compiled loop when it is built or can be built, else :class:`~lac_casadi.sim.loops.PythonLoop`,
+which also runs a scenario with the bar: the impedance law with the nullspace joint impedance,
+the q_d rate limit and the same metrics), with the flange targets of the received target paths
+(:mod:`~lac_casadi.ros.targets`) and q_d from the received nullspace plan.
 ``/joint_states`` carries q, dq and the torques every ``publish_every`` steps, stamped with the
 step's time.
 
@@ -43,6 +44,7 @@ from ..sim.plan import Plan, VelocityLimits
 from ..sim.scene import Scene
 from ..sim.settings import RunSettings
 from ..tasks.scenarios import load_scenario
+from ..tasks.trajectory import load_csv
 from .convert import ERROR, OK, WARN, BadMessage, LateMessage, StampGuard, joint_state_msg, newest_path, read_plan
 from .dds import DIAGNOSTICS_TOPIC, JOINT_STATES_TOPIC, PLAN_TOPIC, Bus, now_ns, target_path_topic
 from .loop import LiveCompiledLoop, LiveLoop, LivePythonLoop
@@ -54,14 +56,15 @@ from .targets import ArmPath, TargetPaths
 __all__ = ["MAX_LAG_NS", "SimOptions", "SimReport", "run_sim"]
 
 # The planner's stage ends it reports in its diagnostics (``<stage>_ms`` after the sample's stamp).
-PLANNER_STAGES = ("taken", "decoded", "assembled", "solved", "encoded")
+PLANNER_STAGES = ("taken", "decoded", "assembled", "solved", "encoded", "published")
 # The stages of the latency from a sample's stamp to the plan computed from it arriving here, each
 # named by what it is the time of: making the sample (negative when this node computed the state
 # ahead of its stamp, positive when it lags), its write and delivery until the planner has taken
 # (and decoded) it, checking it, assembling the request, the solve, encoding the plan, and its
-# write and delivery until this node has taken it. Each write is counted in the delivery after it:
-# a reader on another core may take a sample before its writer's call returns.
-LATENCY_STAGES = ("sim_sample", "to_planner", "planner_decode", "request", "solve", "encode", "to_sim")
+# write (until its call returns), and its delivery until this node has taken it. The sample's write is
+# counted in its delivery, and ``to_sim`` may be negative: a reader on another core may take a sample
+# before its writer's call returns.
+LATENCY_STAGES = ("sim_sample", "to_planner", "planner_decode", "request", "solve", "encode", "write", "to_sim")
 # Control steps whose targets are sampled from the paths at once [-].
 TARGET_BATCH = 10
 # The furthest the simulation may fall behind the wall clock before its clock skips ahead [ns].
@@ -73,8 +76,10 @@ class SimOptions:
     """The sim node's settings.
 
     Attributes:
-        scenario: The scenario (its robot, start configuration, gains, rate and horizon).
-        duration: Run time [s]; ``None``: the scenario's.
+        scenario: The scenario (its robot, start configuration, gains, rate, horizon and bar).
+        duration: Run time [s]; ``None``: as ``lac-casadi run``, the scenario's, at least the
+            trajectory's and 0.5 s.
+        trajectory: The trajectory CSV the trajectory node publishes (for the default duration), or ``None``.
         out: Where metrics.json, log.npz and ros.json go; ``None``: nowhere.
         publish_every: Control steps between two ``/joint_states`` [-] (2: 500 Hz).
         max_plan_age_s: A plan older than this on arrival is rejected as stale [s].
@@ -86,6 +91,7 @@ class SimOptions:
 
     scenario: str = "collision"
     duration: float | None = None
+    trajectory: str | None = None
     out: str | None = None
     publish_every: int = 2
     max_plan_age_s: float = 0.1
@@ -108,6 +114,17 @@ class SimReport:
     ros: dict[str, Any]
 
 
+def _finite_or_null(value: Any) -> Any:
+    """``value`` with every float that is not finite, in nested dicts and lists, replaced by ``None``."""
+    if isinstance(value, dict):
+        return {k: _finite_or_null(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite_or_null(v) for v in value]
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
+
+
 def _percentiles(values: list[float]) -> dict[str, float]:
     if not values:
         return {"median": float("nan"), "p99": float("nan"), "count": 0}
@@ -122,10 +139,11 @@ class _Sim:
         robot = self.robot = load_robot(None)
         sc = self.scenario = load_scenario(opts.scenario, robot=robot)
         self.names = list(robot.joint_names)
-        self.scene = Scene(robot, sc.q_init)
+        self.scene = Scene(robot, sc.q_init, sc.bar)
         self.dt = self.scene.dt
         self.dt_ns = int(round(self.dt * 1e9))
-        self.steps = int(round((opts.duration or sc.duration) / self.dt))
+        path = load_csv(opts.trajectory) if opts.trajectory else sc.trajectory
+        self.steps = int(round((opts.duration or max(sc.duration, path.duration + 0.5)) / self.dt))
         self.metrics = MetricsAccumulator(len(robot.arms))
         ctrl = ImpedanceController(robot, sc.gains)
         # Until the first path arrives, the targets hold the start pose.
@@ -135,7 +153,8 @@ class _Sim:
         fraction = ProblemConfig().velocity_fraction  # the planner's, so the rate limit matches `run`
         self.limits = VelocityLimits(np.asarray(robot.velocity_limit, dtype=float), fraction, self.dt)
         notices = Notices()
-        folder = pick_loop(robot, settings, sc.gains.projector, None, notices) if opts.compiled else None
+        python_only = "the bar" if self.scene.holds_bar else None
+        folder = pick_loop(robot, settings, sc.gains.projector, python_only, notices) if opts.compiled else None
         for text in notices.texts:
             node.report(OK, text)
         common = (robot, self.scene, ctrl, settings, sc.q_init, self.limits.q_d_step, self.metrics, self.steps)
@@ -214,7 +233,7 @@ class _Sim:
 
     def _plan(self, msg: JointTrajectory, now: int, t_s: float) -> None:
         try:
-            stamp, times, values = read_plan(msg, self.names)
+            stamp, times, values = read_plan(msg, self.names, self.robot.lower, self.robot.upper)
             self.plan_guard.check(stamp, now)
         except (BadMessage, LateMessage) as exc:
             self.plans_rejected += 1
@@ -241,22 +260,34 @@ class _Sim:
         return reject
 
     def _planner_diagnostics(self, msg: DiagnosticArray, t_s: float) -> None:
-        """The planner's solve times, failures and latencies, into the run's metrics."""
+        """The planner's solve times, failures and latencies, into the run's metrics (a status whose
+        values do not read as the planner writes them is reported and left out)."""
         for st in msg.status:
             if st.name != "lac/planner":
                 continue
-            values = {kv.key: kv.value for kv in st.values}
-            if "solve_ms" in values:
-                self.metrics.add_solve(float(values["solve_ms"]) / 1e3)
-                self.metrics.best_effort_solves += values.get("best_effort") == "True"
-                self.metrics.deadline_cut_solves += values.get("deadline_cut") == "True"
-            if "latency_ms" in values:
-                self.planner_latency_ms.append(float(values["latency_ms"]))
-                marks = {k[:-3]: float(v) for k, v in values.items() if k[:-3] in PLANNER_STAGES}
-                if "stamp_ns" in values and len(marks) == len(PLANNER_STAGES):
-                    self.planner_marks[int(values["stamp_ns"])] = marks
-            if st.level == ERROR and "solve_ms" in values:
+            try:
+                self._planner_status(st, t_s)
+            except (ValueError, TypeError, KeyError) as exc:
+                self.node.report(WARN, f"diagnostics of lac/planner unreadable, left out of the metrics: {exc}")
+
+    def _planner_status(self, st: Any, t_s: float) -> None:
+        """One DiagnosticStatus of the planner. ValueError where a value it uses is not a number, or
+        the solve time is not finite; a latency that is not finite is left out."""
+        values = {kv.key: kv.value for kv in st.values}
+        numbers = {k: float(values[k]) for k in ("solve_ms", "latency_ms", "stamp_ns") if k in values}
+        marks = {k[:-3]: float(v) for k, v in values.items() if k[:-3] in PLANNER_STAGES}
+        if "solve_ms" in numbers:
+            if not np.isfinite(numbers["solve_ms"]):
+                raise ValueError(f"solve_ms = {values['solve_ms']!r}")
+            self.metrics.add_solve(numbers["solve_ms"] / 1e3)
+            self.metrics.best_effort_solves += values.get("best_effort") == "True"
+            self.metrics.deadline_cut_solves += values.get("deadline_cut") == "True"
+            if st.level == ERROR:
                 self.metrics.add_failure(t_s, st.message)
+        if np.isfinite(numbers.get("latency_ms", np.nan)):
+            self.planner_latency_ms.append(numbers["latency_ms"])
+            if "stamp_ns" in values and len(marks) == len(PLANNER_STAGES) and np.all(np.isfinite(list(marks.values()))):
+                self.planner_marks[int(values["stamp_ns"])] = marks
 
     # ---- stepping ---------------------------------------------------------------------------
     def targets_at(self, i: int) -> None:
@@ -281,9 +312,13 @@ class _Sim:
         return self.loop.run(i, i + 1, self.plan)
 
     def publish(self, i: int) -> None:
-        """``/joint_states`` of the state after step i - 1 (the state at step i)."""
+        """``/joint_states`` of the state after step i - 1 (the state at step i); none, with an ERROR, when
+        that state is not finite (the loop stops on it at its next step)."""
         q, dq = self.scene.state()
         tau = self.scene.d.ctrl[self.scene.act]
+        if not (np.isfinite(q).all() and np.isfinite(dq).all() and np.isfinite(tau).all()):
+            self.node.report(ERROR, f"the simulated state at t = {i * self.dt:.3f} s is not finite; not published")
+            return
         stamp = self.clock_ns(i)
         msg = joint_state_msg(self.names, stamp, q, dq, tau)
         self.written_ns[stamp] = now_ns()  # ready to write
@@ -352,13 +387,14 @@ class _Sim:
             "errors": self.node.counts[ERROR],
         }
 
-    def write(self, out: Path, record_log: dict[str, np.ndarray], metrics: dict, ros: dict) -> None:
-        """metrics.json, log.npz and ros.json (the keys of ``lac-casadi run``'s files)."""
+    def write(self, out: Path, record_log: dict[str, np.ndarray], metrics: dict, extra: dict, ros: dict) -> None:
+        """metrics.json (the keys of ``lac-casadi run``'s, the scenario's extra figures beside them),
+        log.npz and ros.json; a figure that is not finite (no plan arrived, say) is written as null."""
         out.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(out / "log.npz", **record_log)
-        body = {"scenario": self.scenario.name, "mode": "horizon", "loop": self.loop.name, "metrics": metrics}
-        (out / "metrics.json").write_text(json.dumps(body, indent=2), encoding="utf-8")
-        (out / "ros.json").write_text(json.dumps(ros, indent=2), encoding="utf-8")
+        body = {"scenario": self.scenario.name, "mode": "horizon", "loop": self.loop.name, "metrics": metrics, **extra}
+        for name, content in (("metrics.json", body), ("ros.json", ros)):
+            (out / name).write_text(json.dumps(_finite_or_null(content), indent=2, allow_nan=False), encoding="utf-8")
 
 
 def _drive(sim: _Sim, node: Node, publish_every: int) -> str | None:
@@ -403,6 +439,10 @@ def run_sim(opts: SimOptions) -> SimReport:
     if opts.out is not None:
         log = {**record.log, **{f"sample_{k}": v for k, v in record.samples.items()}}
         log["solve_ms"] = np.array(sim.metrics.solve_ms)
-        sim.write(Path(opts.out), log, metrics, ros)
+        extra = {}
+        if record.bar_force is not None:  # as lac-casadi run writes them
+            log["bar_force"] = record.bar_force
+            extra["bar_internal_force_max_n"] = record.bar_force_max
+        sim.write(Path(opts.out), log, metrics, extra, ros)
     node.close()
     return SimReport(metrics, ros)

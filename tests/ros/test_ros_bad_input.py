@@ -23,6 +23,7 @@ from lac_casadi.ros.dds import (  # noqa: E402
     Bus,
     now_ns,
     target_path_topic,
+    time_msg,
 )
 from lac_casadi.ros.messages import DiagnosticArray, JointState, JointTrajectory, Path  # noqa: E402
 
@@ -77,11 +78,13 @@ def _plan(names, values_row, stamp=None, k=11):
         (lambda m: m.points[2].positions.__setitem__(0, float("nan")), ERROR, "non-finite value nan"),
         (lambda m: m.points[4].positions.pop(), ERROR, "point 4 has 13 positions"),
         (lambda m: setattr(m.header, "stamp", type(m.header.stamp)(sec=1, nanosec=0)), WARN, "stale stamp"),
+        (lambda m: setattr(m.header, "stamp", time_msg(now_ns() + 200_000_000)), WARN, "ms in the future"),
+        (lambda m: m.points[3].positions.__setitem__(1, 5.0), ERROR, "left_joint_2 at 5.0000 rad, outside its limits"),
     ],
 )
 def test_the_sim_refuses_bad_plans(sim, edit, level, reason):
     peer, proc, _, robot = sim
-    msg = _plan(list(robot.joint_names), np.full(robot.nq, 5.0))  # 5 rad: outside every limit if applied
+    msg = _plan(list(robot.joint_names), np.zeros(robot.nq))  # within the limits: only the edit is wrong
     edit(msg)
     peer.plans.write(msg)
     peer.expect("lac/sim", level, reason)
@@ -144,13 +147,15 @@ def test_the_sim_checks_every_queued_path_and_interpolates_only_the_newest(robot
         for j in range(5):
             for arm in ("left", "right"):
                 bad = arm == "left" and j == 4  # the newest left path is bad: the one before it is kept
-                peer.paths[arm].write(path_msg(base + 10_000_000 * (j + np.arange(12)), p, 2 * quats if bad else quats))
+                # each starting in the past, as the trajectory node's do (a stamp ahead is refused)
+                start = base + 10_000_000 * (j - 5)
+                peer.paths[arm].write(path_msg(start + 10_000_000 * np.arange(12), p, 2 * quats if bad else quats))
         readers = sim.path_readers.values()
         assert wait_for(lambda: all(len(r.read(N=64)) == 5 for r in readers), 10), "the paths did not all arrive"
         sim.poll(0.0)
-        assert sorted(built) == [base + 30_000_000, base + 40_000_000]
+        assert sorted(built) == [base - 20_000_000, base - 10_000_000]
         assert (
-            sim.paths.paths["left"].t0_ns == base + 30_000_000 and sim.paths.paths["right"].t0_ns == base + 40_000_000
+            sim.paths.paths["left"].t0_ns == base - 20_000_000 and sim.paths.paths["right"].t0_ns == base - 10_000_000
         )
         assert sim.paths_rejected == 1
     finally:
@@ -183,6 +188,8 @@ def planner(robot):
         (lambda m: m.position.__setitem__(3, float("inf")), ERROR, "non-finite value inf at index 3"),
         (lambda m: m.position.pop(), ERROR, "14 names but 13 positions"),
         (lambda m: setattr(m.header, "stamp", type(m.header.stamp)(sec=2, nanosec=0)), WARN, "stale stamp"),
+        (lambda m: setattr(m.header, "stamp", time_msg(now_ns() + 300_000_000)), WARN, "ms in the future"),
+        (lambda m: setattr(m, "effort", [1.0] * 3), ERROR, "14 names but 3 efforts"),
     ],
 )
 def test_the_planner_refuses_bad_joint_states(planner, edit, level, reason):

@@ -14,6 +14,7 @@ from lac_casadi.ros.convert import (  # noqa: E402
     LateMessage,
     StampGuard,
     joint_state_msg,
+    newest_path,
     path_msg,
     plan_msg,
     read_joint_state,
@@ -46,6 +47,7 @@ def test_joint_state_is_mapped_by_name_not_position():
         (lambda m: setattr(m, "velocity", [0.0] * 3), "14 names but 3 velocities"),
         (lambda m: m.position.__setitem__(4, float("nan")), "non-finite value nan at index 4 (left_joint_5)"),
         (lambda m: m.velocity.__setitem__(9, float("inf")), "non-finite value inf at index 9 (right_joint_3)"),
+        (lambda m: setattr(m, "effort", [0.0] * 3), "14 names but 3 efforts"),
     ],
 )
 def test_bad_joint_states_are_refused_with_the_reason(edit, reason):
@@ -69,6 +71,38 @@ def test_stamps_must_be_fresh_increasing_and_not_ahead():
     with pytest.raises(LateMessage, match="in the future"):
         guard.check(now + 2_000_000_000, now)
     guard.check(now, now)  # a good one is still taken after refusals
+
+
+def test_a_stamp_far_ahead_is_refused_and_blocks_nothing():
+    """A stamp 20 ms ahead (a clock offset) is refused, not taken as the one later stamps must follow."""
+    guard = StampGuard("joint_states", max_age_s=0.05)
+    now = 10_000_000_000
+    guard.check(now + 5_000_000, now)  # ahead by less than MAX_AHEAD_S (10 ms): a stamp of this machine
+    with pytest.raises(LateMessage, match="20.0 ms in the future"):
+        guard.check(now + 25_000_000, now + 5_000_000)
+    guard.check(now + 6_000_000, now + 6_000_000)  # the next genuine stamp is taken
+
+
+def test_effort_is_not_checked_for_nan():
+    """Efforts are not used; NaN there (drivers without torque sensing send it) does not refuse the state."""
+    msg = joint_state_msg(NAMES, 1, Q, Q, np.full(14, np.nan))
+    np.testing.assert_array_equal(read_joint_state(msg, NAMES)[1], Q)
+
+
+def test_stale_and_out_of_order_paths_are_refused_and_the_newest_good_one_kept():
+    times, p, quats = _path()
+    now = int(times[0]) + 10_000_000
+    guard, refused = StampGuard("left target_path", 0.5), []
+    first = newest_path([path_msg(times, p, quats)], 11, guard, now, refused.append)
+    assert first is not None and not refused
+    older = path_msg(times - 20_000_000, p, quats)  # out of order: before the one taken
+    stale = path_msg(times - 2_000_000_000, p, quats)
+    assert newest_path([older, stale], 11, guard, now, refused.append) is None
+    assert [type(e) for e in refused] == [LateMessage, LateMessage]
+    assert "out-of-order stamp" in str(refused[0]) and "stale stamp" in str(refused[1])
+    newer = path_msg(times + 10_000_000, p, quats)
+    kept = newest_path([newer, older], 11, guard, now + 10_000_000, refused.append)
+    assert kept is not None and kept[0][0] == times[0] + 10_000_000
 
 
 def _path(k: int = 12):
@@ -134,6 +168,13 @@ def test_plan_round_trip_and_its_refusals():
     bad = plan_msg(NAMES, 55, times[::-1].copy(), values)
     with pytest.raises(BadMessage, match="increasing"):
         read_plan(bad, NAMES)
+    lower, upper = np.full(14, -1.0), np.full(14, 1.0)
+    assert read_plan(msg, NAMES, lower, upper)[0] == 55  # within the limits
+    bad = plan_msg(NAMES, 55, times, values)
+    bad.points[6].positions[12] = 1.5  # right_joint_6
+    limits = r"point 6: right_joint_6 at 1.5000 rad, outside its limits \[-1.0000, 1.0000\]"
+    with pytest.raises(BadMessage, match=limits):
+        read_plan(bad, NAMES, lower, upper)
 
 
 def test_path_interpolation_follows_the_trajectory_it_was_sampled_from():

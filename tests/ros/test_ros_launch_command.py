@@ -50,10 +50,70 @@ def test_a_cut_solve_reaches_the_sims_metrics_through_the_planners_diagnostics(s
     _Planner._diagnose(planner, res, True, 7, np.zeros(14), 0.5, {})
     wire = DiagnosticArray.deserialize(diagnostic_array(0, published).serialize())
     sim = SimpleNamespace(metrics=MetricsAccumulator(2), planner_latency_ms=[], planner_marks={})
+    sim._planner_status = lambda st, t: _Sim._planner_status(sim, st, t)
     _Sim._planner_diagnostics(sim, wire, 0.0)
     metrics = sim.metrics.metrics(0.001, 1.0)
     assert metrics["deadline_cut_solves"] == counted and metrics["failed_solves"] == 0
     assert sim.metrics.solve_ms == [pytest.approx(0.4)]
+
+
+@pytest.mark.parametrize(
+    ("values", "reason"),
+    [
+        ({"solve_ms": "fast", "latency_ms": "0.5"}, "could not convert string to float: 'fast'"),
+        ({"solve_ms": "nan"}, "solve_ms = 'nan'"),
+    ],
+)
+def test_unreadable_planner_diagnostics_are_reported_and_the_sim_goes_on(values, reason):
+    """A DiagnosticStatus named lac/planner whose values are not numbers (another publisher, a bug): the
+    sim reports it and leaves it out of the metrics; the good status beside it is still counted."""
+    from types import SimpleNamespace
+
+    from lac_casadi.ros.convert import ERROR, OK, WARN, diagnostic_array, status
+    from lac_casadi.ros.messages import DiagnosticArray
+    from lac_casadi.ros.sim_node import _Sim
+    from lac_casadi.sim.metrics import MetricsAccumulator
+
+    reports: list = []
+    sim = SimpleNamespace(
+        metrics=MetricsAccumulator(2),
+        planner_latency_ms=[],
+        planner_marks={},
+        node=SimpleNamespace(report=lambda level, message: reports.append((level, message))),
+    )
+    sim._planner_status = lambda st, t: _Sim._planner_status(sim, st, t)
+    bad = status(ERROR, "lac/planner", "solve failed", values)
+    good = status(OK, "lac/planner", "Solve_Succeeded", {"solve_ms": 0.3, "latency_ms": float("nan")})
+    wire = DiagnosticArray.deserialize(diagnostic_array(0, [bad, good]).serialize())
+    _Sim._planner_diagnostics(sim, wire, 0.0)
+    assert len(reports) == 1 and reports[0][0] == WARN and reason in reports[0][1], reports
+    assert sim.metrics.solve_ms == [pytest.approx(0.3)] and sim.metrics.failures == []
+    assert sim.planner_latency_ms == []  # the NaN latency was never sent (status() leaves it out)
+    assert [kv.key for kv in good.values] == ["solve_ms"]
+
+
+def test_a_state_that_is_not_finite_is_not_published():
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from lac_casadi.ros.convert import ERROR
+    from lac_casadi.ros.sim_node import _Sim
+
+    reports, written = [], []
+    q = np.zeros(14)
+    q[5] = np.nan
+    scene = SimpleNamespace(state=lambda: (q, np.zeros(14)), d=SimpleNamespace(ctrl=np.zeros(14)), act=np.arange(14))
+    sim = SimpleNamespace(
+        scene=scene,
+        dt=0.001,
+        node=SimpleNamespace(report=lambda level, message: reports.append((level, message))),
+        js_writer=SimpleNamespace(write=written.append),
+        published=0,
+    )
+    _Sim.publish(sim, 7)
+    assert written == [] and sim.published == 0
+    assert reports == [(ERROR, "the simulated state at t = 0.007 s is not finite; not published")]
 
 
 def test_a_node_that_does_not_stop_is_terminated_then_killed_and_named(monkeypatch):

@@ -233,3 +233,68 @@ def test_run_mcap_reads_back_with_the_ros2_decoder(tmp_path, robot):
     assert list(js[0].name) == list(robot.joint_names)
     assert len(msgs["/lac/right/target_path"]) == len(msgs["/lac/nullspace_plan"]) > 0
     assert any(s.message == "metrics" for d in msgs["/lac/diagnostics"] for s in d.status)
+
+
+def _launch(out, *extra: str) -> tuple[int, str]:
+    domain = fresh_domain()
+    args = ["ros", "launch", "--out", str(out), "--domain", str(domain), *extra]
+    with node_process(args, domain, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) as proc:
+        text, _ = proc.communicate(timeout=700)
+    return proc.returncode, text
+
+
+def test_launch_of_the_bar_scenario_carries_the_bar(tmp_path):
+    """As ``run`` does: the sim node simulates the bar (the Python loop) and metrics.json has its force."""
+    code, text = _launch(tmp_path, "--scenario", "bar", "--duration", "0.6")
+    assert code == 0, text
+    body = json.loads((tmp_path / "metrics.json").read_text())
+    assert body["loop"] == "python" and body["bar_internal_force_max_n"] > 0, body
+    assert "bar_force" in np.load(tmp_path / "log.npz").files
+
+
+def test_launch_with_a_trajectory_csv_tracks_the_csv(tmp_path, robot):
+    """The trajectory node sends the CSV's poses: collision's trajectory raised 3 cm over its first 0.5 s.
+    The flanges end at the CSV's poses, 3 cm above the scenario's."""
+    from lac_casadi.control.impedance import ImpedanceController
+    from lac_casadi.ros.convert import quats_of
+    from lac_casadi.tasks.scenarios import load_scenario
+    from lac_casadi.tasks.trajectory import CSV_COLUMNS
+
+    sc = load_scenario("collision", robot=robot)
+    t = np.arange(0.0, 1.2, 0.02)
+    p, R, _ = sc.trajectory.sample_many(t)
+    p = p.copy()
+    p[:, :, 2] += 0.03 * np.clip(t / 0.5, 0.0, 1.0)[:, None]
+    left, right = quats_of(R[:, 0]), quats_of(R[:, 1])
+    rows = [[t[k], *p[k, 0], *left[k], *p[k, 1], *right[k]] for k in range(len(t))]
+    csv = tmp_path / "raised.csv"
+    csv.write_text(",".join(CSV_COLUMNS) + "\n" + "\n".join(",".join(f"{v:.9g}" for v in r) for r in rows) + "\n")
+    code, text = _launch(tmp_path, "--scenario", "collision", "--trajectory", str(csv), "--duration", "1.0")
+    assert code == 0, text
+    q_end = np.load(tmp_path / "log.npz")["q"][-1]
+    p_end, _ = ImpedanceController(robot, sc.gains).flange_poses(q_end)
+    p_csv, _, _ = sc.trajectory.sample_many(np.array([1.0]))
+    np.testing.assert_allclose(p_end, p_csv[0] + [0.0, 0.0, 0.03], atol=3e-3)
+
+
+def test_the_sims_default_duration_covers_a_long_trajectory_csv(tmp_path, robot):
+    """As ``run``: the scenario's duration, at least the trajectory's and 0.5 s."""
+    from lac_casadi.ros import sim_node
+    from lac_casadi.ros.convert import quats_of
+    from lac_casadi.ros.node import Node
+    from lac_casadi.tasks.scenarios import load_scenario
+    from lac_casadi.tasks.trajectory import CSV_COLUMNS
+
+    sc = load_scenario("collision", robot=robot)
+    p, R, _ = sc.trajectory.sample_many(np.array([0.0]))
+    q = quats_of(R[0])
+    row = [*p[0, 0], *q[0], *p[0, 1], *q[1]]
+    csv = tmp_path / "long.csv"
+    csv.write_text(",".join(CSV_COLUMNS) + "\n" + "\n".join(",".join(map(str, [t, *row])) for t in (0.0, 6.0)) + "\n")
+    node = Node("sim", fresh_domain(), quiet=True)
+    try:
+        long = sim_node._Sim(sim_node.SimOptions(scenario="collision", trajectory=str(csv), quiet=True), node)
+        plain = sim_node._Sim(sim_node.SimOptions(scenario="collision", quiet=True), node)
+        assert long.steps == round(6.5 / long.dt) and plain.steps == round(sc.duration / plain.dt)
+    finally:
+        node.close()
