@@ -180,6 +180,7 @@ def run_scenario(
         progress=progress,
         attach_bar=sc.bar,
         on_sample=on_sample if hooks else None,
+        keep_plans=bool(mcap),
     )
     videos = [written for written in (hook.close() for hook in hooks) if written]
     plots = _write(folder, sc, mode, res, robot_model.joint_names)

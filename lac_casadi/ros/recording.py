@@ -137,9 +137,10 @@ def write_run_mcap(
     """Write a finished run as MCAP, on the topics the ROS 2 nodes use; returns the messages written.
 
     ``/joint_states`` carries each log row (q, and the torques as efforts); the target paths are
-    the trajectory's poses over the horizon at every update; ``/lac/nullspace_plan`` is the q_d the
-    run applied over the next horizon at every update (the log holds the applied q_d, not each
-    plan); ``/lac/diagnostics`` has one status per discarded solve and the run's metrics at the end.
+    the trajectory's poses over the horizon at every update; ``/lac/nullspace_plan`` has every plan
+    the run accepted, as solved, stamped with its update's time (``result.plans``: a run simulated
+    with ``keep_plans=True``; none without a planner); ``/lac/diagnostics`` has one status per
+    discarded solve and the run's metrics at the end.
 
     Args:
         path: The MCAP file.
@@ -153,7 +154,7 @@ def write_run_mcap(
     """
     log, rec = result.log, McapRecorder(path)
     t0 = now_ns() if start_ns is None else int(start_ns)
-    t, q, q_d, tau = (np.asarray(log[k]) for k in ("t", "q", "q_d", "tau"))
+    t, q, tau = (np.asarray(log[k]) for k in ("t", "q", "tau"))
     for k in range(len(t)):
         stamp = t0 + int(round(t[k] * 1e9))
         rec.write(JOINT_STATES_TOPIC, joint_state_msg(joint_names, stamp, q[k], None, tau[k]), stamp)
@@ -165,9 +166,9 @@ def write_run_mcap(
         for a, arm in enumerate(arms):
             stamps = [t0 + int(round(s * 1e9)) for s in knots]
             rec.write(target_path_topic(arm), path_msg(stamps, p[:, a], quats_of(R[:, a])), stamp)
-        if len(t):
-            rows = np.searchsorted(t, np.minimum(knots, end))
-            rec.write(PLAN_TOPIC, plan_msg(joint_names, stamp, knots - u, q_d[np.minimum(rows, len(t) - 1)]), stamp)
+    for u, plan in result.plans:
+        stamp = t0 + int(round(u * 1e9))
+        rec.write(PLAN_TOPIC, plan_msg(joint_names, stamp, plan.times - u, plan.values), stamp)
     for t_fail, reason in result.failures:
         stamp = t0 + int(round(t_fail * 1e9))
         rec.write(DIAGNOSTICS_TOPIC, diagnostic_array(stamp, [status(ERROR, "lac/run", reason)]), stamp)

@@ -77,6 +77,7 @@ class PeerStep:
         status: ``"ok"``, or why not.
         wall_time: Seconds in the step [s].
         best_effort: Always ``False``: the IK step has no notion of unreachable targets.
+        deadline_cut: Always ``False``: the IK step has no deadline.
     """
 
     q_traj: np.ndarray
@@ -84,6 +85,7 @@ class PeerStep:
     status: str
     wall_time: float
     best_effort: bool = False
+    deadline_cut: bool = False
 
 
 class MinkPlanner:

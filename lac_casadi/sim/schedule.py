@@ -40,9 +40,12 @@ class PlanSchedule:
         budget_ms: Discard solves slower than this [ms]; ``None``: no budget.
         metrics: Where solves, failures and plan speeds are counted.
         blend: Make each switch velocity-continuous (:func:`~lac_casadi.sim.plan.blend_switch`).
+        keep_plans: Keep every accepted plan in :attr:`plans` (for a recording; off by default,
+            since a long run would keep (N + 1) x nq values per update).
 
     Attributes:
         plan: The plan in effect.
+        plans: ``(t of the update [s], the plan as solved)`` of every accepted plan, with ``keep_plans``.
     """
 
     def __init__(
@@ -58,10 +61,12 @@ class PlanSchedule:
         budget_ms: float | None,
         metrics: MetricsAccumulator,
         blend: bool = False,
+        keep_plans: bool = False,
     ) -> None:
         self.planner, self.every, self.dt, self.targets, self.limits = planner, every, dt, targets, limits
         self.realtime, self.budget_ms, self.metrics, self.blend = realtime, budget_ms, metrics, blend
         self.plan = Plan([0.0], [q_init])
+        self.keep_plans, self.plans = keep_plans, []
         self._pending: tuple[float, Plan] | None = None  # (when it takes effect [s], the plan)
         self._history = [q_init.copy(), q_init.copy(), q_init.copy()]
         self._last_good: PlannerResult | None = None
@@ -125,6 +130,8 @@ class PlanSchedule:
             if ratio is not None:
                 m.velocity_ratio_max = max(m.velocity_ratio_max, ratio)
             self._last_good = res
+            if self.keep_plans:
+                self.plans.append((t, new))
             if self.realtime:
                 self._pending = (t + res.wall_time, new)
             else:

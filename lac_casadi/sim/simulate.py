@@ -89,6 +89,8 @@ class RunResult:
         extra: Scenario-specific figures, e.g. the bar's internal force.
         loop: Which control loop ran: ``"python"`` or ``"compiled"``.
         missing_builds: The generated solvers the run found no build of (also among ``notices``).
+        plans: ``(t of the update [s], plan)`` of every plan the run accepted, as solved (before
+            any blending at its switch), with ``simulate(keep_plans=True)``; else empty.
     """
 
     metrics: dict[str, float | int]
@@ -99,6 +101,7 @@ class RunResult:
     extra: dict[str, float | int] = field(default_factory=dict)
     loop: str = "python"
     missing_builds: list[MissingBuild] = field(default_factory=list)
+    plans: list[tuple[float, Plan]] = field(default_factory=list)
 
 
 def _start(robot: RobotModel, q_init: np.ndarray, settings: RunSettings) -> tuple[np.ndarray, Notices]:
@@ -181,6 +184,7 @@ def simulate(
     on_sample: SampleHook | None = None,
     solver: PlanSolver | None = None,
     scene_edit: SceneEdit | None = None,
+    keep_plans: bool = False,
 ) -> RunResult:
     """Run the closed loop.
 
@@ -208,6 +212,7 @@ def simulate(
             reads it (for measurements: zero joint damping or armature, no actuator limits, a
             smaller timestep). Both loops step the edited model, and its timestep is the
             control step. The controller's own model (Pinocchio) is not edited.
+        keep_plans: Return every accepted plan in :attr:`RunResult.plans` (for ``run --mcap``).
     """
     q_init, notices = _start(robot, q_init, settings)
     scene = Scene(robot, q_init, attach_bar, scene_edit)
@@ -225,6 +230,7 @@ def simulate(
     schedule = PlanSchedule(
         planner, q_init, every, dt, targets, limits,
         realtime=settings.realtime, budget_ms=settings.budget_ms, metrics=metrics, blend=settings.blend_switches,
+        keep_plans=keep_plans,
     )  # fmt: skip
     loop = make_loop(
         robot, scene, ctrl, targets, settings, q_init, limits.q_d_step, metrics, notices,
@@ -234,4 +240,6 @@ def simulate(
     stopped = _drive(loop, schedule, scene, steps, progress)
     record = loop.finish()
     wall = time.perf_counter() - wall0
-    return _result(record, metrics, notices, planner, dt=dt, wall=wall, stopped=stopped, loop=loop.name)
+    result = _result(record, metrics, notices, planner, dt=dt, wall=wall, stopped=stopped, loop=loop.name)
+    result.plans = schedule.plans
+    return result

@@ -220,19 +220,54 @@ def test_launch_mcap_reads_back_with_the_ros2_decoder(launched, robot):
     assert any(s.name == "lac/planner" for d in msgs["/lac/diagnostics"] for s in d.status)
 
 
-def test_run_mcap_reads_back_with_the_ros2_decoder(tmp_path, robot):
+def test_run_mcap_reads_back_with_the_ros2_decoder(tmp_path, robot, monkeypatch):
+    """``run --mcap``: the log rows as joint states, a target path per update, and each plan the
+    run accepted, as solved (not the applied q_d): checked against a second run without the file."""
     from lac_casadi.experiments.run import run_scenario
+    from lac_casadi.sim.schedule import PlanSchedule
 
     file = tmp_path / "run.mcap"
-    run = run_scenario("collision", mode="none", duration=0.05, out=tmp_path, mcap=file, say=lambda _: None)
+    run = run_scenario("collision", mode="horizon", duration=0.05, out=tmp_path / "a", mcap=file, say=lambda _: None)
     _, channels, msgs = _read_mcap(file)
     assert set(channels.values()) == {"cdr"}
     js = msgs["/joint_states"]
     assert len(js) == len(run.result.log["t"])
     np.testing.assert_array_equal(np.array(js[7].position), run.result.log["q"][7])
     assert list(js[0].name) == list(robot.joint_names)
-    assert len(msgs["/lac/right/target_path"]) == len(msgs["/lac/nullspace_plan"]) > 0
+    assert len(msgs["/lac/right/target_path"]) == 5 == len(run.result.plans)
     assert any(s.message == "metrics" for d in msgs["/lac/diagnostics"] for s in d.status)
+
+    # the plans the schedule accepted, caught at the source in a run without --mcap
+    accepted = []
+    judge = PlanSchedule._judge
+
+    def spy(self, i, res):
+        judge(self, i, res)
+        if res.success:
+            accepted.append((i * self.dt, np.concatenate([self._history[-1][None], res.q_traj])))
+
+    monkeypatch.setattr(PlanSchedule, "_judge", spy)
+    again = run_scenario("collision", mode="horizon", duration=0.05, out=tmp_path / "b", say=lambda _: None)
+    assert again.result.plans == [] and len(accepted) == 5
+    plans = msgs["/lac/nullspace_plan"]
+    assert len(plans) == 5
+    for msg, (u, values) in zip(plans, accepted, strict=True):
+        stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        assert len(msg.points) == 11 and list(msg.joint_names) == list(robot.joint_names)
+        got = np.array([p.positions for p in msg.points])
+        np.testing.assert_allclose(got, values, atol=1e-12)
+        ts = [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in msg.points]
+        np.testing.assert_allclose(ts, 0.01 * np.arange(11), atol=1e-9)
+        assert stamp == pytest.approx(plans[0].header.stamp.sec + 1e-9 * plans[0].header.stamp.nanosec + u, abs=1e-6)
+
+
+def test_run_mcap_without_a_planner_has_no_plans(tmp_path):
+    from lac_casadi.experiments.run import run_scenario
+
+    file = tmp_path / "run.mcap"
+    run_scenario("collision", mode="none", duration=0.05, out=tmp_path, mcap=file, say=lambda _: None)
+    _, _, msgs = _read_mcap(file)
+    assert "/lac/nullspace_plan" not in msgs and len(msgs["/lac/left/target_path"]) == 5
 
 
 def _launch(out, *extra: str) -> tuple[int, str]:
