@@ -114,6 +114,16 @@ class SimReport:
     ros: dict[str, Any]
 
 
+def slip_quantum(lag_ns: int, period_ns: int) -> int:
+    """``lag_ns`` rounded up to a whole number of ``period_ns`` (> 0) [ns]: the time a paused sim skips.
+
+    The sample stamps are the start plus whole publication periods; skipping a whole number of
+    them keeps every later stamp on that grid, so the planner's fixed update grid
+    (:class:`~lac_casadi.ros.planner_node.UpdateGrid`) still has a sample at each of its times.
+    """
+    return -(-int(lag_ns) // int(period_ns)) * int(period_ns)
+
+
 def _finite_or_null(value: Any) -> Any:
     """``value`` with every float that is not finite, in nested dicts and lists, replaced by ``None``."""
     if isinstance(value, dict):
@@ -196,8 +206,10 @@ class _Sim:
         return self.node.start_ns + self.slip_ns + i * self.dt_ns
 
     def slip(self, lag_ns: int, t_s: float) -> None:
-        """The node fell ``lag_ns`` behind the wall clock at step time ``t_s`` [s]: its clock moves on by that much."""
-        self.slip_ns += lag_ns
+        """The node fell ``lag_ns`` behind the wall clock at step time ``t_s`` [s]: its clock moves on by
+        that much, rounded up to whole ``/joint_states`` periods (:func:`slip_quantum`), so that the
+        sample stamps stay on the grid they started on, and with them the planner's updates."""
+        self.slip_ns += slip_quantum(lag_ns, max(1, self.opts.publish_every) * self.dt_ns)
         self.slips += 1
         self.rows_until = 0
         self.node.report(

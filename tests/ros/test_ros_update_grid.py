@@ -46,3 +46,28 @@ def test_a_sample_just_before_a_grid_time_counts_as_it(early: int):
     assert not grid.due(PERIOD - PERIOD // 20 - 1)
     grid.advance(PERIOD - early)
     assert grid.next_ns == 2 * PERIOD
+
+
+def _stamps_with_a_pause(skip_ns: int) -> list[int]:
+    """The sim's sample stamps (500 Hz) over 100 ms, its clock moved on by ``skip_ns`` after 30 ms."""
+    t0 = 1_700_000_000 * 1_000_000_000
+    return [t0 + 2 * MS * i + (skip_ns if i >= 15 else 0) for i in range(50)]
+
+
+def test_a_paused_sim_keeps_its_stamps_on_the_update_grid():
+    """The sim fell 22.6 ms behind and paused: it skips whole publication periods, so the planner
+    still finds a sample at every grid time after the pause; skipping the lag itself leaves every
+    later update 0.6 ms after its grid time (all of them off the grid)."""
+    from lac_casadi.ros.sim_node import slip_quantum
+
+    lag = 22_600_000
+    assert slip_quantum(lag, 2 * MS) == 24 * MS and slip_quantum(24 * MS, 2 * MS) == 24 * MS
+    for skip, expect_on_grid in ((slip_quantum(lag, 2 * MS), True), (lag, False)):
+        made = _updates(_stamps_with_a_pause(skip))
+        off = [(s - made[0]) % PERIOD for s in made]
+        after = off[4:]  # the updates after the pause
+        assert len(made) >= 9 and off[:3] == [0, 0, 0]
+        if expect_on_grid:
+            assert after == [0] * len(after)
+        else:
+            assert all(s > 0 for s in after)
