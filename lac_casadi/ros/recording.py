@@ -22,7 +22,16 @@ from cyclonedds.util import duration
 from mcap.writer import Writer
 
 from .convert import ERROR, OK, diagnostic_array, joint_state_msg, path_msg, plan_msg, quats_of, status
-from .dds import DIAGNOSTICS_TOPIC, JOINT_STATES_TOPIC, PLAN_TOPIC, Bus, now_ns, stamp_ns, target_path_topic
+from .dds import (
+    DEFAULT_DEPTH,
+    DIAGNOSTICS_TOPIC,
+    JOINT_STATES_TOPIC,
+    PLAN_TOPIC,
+    Bus,
+    now_ns,
+    stamp_ns,
+    target_path_topic,
+)
 from .messages import MESSAGE_TYPES, DiagnosticArray, JointState, JointTrajectory
 from .messages import Path as PathMsg
 from .schemas import SCHEMA_ENCODING, schema_text
@@ -31,9 +40,24 @@ if TYPE_CHECKING:
     from ..sim.simulate import RunResult
     from ..sim.targets import Trajectory
 
-__all__ = ["BusRecorder", "McapRecorder", "write_run_mcap"]
+__all__ = ["BusRecorder", "McapRecorder", "offered_qos_profiles", "write_run_mcap"]
 
 MESSAGE_ENCODING = "cdr"
+
+
+def offered_qos_profiles(depth: int = DEFAULT_DEPTH) -> str:
+    """The ``offered_qos_profiles`` channel metadata that the MCAP ``ros2`` profile asks for: the
+    nodes' one QoS offer (:func:`~lac_casadi.ros.dds.ros_qos`), as the YAML list rosbag2 reads,
+    with each policy as its rmw enum number (the form rosbag2 reads in a file without a rosbag2
+    metadata record, as these are): keep last ``depth`` (history 1), reliable (1), volatile
+    (durability 2), automatic liveliness (1), deadline, lifespan and lease unspecified (0 s), so
+    that ``ros2 bag play`` offers the QoS the topics had."""
+    unspecified = "\n    sec: 0\n    nsec: 0"
+    return (
+        f"- history: 1\n  depth: {int(depth)}\n  reliability: 1\n  durability: 2\n"
+        f"  deadline:{unspecified}\n  lifespan:{unspecified}\n  liveliness: 1\n"
+        f"  liveliness_lease_duration:{unspecified}\n  avoid_ros_namespace_conventions: false\n"
+    )
 
 
 class McapRecorder:
@@ -61,8 +85,9 @@ class McapRecorder:
             )
         if topic not in self._channels:
             self._channels[topic] = self._writer.register_channel(
-                topic=topic, message_encoding=MESSAGE_ENCODING, schema_id=self._schemas[ros_type]
-            )
+                topic=topic, message_encoding=MESSAGE_ENCODING, schema_id=self._schemas[ros_type],
+                metadata={"offered_qos_profiles": offered_qos_profiles()},
+            )  # fmt: skip
         return self._channels[topic]
 
     def write(self, topic: str, message: Any, log_time_ns: int, publish_time_ns: int | None = None) -> None:

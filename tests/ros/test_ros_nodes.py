@@ -333,3 +333,30 @@ def test_the_sims_default_duration_covers_a_long_trajectory_csv(tmp_path, robot)
         assert long.steps == round(6.5 / long.dt) and plain.steps == round(sc.duration / plain.dt)
     finally:
         node.close()
+
+
+def test_mcap_channels_carry_the_offered_qos_of_the_topics(tmp_path):
+    """The ros2 profile's offered_qos_profiles: one offer per channel, the QoS the nodes' writers use,
+    in rosbag2's YAML with the rmw enum numbers (keep last 1, reliable 1, volatile 2, automatic 1)."""
+    yaml = pytest.importorskip("yaml")
+    from cyclonedds.qos import Policy
+    from mcap.reader import make_reader
+
+    from lac_casadi.experiments.run import run_scenario
+    from lac_casadi.ros.dds import ros_qos
+
+    file = tmp_path / "run.mcap"
+    run_scenario("collision", mode="none", duration=0.02, out=tmp_path, mcap=file, say=lambda _: None)
+    with open(file, "rb") as f:
+        channels = list(make_reader(f).get_summary().channels.values())
+    writers = ros_qos()
+    assert isinstance(writers[Policy.Reliability], Policy.Reliability.Reliable)
+    assert writers[Policy.Durability] == Policy.Durability.Volatile
+    assert len(channels) >= 3
+    for ch in channels:
+        (offer,) = yaml.safe_load(ch.metadata["offered_qos_profiles"])
+        assert offer["history"] == 1 and offer["depth"] == writers[Policy.History].depth
+        assert (offer["reliability"], offer["durability"], offer["liveliness"]) == (1, 2, 1)
+        for key in ("deadline", "lifespan", "liveliness_lease_duration"):
+            assert offer[key] == {"sec": 0, "nsec": 0}
+        assert offer["avoid_ros_namespace_conventions"] is False
