@@ -66,7 +66,8 @@ class PlanSchedule:
         self.planner, self.every, self.dt, self.targets, self.limits = planner, every, dt, targets, limits
         self.realtime, self.budget_ms, self.metrics, self.blend = realtime, budget_ms, metrics, blend
         self.plan = Plan([0.0], [q_init])
-        self.keep_plans, self.plans = keep_plans, []
+        self.keep_plans = keep_plans
+        self.plans: list[tuple[float, Plan]] = []
         self._pending: tuple[float, Plan] | None = None  # (when it takes effect [s], the plan)
         self._history = [q_init.copy(), q_init.copy(), q_init.copy()]
         self._last_good: PlannerResult | None = None
