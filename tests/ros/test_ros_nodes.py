@@ -289,7 +289,8 @@ def test_launch_of_the_bar_scenario_carries_the_bar(tmp_path):
 
 def test_launch_with_a_trajectory_csv_tracks_the_csv(tmp_path, robot):
     """The trajectory node sends the CSV's poses: collision's trajectory raised 3 cm over its first 0.5 s.
-    The flanges end at the CSV's poses, 3 cm above the scenario's."""
+    The flanges end at the CSV's poses, 3 cm above the scenario's. The sim's last step tracks the
+    CSV at its clock, which a pause (CPU starved, ros.json ``clock_slipped_ms``) moved ahead."""
     from lac_casadi.control.impedance import ImpedanceController
     from lac_casadi.ros.convert import quats_of
     from lac_casadi.tasks.scenarios import load_scenario
@@ -308,8 +309,9 @@ def test_launch_with_a_trajectory_csv_tracks_the_csv(tmp_path, robot):
     assert code == 0, text
     q_end = np.load(tmp_path / "log.npz")["q"][-1]
     p_end, _ = ImpedanceController(robot, sc.gains).flange_poses(q_end)
-    p_csv, _, _ = sc.trajectory.sample_many(np.array([1.0]))
-    np.testing.assert_allclose(p_end, p_csv[0] + [0.0, 0.0, 0.03], atol=3e-3)
+    t_end = 1.0 + json.loads((tmp_path / "ros.json").read_text())["clock_slipped_ms"] / 1e3
+    p_scenario, _, _ = sc.trajectory.sample_many(np.array([min(t_end, t[-1])]))  # the CSV holds its last pose
+    np.testing.assert_allclose(p_end, p_scenario[0] + [0.0, 0.0, 0.03], atol=3e-3)
 
 
 def test_the_sims_default_duration_covers_a_long_trajectory_csv(tmp_path, robot):
