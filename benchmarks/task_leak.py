@@ -37,8 +37,9 @@ def _header(command: str, wall_s: float) -> str:
 Flange error max over both arms, per scenario, variant and mode. The *leak* of a variant is
 e(horizon) - e(none) with its own `none` run; *leak removed* is the part of the baseline's
 leak that the variant removes, (leak(baseline) - leak(variant)) / leak(baseline): +100 %
-removes all of it, 0 % nothing, negative makes it worse. Every run uses the compiled loop
-and the generated solvers (`lac_casadi.experiments.leak`).
+removes all of it, 0 % nothing, negative makes it worse. The *mu* columns are the smallest
+manipulability of either arm over the run. Every run uses the compiled loop and the generated
+solvers (`lac_casadi.experiments.leak`).
 
 Variants:
 {variants}

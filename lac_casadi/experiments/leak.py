@@ -168,6 +168,7 @@ class LeakRow:
         min_distance_m: Minimum inter-arm capsule distance [m].
         torque_clip_steps: Control steps with a clipped torque.
         status: ``"ok"``, or why the run stopped early.
+        min_mu: The smallest manipulability of either arm over the run [-] (NaN: not measured).
     """
 
     scenario: str
@@ -178,6 +179,7 @@ class LeakRow:
     min_distance_m: float
     torque_clip_steps: int
     status: str = "ok"
+    min_mu: float = float("nan")
 
 
 def _unclipped(robot: RobotModel) -> RobotModel:
@@ -225,6 +227,7 @@ def _run_one(robot: RobotModel, scenario: Any, variant: LeakVariant, mode: str, 
         min_distance_m=float(m["min_distance_m"]),
         torque_clip_steps=int(m["torque_clip_steps"]),
         status="ok" if res.stopped_early is None else f"stopped: {res.stopped_early}",
+        min_mu=float(m["min_mu"]),
     )
 
 
@@ -312,13 +315,15 @@ def format_leak_table(rows: Sequence[LeakRow]) -> str:
     """The rows as a markdown table: per scenario and variant, the error max of each mode and the share.
 
     Columns: position max [mm] and orientation max [mrad] per mode, the minimum distance [mm]
-    per mode, and the share of the ``horizon`` leak (position, orientation) the variant removes.
+    and the smallest manipulability per mode, and the share of the ``horizon`` leak (position,
+    orientation) the variant removes.
     """
     modes = list(dict.fromkeys(r.mode for r in rows))
     table = _lookup(rows)
     head = ["scenario", "variant"]
     head += [f"pos {m} [mm]" for m in modes] + [f"ori {m} [mrad]" for m in modes]
-    head += [f"dist {m} [mm]" for m in modes] + ["leak removed, pos", "leak removed, ori"]
+    head += [f"dist {m} [mm]" for m in modes] + [f"mu {m}" for m in modes]
+    head += ["leak removed, pos", "leak removed, ori"]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join([" --- "] * 2 + [" ---: "] * (len(head) - 2)) + "|"]
     nan = float("nan")
     for sc, var in dict.fromkeys((r.scenario, r.variant) for r in rows):
@@ -328,6 +333,7 @@ def format_leak_table(rows: Sequence[LeakRow]) -> str:
             ("position_max_m", 1e3, ".2f"),
             ("orientation_max_rad", 1e3, ".2f"),
             ("min_distance_m", 1e3, ".1f"),
+            ("min_mu", 1.0, ".4f"),
         ):
             cells += [_fmt(getattr(r, key) if r is not None else nan, scale, spec) for r in got]
         for key in ("position_max_m", "orientation_max_rad"):

@@ -28,7 +28,7 @@ def _rows():
     out = []
     for variant, none, horizon in (("baseline", 1.0, 4.0), ("fix", 1.0, 2.0), ("worse", 0.5, 4.5)):
         for mode, pos in (("none", none), ("horizon", horizon)):
-            out.append(LeakRow("collision", variant, mode, pos * 1e-3, 2 * pos * 1e-3, 0.05, 0))
+            out.append(LeakRow("collision", variant, mode, pos * 1e-3, 2 * pos * 1e-3, 0.05, 0, min_mu=0.01 * pos))
     return out
 
 
@@ -48,7 +48,8 @@ def test_table_has_one_line_per_variant_with_its_share():
     lines = format_leak_table(_rows()).splitlines()
     assert len(lines) == 2 + 3
     assert lines[0].startswith("| scenario | variant | pos none [mm] | pos horizon [mm] | ori none [mrad]")
-    assert lines[2] == "| collision | baseline | 1.00 | 4.00 | 2.00 | 8.00 | 50.0 | 50.0 | - | - |"
+    assert "| mu none | mu horizon | leak removed, pos |" in lines[0]
+    assert lines[2] == "| collision | baseline | 1.00 | 4.00 | 2.00 | 8.00 | 50.0 | 50.0 | 0.0100 | 0.0400 | - | - |"
     assert lines[3].endswith("| +67 % | +67 % |") and lines[4].endswith("| -33 % | -33 % |")
 
 
@@ -92,5 +93,6 @@ def test_a_real_run_of_two_variants(robot):
     assert rows[0].torque_clip_steps == rows[1].torque_clip_steps == 0
     assert rows[0].position_max_m == rows[1].position_max_m and 0 < rows[0].position_max_m < 0.01
     assert rows[0].min_distance_m < 0.01  # the controller alone lets the upper arms touch (the scenario's point)
+    assert rows[0].min_mu == rows[1].min_mu and 0.01 < rows[0].min_mu < 1.0  # measured, not the NaN default
     with pytest.raises(LacError, match="unknown mode 'fast'"):
         leak_rows("collision", variants, ("fast",), robot=robot, say=None)
