@@ -153,8 +153,9 @@ def test_launch_streams_plans_and_joint_states(launched):
     assert ros["plans_applied"] > 0 and ros["paths_rejected"] == 0, ros
     load = {k: ros.get(k) for k in ("plans_rejected", "plans_applied", "clock_slips", "late_steps")}
     assert ros["plans_rejected"] <= 0.05 * ros["plans_applied"], load
-    # A generous sanity bound of the real-time behaviour the issue asks for (>= 250 Hz), robust to a loaded runner.
-    assert ros["joint_states_rate_hz"] > 125
+    # The sim publishes every second 1 kHz step (500 Hz); the interface promises at least 250 Hz. A paused
+    # sim skips whole periods (slip_quantum), so only a pause of half the run would reach that floor.
+    assert ros["joint_states_rate_hz"] >= 250, load
     assert np.isfinite(ros["latency_in_sim_ms_median"]) and np.isfinite(ros["latency_from_write_ms_median"])
 
 
