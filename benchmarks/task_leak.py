@@ -6,7 +6,7 @@ armature, torque clipping, the time step, a slower plan) in the modes none, hori
 rti, with the compiled loop and the generated solvers, and writes a markdown table (with
 the command line that produced it) and the rows as JSON.
 
-    python benchmarks/task_leak.py [--scenarios collision,squeeze,passing,near_reach,f4_decisive]
+    python benchmarks/task_leak.py [--scenarios collision,squeeze,passing,near_reach,f4_decisive,reach]
         [--variants "baseline,bias compensation"] [--modes none,horizon,rti] [--out docs/results/leak.md]
 """
 
@@ -23,7 +23,7 @@ from pathlib import Path
 
 from lac_casadi.experiments.leak import LEAK_MODES, VARIANTS, format_leak_table, leak_rows, pick_variants, rows_as_dicts
 
-DEFAULT_SCENARIOS = "collision,squeeze,passing,near_reach,f4_decisive"
+DEFAULT_SCENARIOS = "collision,squeeze,passing,near_reach,f4_decisive,reach"
 
 
 def _split(text: str) -> list[str]:

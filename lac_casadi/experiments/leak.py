@@ -127,6 +127,16 @@ VARIANTS: tuple[LeakVariant, ...] = (
     LeakVariant("bias + damping", "both compensations", (("bias_compensation", 1.0), ("damping_compensation", 1.0))),
     LeakVariant("decoupled (default)", "bias + damping compensation + acceleration feed-forward", _DECOUPLED),
     LeakVariant("decoupled + feedforward", "the default and dq_d feed-forward", (*_DECOUPLED, ("feedforward", 1.0))),
+    LeakVariant(
+        "decoupled, lambda 0.005",
+        "the default with pinv_damping 0.005 (bundled: 0.02)",
+        (*_DECOUPLED, ("pinv_damping", 0.005)),
+    ),
+    LeakVariant(
+        "decoupled, lambda 0.002",
+        "the default with pinv_damping 0.002 (bundled: 0.02)",
+        (*_DECOUPLED, ("pinv_damping", 0.002)),
+    ),
     LeakVariant("sim: no damping", "MuJoCo dof_damping = 0 (armature kept)", scene_edit=no_joint_damping),
     LeakVariant(
         "sim: no damping/armature", "MuJoCo dof_damping = dof_armature = 0", scene_edit=no_joint_damping_or_armature
