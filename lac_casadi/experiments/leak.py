@@ -128,12 +128,12 @@ VARIANTS: tuple[LeakVariant, ...] = (
     LeakVariant("decoupled (default)", "bias + damping compensation + acceleration feed-forward", _DECOUPLED),
     LeakVariant("decoupled + feedforward", "the default and dq_d feed-forward", (*_DECOUPLED, ("feedforward", 1.0))),
     LeakVariant(
-        "decoupled, lambda 0.005",
+        "decoupled at lambda 0.005",
         "the default with pinv_damping 0.005 (bundled: 0.02)",
         (*_DECOUPLED, ("pinv_damping", 0.005)),
     ),
     LeakVariant(
-        "decoupled, lambda 0.002",
+        "decoupled at lambda 0.002",
         "the default with pinv_damping 0.002 (bundled: 0.02)",
         (*_DECOUPLED, ("pinv_damping", 0.002)),
     ),

@@ -56,6 +56,7 @@ def test_table_has_one_line_per_variant_with_its_share():
 def test_variants_by_name_and_unknown_names():
     names = [v.name for v in VARIANTS]
     assert names[0] == "baseline" and len(set(names)) == len(names)
+    assert not [n for n in names if "," in n]  # task_leak.py --variants takes them comma-separated
     assert [v.name for v in pick_variants(["feedforward", "baseline"])] == ["feedforward", "baseline"]
     with pytest.raises(LacError, match="unknown leak variant 'feedfoward'.*Did you mean 'feedforward'"):
         pick_variants(["feedfoward"])
