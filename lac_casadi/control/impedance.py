@@ -15,12 +15,12 @@ and the twist error de:
 
 The orientation error is the rotation vector log(R_d R^T) (SO(3), world
 frame), not a difference of Euler angles. P is the dynamically consistent
-I - J^T Lambda J M^-1 (the default) or the method's kinematic projector
-I - J^T (J^T)^+ with a damped pseudo-inverse. The weights c_ff (``feedforward``),
-c_bias (``bias_compensation``), c_damp (``damping_compensation``) and c_acc
+I - J^T Lambda_s J M^-1 (the default; Lambda_s is Lambda damped near a singularity,
+below) or the method's kinematic projector I - J^T (J^T)^+ with a damped pseudo-inverse.
+The weights c_ff (``feedforward``), c_bias (``bias_compensation``), c_damp (``damping_compensation``) and c_acc
 (``acceleration_feedforward``) default to 0, 1, 1 and 1: with the dynamic projector
 that decouples the flanges from the nullspace motion. :meth:`ControllerGains.method`
-is the method's own law (kinematic projector, every weight 0).
+is the method's own law (kinematic projector, every weight 0, lambda 0.02).
 ``Lambda Jdot dq`` is the operational-space velocity-product term: without it,
 nullspace motion accelerates the flange by Jdot dq. ``Lambda a_d`` feeds the
 target acceleration a_d (world frame) forward: without it the flange lags an
@@ -28,7 +28,9 @@ accelerating target by Lambda(q) a_d through the impedance, a lag that changes
 as nullspace motion changes Lambda(q). Both feed-forward terms use Lambda with
 extra damping as the arm nears a singularity (``singular_mu``, ``singular_damping``):
 there Lambda grows without bound, and an undamped Lambda (Jdot dq) drives the
-arm through the singularity. Torques are clipped to
+arm through the singularity. The dynamic projector uses the same Lambda_s, so that
+with lambda = 0.002 the nullspace torque does not reach the flanges there either.
+Torques are clipped to
 the actuator limits and each clipped step is counted.
 """
 
@@ -84,7 +86,9 @@ class ControllerGains:
         singular_damping: lam_s, the extra damping of that Lambda at a singularity: the
             feed-forward terms use (J M_a^-1 J^T + (lambda^2 + lam_s^2 f^2) I)^-1 with
             f = max(0, 1 - mu_est / mu_0), so that near a singularity, where Lambda grows
-            without bound, they stay bounded [-]. The projector keeps the undamped Lambda.
+            without bound, they stay bounded [-]. The dynamic projector uses the same damped
+            Lambda: with lam_s in the torques but not in the projector, the nullspace torque
+            reached the flanges near a singularity and drove the arm through it.
     """
 
     k_pos: float = 1500.0
@@ -96,7 +100,7 @@ class ControllerGains:
     k_limit: float = 40.0
     limit_steepness: float = 20.0
     limit_margin: float = math.radians(12.0)
-    pinv_damping: float = 0.02
+    pinv_damping: float = 0.002
     projector: str = "dynamic"
     feedforward: float = 0.0
     bias_compensation: float = 1.0
@@ -124,6 +128,9 @@ class ControllerGains:
     def method(cls, **overrides: float | str | None) -> ControllerGains:
         """The method's own law: the kinematic projector and no compensation or feed-forward.
 
+        Its pseudo-inverse damping stays at 0.02, the value the law was measured with before
+        the default became 0.002 (the kinematic projector has no singular damping).
+
         The defaults instead decouple the task from the nullspace (dynamically consistent
         projector, the task-space bias, the joint damping and the target acceleration
         compensated); docs/runtime.md gives the measurements behind that choice.
@@ -134,6 +141,7 @@ class ControllerGains:
             "bias_compensation": 0.0,
             "damping_compensation": 0.0,
             "acceleration_feedforward": 0.0,
+            "pinv_damping": 0.02,
         }
         return cls(**{**base, **overrides})
 
@@ -303,6 +311,10 @@ class ImpedanceController:
         lam_s = ``singular_damping`` max(0, 1 - mu_est / ``singular_mu``) grows as the arm nears
         a singularity (see :class:`ControllerGains`).
         """
+        return np.linalg.inv(J @ np.linalg.solve(Ma, J.T) + self._damping2(J) * np.eye(6))
+
+    def _damping2(self, J: np.ndarray) -> float:
+        """lambda^2 + lam_s^2: the pseudo-inverse damping and the extra damping near a singularity."""
         g = self.gains
         lam2 = g.pinv_damping**2
         extra = 0.0
@@ -310,15 +322,15 @@ class ImpedanceController:
             JJ = J @ J.T
             mu_est = 1.0 / math.sqrt(np.trace(JJ) * np.trace(np.linalg.inv(JJ + lam2 * np.eye(6))))
             extra = (g.singular_damping * max(0.0, 1.0 - mu_est / g.singular_mu)) ** 2
-        return np.linalg.inv(J @ np.linalg.solve(Ma, J.T) + (lam2 + extra) * np.eye(6))
+        return lam2 + extra
 
     def _projector(self, J: np.ndarray, Ma: np.ndarray | None) -> np.ndarray:
-        """P of eq. 3: kinematic I - J^T (J J^T + lam^2 I)^-1 J, or dynamic I - J^T Lambda J M_a^-1."""
+        """P of eq. 3: kinematic I - J^T (J J^T + lam^2 I)^-1 J, or dynamic I - J^T Lambda_s J M_a^-1."""
         n, lam2 = J.shape[1], self.gains.pinv_damping**2
         if self.gains.projector == "kinematic":
             return np.eye(n) - J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(6), J)
         Minv = np.linalg.inv(Ma)
-        return np.eye(n) - J.T @ np.linalg.inv(J @ Minv @ J.T + lam2 * np.eye(6)) @ J @ Minv
+        return np.eye(n) - J.T @ np.linalg.inv(J @ Minv @ J.T + self._damping2(J) * np.eye(6)) @ J @ Minv
 
     def flange_bias(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """Per arm Jdot dq (n_arms, 6): the flange's classical acceleration at zero joint acceleration.

@@ -89,7 +89,8 @@ def law_gains(gains: ControllerGains, law: str) -> ControllerGains:
     """The controller of a run under ``law`` (of :data:`~lac_casadi.experiments.compare_jobs.LAWS`).
 
     ``"default"`` is the scenario's own controller; ``"method"`` the method's law
-    (:meth:`ControllerGains.method`) with the scenario's stiffnesses and damping.
+    (:meth:`ControllerGains.method`, its pseudo-inverse damping included) with the scenario's
+    stiffnesses and damping.
     """
     if law == "default":
         return gains
@@ -99,7 +100,14 @@ def law_gains(gains: ControllerGains, law: str) -> ControllerGains:
 
 
 # the fields that make a control law (the rest, stiffness and damping, stay the scenario's)
-_LAW_FIELDS = ("projector", "feedforward", "bias_compensation", "damping_compensation", "acceleration_feedforward")
+_LAW_FIELDS = (
+    "projector",
+    "feedforward",
+    "bias_compensation",
+    "damping_compensation",
+    "acceleration_feedforward",
+    "pinv_damping",
+)
 
 
 def _settings(job: CompareJob, scenario: Scenario) -> RunSettings:

@@ -128,14 +128,14 @@ VARIANTS: tuple[LeakVariant, ...] = (
     LeakVariant("decoupled (default)", "bias + damping compensation + acceleration feed-forward", _DECOUPLED),
     LeakVariant("decoupled + feedforward", "the default and dq_d feed-forward", (*_DECOUPLED, ("feedforward", 1.0))),
     LeakVariant(
-        "decoupled at lambda 0.005",
-        "the default with pinv_damping 0.005 (bundled: 0.02)",
-        (*_DECOUPLED, ("pinv_damping", 0.005)),
+        "decoupled at lambda 0.02",
+        "the default with pinv_damping 0.02 (bundled: 0.002)",
+        (*_DECOUPLED, ("pinv_damping", 0.02)),
     ),
     LeakVariant(
-        "decoupled at lambda 0.002",
-        "the default with pinv_damping 0.002 (bundled: 0.02)",
-        (*_DECOUPLED, ("pinv_damping", 0.002)),
+        "decoupled at lambda 0.005",
+        "the default with pinv_damping 0.005 (bundled: 0.002)",
+        (*_DECOUPLED, ("pinv_damping", 0.005)),
     ),
     LeakVariant("sim: no damping", "MuJoCo dof_damping = 0 (armature kept)", scene_edit=no_joint_damping),
     LeakVariant(

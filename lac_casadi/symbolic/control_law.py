@@ -173,8 +173,8 @@ def _arm_law(
     if projector == "kinematic":  # P = I - J^T (J J^T + lam^2 I)^-1 J
         Ak = ca.mtimes(J, J.T) + g["pinv_damping"] ** 2 * ca.SX.eye(6)
         ns = nd - ca.mtimes(J.T, _spd_solve(Ak, ca.mtimes(J, nd)))
-    else:  # P = I - J^T Lambda J M_a^-1
-        ns = nd - ca.mtimes(J.T, _spd_solve(A, ca.mtimes(J, _spd_solve(Ma, nd))))
+    else:  # P = I - J^T Lambda_s J M_a^-1, damped like the feed-forward terms (docs/runtime.md)
+        ns = nd - ca.mtimes(J.T, _spd_solve(A_ff, ca.mtimes(J, _spd_solve(Ma, nd))))
     return ca.mtimes(J.T, F), ns, ca.norm_2(e_p), ca.norm_2(e_r), J
 
 

@@ -336,6 +336,7 @@ def test_the_method_law_keeps_the_scenario_stiffness_and_drops_the_decoupling():
     method = law_gains(scenario, "method")
     assert method == ControllerGains.method(k_null=10.0, k_pos=1200.0)
     assert (method.projector, method.bias_compensation, method.acceleration_feedforward) == ("kinematic", 0.0, 0.0)
+    assert method.pinv_damping == 0.02 != scenario.pinv_damping  # the method's damping, not the default's
     jobs = expand_jobs(["collision"], ["none", "horizon"], [10], laws=["default", "method"])
     assert [(j.law, j.mode) for j in jobs] == [
         ("default", "none"), ("default", "horizon"), ("method", "none"), ("method", "horizon")

@@ -87,6 +87,7 @@ def test_bar_is_carried_without_contact_and_bounded_force(robot, solver_cache):
     ).metrics  # fmt: skip
     assert _within_task_rule(m["position_max_m"], alone["position_max_m"], 1e-3), (m, alone)
     assert _within_task_rule(m["orientation_max_rad"], alone["orientation_max_rad"], 1e-3), (m, alone)
+    assert m["min_mu"] >= (1.0 - 1e-3) * alone["min_mu"], (m["min_mu"], alone["min_mu"])  # mu kept, as below
 
 
 def test_compliance_with_the_planner_running(robot):
@@ -253,7 +254,8 @@ def _within_task_rule(planner: float, alone: float, slack: float) -> bool:
 def test_the_planner_keeps_the_flange_task_intact(robot, build_cache, name):
     """With the default (decoupled) law, moving the nullspace costs the flanges at most 20 % (or 1 mm,
     1 mrad) over the controller alone, in horizon and rti, and the planned joint speeds stay within
-    the limits. The bar scenario (Python loop: the bar's weld) is checked in
+    the limits; the smallest manipulability and the clearance are the controller's or better. The
+    bar scenario (Python loop: the bar's weld) is checked in
     test_bar_is_carried_without_contact_and_bounded_force."""
     alone = _compiled_run(robot, name, "none", build_cache).metrics
     for mode in ("horizon", "rti"):
@@ -261,6 +263,10 @@ def test_the_planner_keeps_the_flange_task_intact(robot, build_cache, name):
         assert _within_task_rule(m["position_max_m"], alone["position_max_m"], 1e-3), (mode, m, alone)
         assert _within_task_rule(m["orientation_max_rad"], alone["orientation_max_rad"], 1e-3), (mode, m, alone)
         assert m["qd_velocity_ratio_max"] <= 1.0 + 1e-9
+        # mu kept to 0.1 %: where both modes hold the flanges on their targets (passing, near_reach,
+        # generic) the pose fixes mu, and the two agree to four digits
+        assert m["min_mu"] >= (1.0 - 1e-3) * alone["min_mu"], (mode, m["min_mu"], alone["min_mu"])
+        assert m["min_distance_m"] >= alone["min_distance_m"] - 1e-4, (mode, m, alone)
 
 
 def test_the_method_law_leaks_and_the_default_does_not(robot, build_cache):
