@@ -276,12 +276,13 @@ class ImpedanceController:
                 de = (np.zeros(6) if target_v is None else target_v[a]) - twist
                 F = self._K @ e + self._D @ de + (np.zeros(6) if f_ext is None else f_ext[a])
                 Ma = None if M is None else M[sl, sl]
+                Lam = None if Ma is None else self._task_inertia(J, Ma)  # the inertial terms' and the projector's
                 if jdot_dq is not None or feed_a:
                     bias_a = None if jdot_dq is None else jdot_dq[a]
-                    F = self._inertial_terms(F, J, Ma, bias_a, target_a[a] if feed_a else None)
+                    F = self._inertial_terms(F, Lam, bias_a, target_a[a] if feed_a else None)
                 tau_task[sl] = J.T @ F
                 if use_nullspace:
-                    tau_ns[sl] = self._projector(J, Ma) @ null_des[sl]
+                    tau_ns[sl] = self._projector(J, Ma, Lam) @ null_des[sl]
         tau = tau_task + tau_ns + comp
         if g.damping_compensation:
             tau = tau + g.damping_compensation * self.robot.joint_damping * dq
@@ -295,10 +296,10 @@ class ImpedanceController:
         )
 
     def _inertial_terms(
-        self, F: np.ndarray, J: np.ndarray, Ma: np.ndarray, jdot_dq: np.ndarray | None, a_d: np.ndarray | None
+        self, F: np.ndarray, Lam: np.ndarray, jdot_dq: np.ndarray | None, a_d: np.ndarray | None
     ) -> np.ndarray:
-        """F - c_bias Lambda (Jdot dq) + c_acc Lambda a_d of one arm, each term where it is given."""
-        Lam, g = self._task_inertia(J, Ma), self.gains
+        """F - c_bias Lambda_s (Jdot dq) + c_acc Lambda_s a_d of one arm, each term where it is given."""
+        g = self.gains
         if jdot_dq is not None:
             F = F - g.bias_compensation * Lam @ jdot_dq
         if a_d is not None:
@@ -311,10 +312,6 @@ class ImpedanceController:
         lam_s = ``singular_damping`` max(0, 1 - mu_est / ``singular_mu``) grows as the arm nears
         a singularity (see :class:`ControllerGains`).
         """
-        return np.linalg.inv(J @ np.linalg.solve(Ma, J.T) + self._damping2(J) * np.eye(6))
-
-    def _damping2(self, J: np.ndarray) -> float:
-        """lambda^2 + lam_s^2: the pseudo-inverse damping and the extra damping near a singularity."""
         g = self.gains
         lam2 = g.pinv_damping**2
         extra = 0.0
@@ -322,15 +319,14 @@ class ImpedanceController:
             JJ = J @ J.T
             mu_est = 1.0 / math.sqrt(np.trace(JJ) * np.trace(np.linalg.inv(JJ + lam2 * np.eye(6))))
             extra = (g.singular_damping * max(0.0, 1.0 - mu_est / g.singular_mu)) ** 2
-        return lam2 + extra
+        return np.linalg.inv(J @ np.linalg.solve(Ma, J.T) + (lam2 + extra) * np.eye(6))
 
-    def _projector(self, J: np.ndarray, Ma: np.ndarray | None) -> np.ndarray:
+    def _projector(self, J: np.ndarray, Ma: np.ndarray | None, Lam: np.ndarray | None) -> np.ndarray:
         """P of eq. 3: kinematic I - J^T (J J^T + lam^2 I)^-1 J, or dynamic I - J^T Lambda_s J M_a^-1."""
         n, lam2 = J.shape[1], self.gains.pinv_damping**2
         if self.gains.projector == "kinematic":
             return np.eye(n) - J.T @ np.linalg.solve(J @ J.T + lam2 * np.eye(6), J)
-        Minv = np.linalg.inv(Ma)
-        return np.eye(n) - J.T @ np.linalg.inv(J @ Minv @ J.T + self._damping2(J) * np.eye(6)) @ J @ Minv
+        return np.eye(n) - J.T @ Lam @ np.linalg.solve(Ma, J.T).T  # J M_a^-1 = (M_a^-1 J^T)^T, M_a symmetric
 
     def flange_bias(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """Per arm Jdot dq (n_arms, 6): the flange's classical acceleration at zero joint acceleration.
