@@ -22,30 +22,10 @@ import numpy as np
 from lac_casadi import load_robot
 from lac_casadi.codegen import load_solver
 from lac_casadi.experiments.bench_motion import bench_cycle_targets, binding_start_and_targets
+from lac_casadi.experiments.paired import PairedSolver, PairedUpdate
 from lac_casadi.experiments.worst_case import WORST_CASE_HORIZON
-from lac_casadi.nlp import LacProblem, LacResult, PlanRequest, ProblemConfig, SolverOptions, Weights, rollout
+from lac_casadi.nlp import LacProblem, ProblemConfig, SolverOptions, Weights, rollout
 from lac_casadi.nlp.solvers import shift_plan
-
-
-class _Paired:
-    """The rollout's solver: the free instance drives, the deadline instance re-solves each update."""
-
-    def __init__(self, problem: LacProblem, free, cut, weights: Weights) -> None:
-        self.problem, self.free, self.cut, self.weights = problem, free, cut, weights
-        self.rows: list[tuple[bool, int, float, float, float]] = []
-
-    def solve(
-        self, request: PlanRequest, weights: Weights | None = None, warm: LacResult | None = None, **_
-    ) -> LacResult:
-        w = self.weights
-        free = self.free.solve(request, w, warm=warm, skip_checks=True, evaluate=True)
-        cut = self.cut.solve(request, w, warm=warm, skip_checks=True, evaluate=True)
-        if warm is not None and free.success:  # the first update starts cold: not counted
-            start = self.problem.feasible_plan(shift_plan(warm.q_traj), request.q_commanded[-1])
-            f0 = self.problem.evaluate(start, request, w)[0]
-            was_cut = cut.deadline_cut
-            self.rows.append((was_cut, self.cut.last_stats.iterations, f0, free.cost, cut.cost))
-        return free
 
 
 def cut_summary(problem: LacProblem, free, cut, updates: int, weights: Weights | None = None) -> dict[str, dict]:
@@ -55,7 +35,15 @@ def cut_summary(problem: LacProblem, free, cut, updates: int, weights: Weights |
     out = {}
     rollouts = {"bench": bench_cycle_targets(problem), "binding": binding_start_and_targets(problem)}
     for name, (q_start, targets) in rollouts.items():
-        paired = _Paired(problem, free, cut, weights)
+
+        def record(u: PairedUpdate) -> tuple | None:
+            if not u.lead.success:
+                return None
+            start = problem.feasible_plan(shift_plan(u.warm.q_traj), u.request.q_commanded[-1])
+            f0 = problem.evaluate(start, u.request, weights)[0]
+            return (u.other.deadline_cut, u.other_stats[0], f0, u.lead.cost, u.other.cost)
+
+        paired = PairedSolver(free, cut, weights, record, stats=("iterations",))
         rollout(problem, paired, q_start, targets, updates + 1, weights=weights)
         rows = np.array(paired.rows, dtype=float).reshape(-1, 5)
         was_cut = rows[:, 0] > 0

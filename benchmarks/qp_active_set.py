@@ -11,12 +11,14 @@ the multipliers), and the median time is printed with its ratio to the QP with n
 (the baseline, run first, in the same process):
 
 * ``cold``: from the unconstrained start, with no guess of the active set;
-* ``warm``: as the SQP solves it, from a guess of its active set (``gn_sqp.c`` passes each QP's
-  active set to the next). The guess is the QP's own active set less one row, and with one row
-  cut but not active: in the solver's rollouts (``benchmarks/qp_guess.py``) the QPs with at least
-  15 active constraints started from guesses 0.9-1.4 rows short of their active set, with 0.2-0.5
-  rows that were not active. The column ``guess`` says how many of the guessed rows are active,
-  of how many guessed.
+* warm, as the SQP solves it, from a guess of its active set (``gn_sqp.c`` passes each QP's
+  active set to the next): ``short``, the QP's own active set less one row; ``and wrong``, the
+  same with one row cut but not active added. In the solver's rollouts (``benchmarks/qp_guess.py``)
+  the QPs with at least 15 active constraints started from guesses about one row short of their
+  active set, some with a row that was not active. The column ``guess`` says how many of the
+  guessed rows are active, of how many guessed; ``fixed`` how many rows the reduced start
+  eliminated, ``starts`` the factorisations (a guessed row that fixes a variable but is wrong
+  costs a second start), ``changes`` the working-set changes.
 
     python benchmarks/qp_active_set.py [--reps 2000]
 """
@@ -67,10 +69,10 @@ def _hessian(problem: LacProblem) -> np.ndarray:
 
 
 def _run(lib, H, g, lo, hi, vlo, vhi, reps, guess=None):
-    """Median seconds of ``reps`` solves, the last one's info (status, changes, factorisations, active),
+    """Median seconds of ``reps`` solves, the last one's info (status, changes, factorisations, active, fixed),
     its solution and its active set (rows, sides); ``guess``: the (rows, sides) each solve starts from."""
     nv = len(g)
-    d, times, info = np.zeros(nv), np.zeros(reps), (ctypes.c_int * 4)()
+    d, times, info = np.zeros(nv), np.zeros(reps), (ctypes.c_int * 5)()
     rows_out, sides_out = np.zeros(nv, dtype=np.intc), np.zeros(nv, dtype=np.int8)
     rows, sides = guess if guess is not None else (np.zeros(0, dtype=np.intc), np.zeros(0, dtype=np.int8))
     rows, sides = np.ascontiguousarray(rows, dtype=np.intc), np.ascontiguousarray(sides, dtype=np.int8)
@@ -86,9 +88,12 @@ def _run(lib, H, g, lo, hi, vlo, vhi, reps, guess=None):
     return float(np.median(times)), list(info), d, (rows_out[:n].copy(), sides_out[:n].copy())
 
 
-def _guess(rows: np.ndarray, sides: np.ndarray, bounds: tuple, nv: int) -> tuple[np.ndarray, np.ndarray]:
+def _guess(
+    rows: np.ndarray, sides: np.ndarray, bounds: tuple, nv: int, wrong: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
     """The active set ``(rows, sides)`` less its last row, with one cut row that is not active added
-    (constraint rows as gn_qp.h numbers them: box rows 0..nv-1, rate rows nv..2nv-1; sides -1 / +1)."""
+    unless ``wrong`` is False (constraint rows as gn_qp.h numbers them: box rows 0..nv-1, rate rows
+    nv..2nv-1; sides -1 / +1)."""
     lo, hi, vlo, vhi = bounds
     active = set(zip(rows.tolist(), sides.tolist()))
     cut = [
@@ -98,8 +103,8 @@ def _guess(rows: np.ndarray, sides: np.ndarray, bounds: tuple, nv: int) -> tuple
         for c in range(nv)
         if np.isfinite(bound[c])
     ]
-    wrong = [row for row in cut if row not in active][:1]
-    guessed = list(zip(rows.tolist(), sides.tolist()))[:-1] + wrong
+    extra = [row for row in cut if row not in active][:1] if wrong else []
+    guessed = list(zip(rows.tolist(), sides.tolist()))[:-1] + extra
     return np.array([r for r, _ in guessed], dtype=np.intc), np.array([s for _, s in guessed], dtype=np.int8)
 
 
@@ -120,7 +125,8 @@ def main(argv=None) -> None:
         base_ms *= 1e3
         print(f"QP N = {N}, nq = {nq} ({nv} variables), real Gauss-Newton Hessian; median of {args.reps} solves")
         head = f"{'case':<34}{'active':>7}{'cold: changes':>14}{'ms':>9}{'ratio':>7}"
-        print(head + f"{'warm: guess':>13}{'changes':>8}{'ms':>9}{'ratio':>7}")
+        warm_head = f"{'fixed':>7}{'starts':>7}{'changes':>8}{'ms':>9}{'ratio':>7}"
+        print(head + f"{'| short: guess':>15}" + warm_head + f"{'| and wrong: guess':>19}" + warm_head)
         print(f"{'nothing binds (baseline)':<34}{info[3]:>7}{info[1]:>14}{base_ms:>9.4f}{1.0:>7.2f}")
         order = np.argsort(-np.abs(d_free))  # the largest components of the free step bind first
         step = np.diff(d_free.reshape(N, nq), axis=0).ravel()
@@ -153,21 +159,28 @@ def main(argv=None) -> None:
                     if info[0] == 0 and info[3] >= target:
                         break
                 ms, info, _, (rows, sides) = _run(lib, H, g, *args_k, args.reps)
-                guess = _guess(rows, sides, args_k, nv)
-                ms_w, info_w, _, _ = _run(lib, H, g, *args_k, args.reps, guess=guess)
-                if info_w[0] != 0 or info_w[3] != info[3]:
-                    raise SystemExit(f"the warm {label} case ended elsewhere (status {info_w[0]}, {info_w[3]} active)")
-                right = len(set(zip(guess[0].tolist(), guess[1].tolist())) & set(zip(rows.tolist(), sides.tolist())))
-                results[(target, label)] = (info, 1e3 * ms, 1e3 * ms_w)
                 name = f"{info[3]} active {label} ({k} cut)"
-                print(
-                    f"{name:<34}{info[3]:>7}{info[1]:>14}{1e3 * ms:>9.4f}{1e3 * ms / base_ms:>7.2f}"
-                    f"{f'{right} of {len(guess[0])}':>13}{info_w[1]:>8}{1e3 * ms_w:>9.4f}{1e3 * ms_w / base_ms:>7.2f}"
-                )
-        info, ms, ms_w = results[(20, "joint bounds")]
+                line = f"{name:<34}{info[3]:>7}{info[1]:>14}{1e3 * ms:>9.4f}{1e3 * ms / base_ms:>7.2f}"
+                warm_ms = []
+                for wrong in (False, True):
+                    guess = _guess(rows, sides, args_k, nv, wrong)
+                    ms_w, info_w, _, _ = _run(lib, H, g, *args_k, args.reps, guess=guess)
+                    if info_w[0] != 0 or info_w[3] != info[3]:
+                        raise SystemExit(
+                            f"the warm {label} case ended elsewhere (status {info_w[0]}, {info_w[3]} active)"
+                        )
+                    guessed = set(zip(guess[0].tolist(), guess[1].tolist()))
+                    right = len(guessed & set(zip(rows.tolist(), sides.tolist())))
+                    line += f"{f'| {right} of {len(guess[0])}':>{19 if wrong else 15}}{info_w[4]:>7}{info_w[2]:>7}"
+                    line += f"{info_w[1]:>8}{1e3 * ms_w:>9.4f}{1e3 * ms_w / base_ms:>7.2f}"
+                    warm_ms.append(1e3 * ms_w)
+                results[(target, label)] = (info, 1e3 * ms, warm_ms)
+                print(line)
+        info, ms, (short, wrong) = results[(20, "joint bounds")]
         print(
             f"target: {info[3]} active joint bounds cost {ms / base_ms:.2f} x the QP with none from the "
-            f"unconstrained start, {ms_w / base_ms:.2f} x from a guess one row short and one wrong (limit 2)"
+            f"unconstrained start, {short / base_ms:.2f} x from a guess one row short, {wrong / base_ms:.2f} x "
+            "from one short and one wrong (limit 2)"
         )
 
 

@@ -28,8 +28,8 @@ static lac_blk (*bands(const double* H))[4] {
 }
 
 /* `reps` solves, each from the guessed active set rows / sides [n_guess] (n_guess 0: the unconstrained
- * start); times [reps] receives each solve's seconds, info [4] status, iterations, factorizations and
- * n_active of the last, and rows_out / sides_out [NV] (if not NULL) its active set. Returns -1 if out
+ * start); times [reps] receives each solve's seconds, info [5] status, iterations, factorizations,
+ * n_active and fixed of the last, and rows_out / sides_out [NV] (if not NULL) its active set. Returns -1 if out
  * of memory. */
 int qp_time_warm(const double* H, const double* g, const double* lo, const double* hi, const double* vlo,
                  const double* vhi, const int* rows, const signed char* sides, int n_guess, int reps, double* d,
@@ -50,6 +50,7 @@ int qp_time_warm(const double* H, const double* g, const double* lo, const doubl
   info[1] = qi.iterations;
   info[2] = qi.factorizations;
   info[3] = qi.n_active;
+  info[4] = qi.fixed;
   if (rows_out) memcpy(rows_out, w->act, sizeof(int) * (size_t) qi.n_active);
   if (sides_out) memcpy(sides_out, w->side, (size_t) qi.n_active);
   free(HB);

@@ -3,10 +3,13 @@
 Each QP of an SQP iteration starts from the active set of the QP before it (the first QP of a
 solve: the previous solve's last, shifted by one step; ``gn_sqp.c``). This script builds the N = 10
 gn solver with ``-DLAC_TRACE`` (which prints one line per QP: the rows guessed, how many of them
-are active at the QP's solution, how many are active, the working-set changes), runs the
+are active at the QP's solution, how many are active, the working-set changes, the starts (one
+factorisation each: a guessed row that fixes a variable but turns out wrong costs a second start)
+and the rows the reduced start fixed), runs the
 worst-case section's two rollouts (:func:`~lac_casadi.experiments.worst_case.worst_case`: the
 bench motion, and the one where joint bounds and velocity limits bind), and prints the means per
-QP, over all QPs and over those with at least 15 constraints active.
+QP, over all QPs and over those with at least 15 constraints active, and how many QPs took one,
+two or three starts.
 ``benchmarks/qp_active_set.py`` times the QP from a guess like these.
 
     python benchmarks/qp_guess.py [--updates 1500]
@@ -28,11 +31,12 @@ from lac_casadi.nlp import LacProblem, ProblemConfig, SolverOptions, Weights, ro
 from lac_casadi.paths import cache_dir
 from lac_casadi.robots import load_robot
 
-LINE = re.compile(r"qp guess (\d+) right (\d+) active (\d+) changes (\d+) status (\d+)")
+LINE = re.compile(r"qp guess (\d+) right (\d+) active (\d+) changes (\d+) status (\d+) starts (\d+) fixed (\d+)")
 
 
 def traced_rollout(solver, problem: LacProblem, start_and_targets, updates: int) -> np.ndarray:
-    """(QPs, 5): guessed, right, active, changes, status of every QP of ``updates`` warm-started updates."""
+    """(QPs, 7): guessed, right, active, changes, status, starts (factorisations) and rows fixed by the
+    reduced start, of every QP of ``updates`` warm-started updates."""
     q_start, targets = start_and_targets
     with tempfile.TemporaryFile() as err:
         saved = os.dup(2)
@@ -44,7 +48,7 @@ def traced_rollout(solver, problem: LacProblem, start_and_targets, updates: int)
             os.close(saved)
         err.seek(0)
         rows = [tuple(map(int, m.groups())) for m in LINE.finditer(err.read().decode())]
-    return np.array(rows, dtype=int).reshape(-1, 5)
+    return np.array(rows, dtype=int).reshape(-1, 7)
 
 
 def main() -> None:
@@ -55,17 +59,21 @@ def main() -> None:
     solver = load_solver(problem, "gn", SolverOptions(), out=cache_dir(None), flags=(*NATIVE_FLAGS, "-DLAC_TRACE"))
     print(f"N = 10 gn, {args.updates + 1} updates of each rollout (the first cold); means per QP")
     print()
-    print("| rollout | QPs | active at least | QPs there | rows guessed | of them active | active | changes |")
-    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    print(
+        "| rollout | QPs | active at least | QPs there | rows guessed | of them active | active | changes "
+        "| fixed | one start | two | three |"
+    )
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for name, start in (("bench", bench_cycle_targets(problem)), ("binding", binding_start_and_targets(problem))):
         qp = traced_rollout(solver, problem, start, args.updates)
         qp = qp[qp[:, 4] == 0]  # optimal QPs (the others end no SQP step)
         for least in (0, 15):
             sel = qp[qp[:, 2] >= least]
             guessed, right, active, changes = sel[:, :4].mean(axis=0)
+            starts = [int((sel[:, 5] == k).sum()) for k in (1, 2, 3)]
             print(
                 f"| {name} | {len(qp)} | {least} | {len(sel)} | {guessed:.1f} | {right:.1f} | {active:.1f} "
-                f"| {changes:.1f} |"
+                f"| {changes:.1f} | {sel[:, 6].mean():.1f} | {starts[0]} | {starts[1]} | {starts[2]} |"
             )
 
 

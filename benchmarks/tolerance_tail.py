@@ -23,31 +23,9 @@ import numpy as np
 from lac_casadi import load_robot
 from lac_casadi.codegen import load_solver
 from lac_casadi.experiments.bench_motion import bench_cycle_targets, binding_start_and_targets
+from lac_casadi.experiments.paired import PairedSolver, PairedUpdate
 from lac_casadi.experiments.worst_case import WORST_CASE_HORIZON
-from lac_casadi.nlp import LacProblem, LacResult, PlanRequest, ProblemConfig, SolverOptions, Weights, rollout
-
-
-class _Paired:
-    """The rollout's solver: the default drives, the loose instance re-solves each update from the same start."""
-
-    def __init__(self, default, loose, weights: Weights) -> None:
-        self.default, self.loose, self.weights = default, loose, weights
-        self.rows: list[tuple[float, ...]] = []
-
-    def solve(
-        self, request: PlanRequest, weights: Weights | None = None, warm: LacResult | None = None, **_
-    ) -> LacResult:
-        w = self.weights
-        a = self.default.solve(request, w, warm=warm, skip_checks=True, evaluate=True)
-        sa = self.default.last_stats
-        ia, ta = sa.iterations, sa.t_total
-        b = self.loose.solve(request, w, warm=warm, skip_checks=True, evaluate=True)
-        sb = self.loose.last_stats
-        if warm is not None:  # the first update starts cold: not counted
-            gap = (b.cost - a.cost) / max(1.0, abs(a.cost))
-            diff = float(np.abs(a.q_traj - b.q_traj).max())
-            self.rows.append((ia, 1e3 * ta, sb.iterations, 1e3 * sb.t_total, gap, diff, a.success, b.success))
-        return a
+from lac_casadi.nlp import LacProblem, ProblemConfig, SolverOptions, Weights, rollout
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -71,7 +49,14 @@ def main(argv: list[str] | None = None) -> int:
     print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     rollouts = {"bench": bench_cycle_targets(problem), "binding": binding_start_and_targets(problem)}
     for name, (q_start, targets) in rollouts.items():
-        paired = _Paired(default, loose, weights)
+
+        def record(u: PairedUpdate) -> tuple:
+            (ia, ta), (ib, tb) = u.lead_stats, u.other_stats
+            gap = (u.other.cost - u.lead.cost) / max(1.0, abs(u.lead.cost))
+            diff = float(np.abs(u.lead.q_traj - u.other.q_traj).max())
+            return (ia, 1e3 * ta, ib, 1e3 * tb, gap, diff, u.lead.success, u.other.success)
+
+        paired = PairedSolver(default, loose, weights, record, stats=("iterations", "t_total"))
         rollout(problem, paired, q_start, targets, args.updates + 1, weights=weights)
         r = np.array(paired.rows, dtype=float)
         # each instance carries its own secant corrections and active-set guesses from its own previous

@@ -29,7 +29,7 @@ static void copy_blocks(const double* H, lac_blk (*HB)[4]) {
  * guess (rows, sides) [n_guess] of the active set (none: n_guess = 0, lac_qp_solve's start).
  *
  * H is NV x NV, row-major and symmetric; only its lower blocks within the band are read (copy_blocks).
- * info receives [status, iterations, factorizations, n_active]; act and sides_out [NV] (may be NULL)
+ * info receives [status, iterations, factorizations, n_active, fixed]; act and sides_out [NV] (may be NULL)
  * the active set found. Returns the solver's value, or -1 when the work memory cannot be allocated
  * (then info is untouched).
  */
@@ -59,6 +59,7 @@ static int solve(const double* H, const double* g, const double* lo, const doubl
   info[1] = qi.iterations;
   info[2] = qi.factorizations;
   info[3] = qi.n_active;
+  info[4] = qi.fixed;
   for (k = 0; act && k < qi.n_active && k < HARNESS_NV; ++k) {
     act[k] = w->act[k];
     sides_out[k] = w->side[k];
@@ -89,4 +90,12 @@ int qp_dense_warm(const double* H, const double* g, const double* lo, const doub
                   const double* vhi, const int* rows, const signed char* sides, int n_guess, double* d,
                   double* lam_box, double* lam_vel, int* info, int* act, signed char* sides_out) {
   return solve(H, g, lo, hi, vlo, vhi, 0, 0.0, rows, sides, n_guess, d, lam_box, lam_vel, info, act, sides_out);
+}
+
+/* The solve from a guess with a cap on working-set changes (<= 0: the default) and a deadline on
+ * lac_clock (<= 0: none). */
+int qp_dense_warm_limits(const double* H, const double* g, const double* lo, const double* hi, const double* vlo,
+                         const double* vhi, const int* rows, const signed char* sides, int n_guess, int max_iter,
+                         double deadline, double* d, double* lam_box, double* lam_vel, int* info) {
+  return solve(H, g, lo, hi, vlo, vhi, max_iter, deadline, rows, sides, n_guess, d, lam_box, lam_vel, info, 0, 0);
 }

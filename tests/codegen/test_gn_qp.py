@@ -21,6 +21,7 @@ LAC_GN_QP_DIR names the folder holding gn_qp.h (default: lac_casadi/codegen/temp
 from __future__ import annotations
 
 import ctypes
+from collections import Counter
 import dataclasses
 import os
 import subprocess
@@ -269,6 +270,7 @@ class Result:
     d: np.ndarray
     lam_box: np.ndarray
     lam_vel: np.ndarray
+    fixed: int = 0  # rows of the guess that fixed their variable (the reduced start)
 
 
 _DOUBLES = np.ctypeslib.ndpointer(dtype=np.float64, flags="C_CONTIGUOUS")
@@ -312,19 +314,24 @@ def solve(lib_for, qp: QP, max_iter: int = 0) -> Result:
     inputs = [np.ascontiguousarray(a, dtype=np.float64) for a in (qp.H, qp.g, qp.lo, qp.hi, qp.vlo, qp.vhi)]
     before = [a.copy() for a in inputs]
     d, lam_box, lam_vel = (np.full(qp.nv, np.nan) for _ in range(3))
-    info = np.full(4, -7, dtype=np.intc)
+    info = np.full(5, -7, dtype=np.intc)
     ret = lib.qp_dense(*inputs, max_iter, d, lam_box, lam_vel, info)
     assert ret != -1, "the harness could not allocate the work memory"
     for a, b in zip(inputs, before):
         assert np.array_equal(a, b, equal_nan=True), "lac_qp_solve changed an input"
     assert ret == info[0], f"the return value {ret} differs from info->status {info[0]}"
-    return Result(int(ret), int(info[0]), int(info[1]), int(info[2]), int(info[3]), d, lam_box, lam_vel)
+    return Result(int(ret), int(info[0]), int(info[1]), int(info[2]), int(info[3]), d, lam_box, lam_vel, int(info[4]))
 
 
-def assert_optimal(qp: QP, res: Result) -> None:
-    """Status, counters, KKT conditions, daqp's solution and the known minimiser."""
+def assert_optimal(qp: QP, res: Result, starts: int = 1) -> None:
+    """Status, counters, KKT conditions, daqp's solution and the known minimiser.
+
+    ``starts``: the factorisations allowed. A cold solve factorises once; a solve from a guess at
+    most three times (two reduced starts, then the start on H).
+    """
     assert res.status == OPTIMAL, f"status {res.status}, expected {OPTIMAL} (optimal)"
-    assert res.factorizations == 1, f"{res.factorizations} factorisations: the one factorisation must be reused"
+    assert 1 <= res.factorizations <= starts, f"{res.factorizations} factorisations, at most {starts} allowed"
+    assert 0 <= res.fixed <= res.n_active, (res.fixed, res.n_active)
     n_rows = qp.nv + (qp.n - 1) * qp.nq
     assert 0 <= res.iterations, res.iterations
     violations = kkt_violations(qp, res.d, res.lam_box, res.lam_vel)
@@ -837,11 +844,11 @@ def solve_warm(lib_for, qp: QP, rows, sides) -> tuple[Result, np.ndarray, np.nda
     rows = np.ascontiguousarray(rows, dtype=np.intc)
     sides = np.ascontiguousarray(sides, dtype=np.int8)
     d, lam_box, lam_vel = (np.full(qp.nv, np.nan) for _ in range(3))
-    info = np.full(4, -7, dtype=np.intc)
+    info = np.full(5, -7, dtype=np.intc)
     act, act_sides = np.full(qp.nv, -1, dtype=np.intc), np.zeros(qp.nv, dtype=np.int8)
     ret = lib.qp_dense_warm(*inputs, rows, sides, len(rows), d, lam_box, lam_vel, info, act, act_sides)
     assert ret != -1 and ret == info[0]
-    res = Result(int(ret), int(info[0]), int(info[1]), int(info[2]), int(info[3]), d, lam_box, lam_vel)
+    res = Result(int(ret), int(info[0]), int(info[1]), int(info[2]), int(info[3]), d, lam_box, lam_vel, int(info[4]))
     return res, act[: res.n_active].copy(), act_sides[: res.n_active].copy()
 
 
@@ -854,26 +861,217 @@ def test_warm_start_from_any_guess_gives_the_cold_solution(qp_lib, n, nq, seed):
     cold, act, sides = solve_warm(qp_lib, qp, [], [])
     assert_optimal(qp, cold)
     warm, act2, sides2 = solve_warm(qp_lib, qp, act, sides)
-    assert_optimal(qp, warm)
+    assert_optimal(qp, warm)  # the exact guess: one factorisation, the reduced start's
     assert np.allclose(warm.d, cold.d, rtol=0, atol=1e-9 * (1 + np.abs(cold.d).max()))
     assert sorted(zip(act2.tolist(), sides2.tolist())) == sorted(zip(act.tolist(), sides.tolist()))
     rng = np.random.default_rng(seed)
     nearby = dataclasses.replace(qp, g=qp.g + 0.05 * np.abs(qp.g).max() * rng.normal(size=qp.nv))
-    assert_optimal(nearby, solve_warm(qp_lib, nearby, act, sides)[0])
+    assert_optimal(nearby, solve_warm(qp_lib, nearby, act, sides)[0], starts=3)
     junk = rng.integers(-5, 2 * qp.nv + 5, size=qp.nv)
     junk_sides = rng.choice([-1, 1], size=qp.nv)
     junk = np.concatenate([junk, np.arange(qp.nv, qp.nv + qp.nq), act, act])  # unused rows and repeats
     junk_sides = np.concatenate([junk_sides, np.ones(qp.nq, dtype=int), sides, -sides])
-    assert_optimal(qp, solve_warm(qp_lib, qp, junk, junk_sides)[0])
+    assert_optimal(qp, solve_warm(qp_lib, qp, junk, junk_sides)[0], starts=3)
 
 
 def test_the_exact_guess_needs_no_backward_solve_per_constraint(qp_lib):
-    """From the optimum's own active set the method only re-adds it: as many changes as rows, no drop."""
+    """From the optimum's own active set the method only re-adds it: each row either fixes its variable
+    (the reduced start) or is re-added once, with no drop and one factorisation."""
     qp = random_qp(10, 14, 4100)
     cold, act, sides = solve_warm(qp_lib, qp, [], [])
     assert cold.n_active >= 5, "the instance must bind several constraints"
     warm, _, _ = solve_warm(qp_lib, qp, act, sides)
-    assert warm.iterations == cold.n_active <= cold.iterations, (warm.iterations, cold.n_active, cold.iterations)
+    assert warm.factorizations == 1 and warm.fixed > 0, warm
+    assert warm.iterations + warm.fixed == cold.n_active <= cold.iterations, (warm, cold.n_active, cold.iterations)
+
+
+# --- the reduced start: guessed rows that fix their variable ------------------------------------
+
+
+def velocity_chain_qp(n: int, nq: int, seed: int) -> tuple[QP, int]:
+    """The SQP's usual binding case, with a known minimiser: joints moving at a velocity limit.
+
+    Some joints have the box row of d_0 active (the first step's limit, which the SQP folds into the
+    box) and then their rate rows active for several steps: chains that fix every variable along them.
+    One chain starts at a box bound inside the horizon; one is a run of rate rows with no active box
+    row before it (it fixes nothing: its rows are the dual method's); one chain row is degenerate (a
+    zero multiplier). Other rows are free or active at random. Returns the QP and the number of rows
+    that fix a variable from the optimum's own active set (the degenerate row aside).
+    """
+    rng = np.random.default_rng([53, n, nq, seed])
+    nv = n * nq
+    box = rng.choice([FREE, UP, LOW], nv, p=[0.9, 0.05, 0.05])
+    vel = np.full(nv, FREE)
+    joints = rng.permutation(nq)
+    fixing = 0
+    for c, j in enumerate(joints[: max(1, nq // 2)]):
+        side = UP if rng.random() < 0.5 else LOW
+        start = 0 if c % 3 != 2 else int(rng.integers(1, n))
+        length = int(rng.integers(0, n - start))
+        for k in range(n):
+            box[k * nq + j] = FREE
+            vel[k * nq + j] = FREE
+        if c % 3 == 1 and start + 1 < n:  # rate rows only, from stage start + 1: no anchor
+            for k in range(start + 1, start + 1 + length):
+                vel[k * nq + j] = side
+            continue
+        box[start * nq + j] = side
+        for k in range(start + 1, start + 1 + length):
+            vel[k * nq + j] = side
+        fixing += 1 + length
+        if length and c == 0:  # the chain's last row degenerate: the dual method need not add it
+            vel[(start + length) * nq + j] = UP0 if side == UP else LOW0
+            fixing -= 1
+    vel[:nq] = FREE
+    qp = from_kkt(random_h(rng, n, nq, seed), n, nq, rng.normal(size=nv), box, vel, rng)
+    return qp, fixing
+
+
+def solve_warm_limited(lib_for, qp: QP, rows, sides, max_iter: int, deadline: float) -> Result:
+    lib = lib_for(qp.n, qp.nq)
+    lib.qp_dense_warm_limits.restype = ctypes.c_int
+    lib.qp_dense_warm_limits.argtypes = (
+        [_DOUBLES] * 6 + [_INTS, _BYTES, ctypes.c_int, ctypes.c_int, ctypes.c_double] + [_DOUBLES] * 3 + [_INTS]
+    )
+    inputs = [np.ascontiguousarray(a, dtype=np.float64) for a in (qp.H, qp.g, qp.lo, qp.hi, qp.vlo, qp.vhi)]
+    rows = np.ascontiguousarray(rows, dtype=np.intc)
+    sides = np.ascontiguousarray(sides, dtype=np.int8)
+    d, lam_box, lam_vel = (np.full(qp.nv, np.nan) for _ in range(3))
+    info = np.full(5, -7, dtype=np.intc)
+    ret = lib.qp_dense_warm_limits(*inputs, rows, sides, len(rows), max_iter, deadline, d, lam_box, lam_vel, info)
+    assert ret == info[0]
+    return Result(int(ret), int(info[0]), int(info[1]), int(info[2]), int(info[3]), d, lam_box, lam_vel, int(info[4]))
+
+
+@pytest.mark.parametrize("n, nq", [(4, 2), (6, 3), (10, 14)])
+@pytest.mark.parametrize("seed", range(12))
+def test_velocity_chains_fix_their_variables_in_one_factorisation(qp_lib, n, nq, seed):
+    """From the optimum's active set, every row of an anchored chain fixes its variable: one
+    factorisation, and only the other rows are working-set changes. The known minimiser, daqp's and
+    the KKT conditions (with the fixing rows' multipliers from stationarity) all agree."""
+    qp, fixing = velocity_chain_qp(n, nq, seed)
+    cold, act, sides = solve_warm(qp_lib, qp, [], [])
+    assert_optimal(qp, cold)
+    warm, act2, sides2 = solve_warm(qp_lib, qp, act, sides)
+    assert_optimal(qp, warm)
+    assert warm.fixed >= fixing > 0, (warm.fixed, fixing)
+    assert warm.iterations + warm.fixed == cold.n_active, (warm, cold.n_active)
+    assert sorted(zip(act2.tolist(), sides2.tolist())) == sorted(zip(act.tolist(), sides.tolist()))
+    assert np.allclose(warm.lam_box, cold.lam_box, rtol=1e-7, atol=1e-9 * np.abs(cold.lam_box).max(initial=1.0))
+    assert np.allclose(warm.lam_vel, cold.lam_vel, rtol=1e-7, atol=1e-9 * np.abs(cold.lam_vel).max(initial=1.0))
+
+
+def wrong_guesses(qp: QP, act: np.ndarray, sides: np.ndarray, rng: np.random.Generator) -> dict[str, tuple]:
+    """Guesses that are wrong where the reduced start decides: in the rows that fix a variable."""
+    nv, nq = qp.nv, qp.nq
+    inactive = np.setdiff1d(np.arange(nv), act)
+    box_extra = inactive[np.isfinite(qp.hi[inactive])][:3]  # free variables guessed at their upper bound
+    flipped = sides.copy()
+    flipped[act < nv] *= -1  # active box rows guessed on the other side
+    # each active chain guessed one rate row longer than it is
+    longer = [c for c in act if c >= nv and c + nq < 2 * nv and c + nq not in act]
+    out = {
+        "extra-box-rows": (np.concatenate([act, box_extra]), np.concatenate([sides, np.ones(box_extra.size)])),
+        "box-sides-flipped": (act, flipped),
+        "chains-one-row-longer": (np.concatenate([act, longer]), np.concatenate([sides, np.ones(len(longer))])),
+        "half-the-rows": (act[rng.random(act.size) < 0.5], sides[rng.random(act.size) < 0.5]),
+    }
+    keep = rng.random(act.size) < 0.5
+    out["half-the-rows"] = (act[keep], sides[keep])
+    return out
+
+
+@pytest.mark.parametrize("n, nq", [(4, 2), (6, 3), (10, 14)])
+@pytest.mark.parametrize("seed", range(12))
+def test_wrong_fixing_rows_are_found_and_the_solution_is_the_cold_one(qp_lib, n, nq, seed):
+    """A guess that fixes variables wrongly (extra box rows, flipped sides, chains too long, rows
+    missing) still ends at the optimum: a fixing row whose multiplier comes out with the wrong sign
+    leaves the guess, and a guess that cannot hold at all goes to the start on H."""
+    qp, _ = velocity_chain_qp(n, nq, seed)
+    cold, act, sides = solve_warm(qp_lib, qp, [], [])
+    rng = np.random.default_rng([59, n, nq, seed])
+    restarts = 0
+    for name, (rows, sds) in wrong_guesses(qp, act, sides, rng).items():
+        res, _, _ = solve_warm(qp_lib, qp, rows, sds)
+        assert_optimal(qp, res, starts=3)
+        assert np.allclose(res.d, cold.d, rtol=0, atol=1e-9 * (1 + np.abs(cold.d).max())), name
+        restarts += res.factorizations > 1
+    assert seed > 0 or restarts > 0, "no guess needed a second start: the tests do not reach that path"
+
+
+def test_a_second_start_happens_and_is_counted(qp_lib):
+    """Across the instances, wrong guesses reach both the second reduced start and the start on H."""
+    starts = Counter()
+    for seed in range(12):
+        qp, _ = velocity_chain_qp(6, 3, seed)
+        _, act, sides = solve_warm(qp_lib, qp, [], [])
+        for rows, sds in wrong_guesses(qp, act, sides, np.random.default_rng(seed)).values():
+            res, _, _ = solve_warm(qp_lib, qp, rows, sds)
+            assert_optimal(qp, res, starts=3)
+            starts[res.factorizations, res.fixed > 0] += 1
+    assert starts[2, True] > 0, f"no solve ended in a second reduced start: {dict(starts)}"
+    assert sum(v for (f, fx), v in starts.items() if not fx and f >= 1) > 0, f"no solve ended on H: {dict(starts)}"
+
+
+def test_a_guess_whose_fixed_values_break_a_row_is_not_fixed(qp_lib):
+    """d_0 and d_1 of one joint guessed at bounds whose difference breaks the rate limit between
+    them: the rows of fixed variables must hold, so the reduced start is not taken (fixed 0, one
+    factorisation on H), and the solution is the cold one."""
+    rng = np.random.default_rng(61)
+    n, nq = 3, 2
+    nv = n * nq
+    inf = np.full(nv, np.inf)
+    lo, hi, vlo, vhi = -np.ones(nv), np.ones(nv), -inf.copy(), inf.copy()
+    vlo[nq:], vhi[nq:] = -0.5, 0.5
+    H = banded_spd(rng, n, nq, 10.0)
+    qp = QP(n, nq, H, -H @ np.full(nv, 0.2), lo, hi, vlo, vhi)
+    cold = solve(qp_lib, qp)
+    res, _, _ = solve_warm(qp_lib, qp, [0, nq], [1, -1])  # d_0[0] = 1, d_1[0] = -1: a step of 2 > 0.5
+    assert_optimal(qp, res)
+    assert res.fixed == 0 and res.factorizations == 1, res
+    assert np.allclose(res.d, cold.d, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(200))
+def test_random_guesses_match_daqp(qp_lib, seed):
+    """200 random instances, each from a random guess: part of the optimum's active set, rows that
+    are not active, unused and repeated rows, random sides."""
+    n, nq = [(3, 2), (5, 3), (10, 14), (4, 1)][seed % 4]
+    qp = random_qp(n, nq, 5000 + seed) if seed % 2 else velocity_chain_qp(n, nq, seed)[0]
+    _, act, sides = solve_warm(qp_lib, qp, [], [])
+    rng = np.random.default_rng([67, seed])
+    keep = rng.random(act.size) < rng.uniform(0.3, 1.0)
+    extra = rng.integers(0, 2 * qp.nv, size=int(rng.integers(0, 6)))
+    rows = np.concatenate([act[keep], extra, act[:2]])
+    sds = np.concatenate([sides[keep], rng.choice([-1, 1], extra.size), sides[:2]])
+    order = rng.permutation(rows.size)
+    res, _, _ = solve_warm(qp_lib, qp, rows[order], sds[order])
+    assert_optimal(qp, res, starts=3)
+
+
+def test_infeasible_qps_stay_infeasible_from_a_guess(qp_lib):
+    """A guess of rows that fix variables does not hide infeasibility: the start on H reports it."""
+    for case in INFEASIBLE_CASES:
+        qp = infeasible_qp(case)
+        rows = [i for i in range(qp.nv) if np.isfinite(qp.lo[i])]
+        res, _, _ = solve_warm(qp_lib, qp, rows, [-1] * len(rows))
+        assert res.status == INFEASIBLE, (case, res)
+
+
+def test_the_cap_and_the_deadline_hold_in_the_reduced_start(qp_lib):
+    """The reduced start counts its working-set changes against the cap and stops at the deadline."""
+    lib = qp_lib(10, 14)
+    lib.qp_clock.restype, lib.qp_clock.argtypes = ctypes.c_double, []
+    qp = random_qp(10, 14, 4001)
+    cold, act, sides = solve_warm(qp_lib, qp, [], [])
+    keep = np.arange(act.size) % 2 == 0  # half the guess: work is left after the fixing rows
+    full = solve_warm_limited(qp_lib, qp, act[keep], sides[keep], 0, 0.0)
+    assert_optimal(qp, full, starts=3)
+    assert full.fixed > 0 and full.iterations >= 2, full
+    capped = solve_warm_limited(qp_lib, qp, act[keep], sides[keep], 1, 0.0)
+    assert capped.status == CAP and capped.iterations == 1, capped
+    late = solve_warm_limited(qp_lib, qp, act[keep], sides[keep], 0, lib.qp_clock())
+    assert late.status == DEADLINE, late
 
 
 def _solve_by(lib_for, qp: QP, deadline: float) -> Result:
@@ -883,10 +1081,10 @@ def _solve_by(lib_for, qp: QP, deadline: float) -> Result:
     lib.qp_dense_deadline.argtypes = [_DOUBLES] * 6 + [ctypes.c_double] + [_DOUBLES] * 3 + [_INTS]
     inputs = [np.ascontiguousarray(a, dtype=np.float64) for a in (qp.H, qp.g, qp.lo, qp.hi, qp.vlo, qp.vhi)]
     d, lam_box, lam_vel = (np.full(qp.nv, np.nan) for _ in range(3))
-    info = np.full(4, -7, dtype=np.intc)
+    info = np.full(5, -7, dtype=np.intc)
     ret = lib.qp_dense_deadline(*inputs, deadline, d, lam_box, lam_vel, info)
     assert ret == info[0]
-    return Result(int(ret), int(info[0]), int(info[1]), int(info[2]), int(info[3]), d, lam_box, lam_vel)
+    return Result(int(ret), int(info[0]), int(info[1]), int(info[2]), int(info[3]), d, lam_box, lam_vel, int(info[4]))
 
 
 def test_a_passed_deadline_stops_the_qp_before_it_adds_a_constraint(qp_lib):

@@ -22,6 +22,11 @@
  * method's partial steps: the dependent candidate moves only the multipliers until an active
  * constraint can leave; when none can, the QP is infeasible.
  *
+ * From a guess of the active set, the guessed rows that fix a variable (its box row, or its rate
+ * row from a fixed predecessor) are first eliminated: the reduced start (lac_qp_fix), whose
+ * multipliers for those rows come from stationarity and are checked for their sign (see
+ * lac_qp_solve_warm).
+ *
  * Tolerances are relative: a constraint is violated when it is off by more than LAC_QP_TOL_FEAS
  * times (1 + |its bound|), and a candidate's normal is dependent on the active ones when its
  * component outside their span is below LAC_QP_TOL_DEP times its norm (both in the metric of H).
@@ -52,6 +57,11 @@
 #ifndef LAC_QP_TOL_DEP
 #define LAC_QP_TOL_DEP 1e-10
 #endif
+/* 1: a solve from a guess first tries the reduced start (lac_qp_fix); 0: it starts on H (the
+ * baseline of benchmarks/reduced_start.py). */
+#ifndef LAC_QP_FIX
+#define LAC_QP_FIX 1
+#endif
 
 enum {
   LAC_QP_OPTIMAL = 0,
@@ -76,6 +86,7 @@ typedef struct {
   int iterations;     /* working-set changes (additions, drops and dual-only steps) */
   int factorizations; /* banded Cholesky factorisations of H (1 unless H is not positive definite) */
   int n_active;       /* active constraints at the returned point */
+  int fixed;          /* of them, rows of the guess that fixed their variable (the reduced start; 0: not taken) */
 } lac_qp_info;
 
 typedef struct {
@@ -89,6 +100,17 @@ typedef struct {
   signed char state[LAC_NC]; /* per constraint row: 0 inactive, else its active side */
   double u[LAC_NV];          /* the active constraints' multipliers (>= 0) */
   double x[LAC_NV], z[LAC_NV], v[LAC_NV], w[LAC_NV], r[LAC_NV], rv[LAC_NV], y0[LAC_NV];
+  /* the reduced start (lac_qp_fix): H and g with the fixed variables' rows and columns replaced by
+   * those of the identity, the fixed values and the row fixing each variable (-1: free) */
+  lac_blk HF[LAC_N][4];
+  double gf[LAC_NV], cf[LAC_NV], lf[LAC_NV];
+  int fixrow[LAC_NV];
+  signed char fixed[LAC_NV];  /* 1: the variable is fixed by the reduced start (its normal entries are dropped) */
+  signed char fac_fixed[LAC_NV]; /* the fixed variables of the factor in L (valid while fac_valid) */
+  int fac_valid;                 /* L, Linv and LT hold a factor of this solve's H or HF */
+  signed char gstate[LAC_NC]; /* the guess: per row its side, 0 not guessed */
+  int rest[LAC_NV];           /* the guess's rows the dual method adds (those that fix nothing) */
+  signed char rest_side[LAC_NV];
 } lac_qp_work;
 
 /* --- block kernels --------------------------------------------------------------------
@@ -165,11 +187,13 @@ static int lac_potrf(lac_blk A) {
 }
 
 /* L = the banded Cholesky factor of the H of blocks HB; 1 if H is not positive definite.
- * L(k, k-l) = (H(k, k-l) - sum_{m>l} L(k, k-m) L(k-l, k-m)') L(k-l, k-l)^-T */
-static int lac_band_factor(lac_blk L[LAC_N][4], const lac_blk HB[LAC_N][4]) {
+ * L(k, k-l) = (H(k, k-l) - sum_{m>l} L(k, k-m) L(k-l, k-m)') L(k-l, k-l)^-T
+ * The blocks of stage k depend on the rows of H up to stage k only: from k0 > 0, the blocks of the
+ * stages before k0 are kept (a factor of an H whose rows before stage k0 are the same). */
+static int lac_band_factor(lac_blk L[LAC_N][4], const lac_blk HB[LAC_N][4], int k0) {
   int k, l, m;
-  memcpy(L, HB, sizeof(lac_blk) * LAC_N * 4);
-  for (k = 0; k < LAC_N; ++k) {
+  memcpy(L + k0, HB + k0, sizeof(lac_blk) * (size_t) (LAC_N - k0) * 4);
+  for (k = k0; k < LAC_N; ++k) {
     const int lmax = k < 3 ? k : 3;
     for (l = lmax; l >= 1; --l) {
       for (m = l + 1; m <= lmax; ++m) lac_sub_abt(L[k][l], L[k][m], L[k - l][m - l]);
@@ -183,9 +207,9 @@ static int lac_band_factor(lac_blk L[LAC_N][4], const lac_blk HB[LAC_N][4]) {
 
 /* Linv[k] = L(k, k)^-1. The triangular solves inside the band then become block products,
  * which run in parallel lanes instead of one long chain of dependent divisions. */
-static void lac_band_invert_diagonal(const lac_blk L[LAC_N][4], lac_blk Linv[LAC_N]) {
+static void lac_band_invert_diagonal(const lac_blk L[LAC_N][4], lac_blk Linv[LAC_N], int k0) {
   int k, i, j, l;
-  for (k = 0; k < LAC_N; ++k) {
+  for (k = k0; k < LAC_N; ++k) {
     const lac_blk* D = &L[k][0];
     memset(Linv[k], 0, sizeof(lac_blk));
     for (j = 0; j < LAC_NQ; ++j) { /* column j of the inverse: L x = e_j by forward substitution */
@@ -215,9 +239,9 @@ static void lac_band_fwd(const lac_blk L[LAC_N][4], const lac_blk Linv[LAC_N], d
 
 /* LT: the blocks the backward solve needs, transposed, so that it runs on column updates (which
  * vectorise) rather than on dot products (which the compiler may not reorder). */
-static void lac_band_transpose(const lac_blk L[LAC_N][4], const lac_blk Linv[LAC_N], lac_blk LT[LAC_N][4]) {
+static void lac_band_transpose(const lac_blk L[LAC_N][4], const lac_blk Linv[LAC_N], lac_blk LT[LAC_N][4], int k0) {
   int k, l, r, c;
-  for (k = 0; k < LAC_N; ++k) {
+  for (k = k0 > 3 ? k0 - 3 : 0; k < LAC_N; ++k) { /* LT[k][l] holds a block of stage k + l */
     for (c = 0; c < LAC_NQ; ++c)
       for (r = 0; r < LAC_NQ; ++r) LT[k][0][c][r] = Linv[k][r][c];
     for (l = 1; l <= 3 && k + l < LAC_N; ++l)
@@ -256,11 +280,14 @@ static int lac_row_solve(const lac_qp_work* wk, int c, int side, double* v) {
   if (c < LAC_NV) {
     v[c] = s;
     k0 = c / LAC_NQ;
-  } else {
+  } else { /* in the reduced start, a fixed end of the rate row is a constant: its entry is dropped */
     const int r = c - LAC_NV;
-    v[r] = s;
-    v[r - LAC_NQ] = -s;
-    k0 = r / LAC_NQ - 1;
+    if (!wk->fixed[r]) v[r] = s;
+    k0 = r / LAC_NQ;
+    if (!wk->fixed[r - LAC_NQ]) {
+      v[r - LAC_NQ] = -s;
+      k0 = r / LAC_NQ - 1;
+    }
   }
   lac_band_fwd((const lac_blk(*)[4]) wk->L, (const lac_blk*) wk->Linv, v, k0);
   return k0;
@@ -362,6 +389,20 @@ static double lac_row_bound(int c, int side, const double* lo, const double* hi,
   return -(c < LAC_NV ? hi[c] : vhi[c - LAC_NV]);
 }
 
+/* b of row c's side for its normal with the fixed entries dropped (lac_row_solve): the fixed
+ * variables' part of n'x, at their fixed values, moves to the bound. */
+static double lac_row_bound_free(const lac_qp_work* wk, int c, int side, const double* lo, const double* hi,
+                                 const double* vlo, const double* vhi) {
+  double b = lac_row_bound(c, side, lo, hi, vlo, vhi);
+  if (c >= LAC_NV) {
+    const int r = c - LAC_NV;
+    const double s = side < 0 ? 1.0 : -1.0;
+    if (wk->fixed[r]) b -= s * wk->cf[r];
+    if (wk->fixed[r - LAC_NQ]) b += s * wk->cf[r - LAC_NQ];
+  }
+  return b;
+}
+
 /* The slack n'x - b of row c's side (< 0 when violated). */
 static double lac_row_slack(const double* x, int c, int side, const double* lo, const double* hi, const double* vlo,
                             const double* vhi) {
@@ -398,7 +439,7 @@ static int lac_qp_warm_start(lac_qp_work* wk, const double* lo, const double* hi
     int worst = -1;
     double umin = 0.0;
     for (j = 0; j < m; ++j) { /* t = R^-T b + U'y0 (in rv) */
-      double sr = lac_row_bound(wk->act[j], wk->side[j], lo, hi, vlo, vhi);
+      double sr = lac_row_bound_free(wk, wk->act[j], wk->side[j], lo, hi, vlo, vhi);
       for (i = 0; i < j; ++i) sr -= wk->R[j][i] * wk->rv[i];
       wk->rv[j] = sr / wk->R[j][j];
     }
@@ -425,57 +466,41 @@ static int lac_qp_warm_start(lac_qp_work* wk, const double* lo, const double* hi
   return m;
 }
 
-/* Solve the QP (see the top of this file). Returns info->status. d, lam_box and lam_vel
- * [LAC_NV] receive the solution and its multipliers (on failure: the last iterate, multipliers 0).
- * max_iter <= 0: the default cap on working-set changes, 4 NV + 20. deadline > 0: a time on
- * lac_clock after which no further constraint is added (status LAC_QP_DEADLINE; the dual iterate
- * left is not feasible, so a caller must not take it as a step); <= 0: none. warm_rows and warm_sides
- * [n_warm] guess the active set (constraint rows as in wk->act, sides +1 upper / -1 lower; the
- * previous QP's, say): any guess gives the same solution, a good one fewer changes. After a solve,
- * wk->act and wk->side [info->n_active] hold the active set found. */
-static int lac_qp_solve_warm(lac_qp_work* wk, const lac_blk HB[LAC_N][4], const double* g, const double* lo,
-                             const double* hi, const double* vlo, const double* vhi, int max_iter,
-                             double deadline, const int* warm_rows, const signed char* warm_sides, int n_warm,
-                             double* d, double* lam_box, double* lam_vel, lac_qp_info* info) {
-  double* x = wk->x;
-  int i, k, l, c, m = 0, status = LAC_QP_OPTIMAL;
-  if (max_iter <= 0) max_iter = 4 * LAC_NV + 20;
-  info->iterations = info->factorizations = info->n_active = 0;
-  memset(lam_box, 0, LAC_NV * sizeof(double));
-  memset(lam_vel, 0, LAC_NV * sizeof(double));
-  memset(wk->state, 0, sizeof(wk->state));
-  for (i = 0; i < LAC_NV; ++i) d[i] = 0.0;
-  /* the inputs: H and g finite, no NaN bound, every interval non-empty */
-  for (k = 0; k < LAC_N; ++k)
-    for (l = 0; l <= 3 && l <= k; ++l)
-      for (c = 0; c < LAC_NQ; ++c)
-        for (i = 0; i < LAC_NQ; ++i)
-          if (!isfinite(HB[k][l][c][i])) status = LAC_QP_NONFINITE;
-  for (i = 0; i < LAC_NV; ++i) {
-    if (!isfinite(g[i]) || lo[i] != lo[i] || hi[i] != hi[i]) status = LAC_QP_NONFINITE;
-    if (i >= LAC_NQ && (vlo[i] != vlo[i] || vhi[i] != vhi[i])) status = LAC_QP_NONFINITE;
+/* Factorise H (of blocks HB) into wk, set x to the minimiser of 1/2 x'Hx + g'x, and start from the
+ * guess (rows, sides) [n] (lac_qp_warm_start). Returns m, or -1 when H is not positive definite. */
+static int lac_qp_start(lac_qp_work* wk, const lac_blk HB[LAC_N][4], const double* g, const double* lo,
+                        const double* hi, const double* vlo, const double* vhi, const int* rows,
+                        const signed char* sides, int n, int max_iter, double deadline, lac_qp_info* info) {
+  int i, k0 = LAC_N;
+  /* a later start of the same solve refactorises from the first stage whose fixed variables
+   * changed: the rows of HB (H, or HF) before it are those of the factor already there */
+  if (wk->fac_valid)
+    for (i = 0; i < LAC_NV && k0 == LAC_N; ++i)
+      if (wk->fixed[i] != wk->fac_fixed[i]) k0 = i / LAC_NQ;
+  if (!wk->fac_valid) k0 = 0;
+  wk->fac_valid = 0;
+  if (k0 < LAC_N) {
+    if (lac_band_factor(wk->L, HB, k0)) return -1;
+    ++info->factorizations;
+    lac_band_invert_diagonal((const lac_blk(*)[4]) wk->L, wk->Linv, k0);
+    lac_band_transpose((const lac_blk(*)[4]) wk->L, (const lac_blk*) wk->Linv, wk->LT, k0);
   }
-  if (status == LAC_QP_OPTIMAL)
-    for (i = 0; i < LAC_NV; ++i)
-      if (lo[i] > hi[i] || (i >= LAC_NQ && vlo[i] > vhi[i])) status = LAC_QP_INFEASIBLE;
-  if (status != LAC_QP_OPTIMAL) {
-    info->status = status;
-    return status;
-  }
-  if (lac_band_factor(wk->L, HB)) {
-    info->status = LAC_QP_NOT_PD;
-    return LAC_QP_NOT_PD;
-  }
-  info->factorizations = 1;
-  lac_band_invert_diagonal((const lac_blk(*)[4]) wk->L, wk->Linv);
-  lac_band_transpose((const lac_blk(*)[4]) wk->L, (const lac_blk*) wk->Linv, wk->LT);
+  wk->fac_valid = 1;
+  memcpy(wk->fac_fixed, wk->fixed, sizeof(wk->fac_fixed));
   /* the unconstrained minimiser -L^-T y0, y0 = L^-1 g */
   memcpy(wk->y0, g, sizeof(wk->y0));
   lac_band_fwd((const lac_blk(*)[4]) wk->L, (const lac_blk*) wk->Linv, wk->y0, 0);
-  for (i = 0; i < LAC_NV; ++i) x[i] = -wk->y0[i];
-  lac_band_bwd((const lac_blk(*)[4]) wk->LT, x);
-  if (n_warm > 0) m = lac_qp_warm_start(wk, lo, hi, vlo, vhi, warm_rows, warm_sides, n_warm, max_iter, deadline, info);
+  for (i = 0; i < LAC_NV; ++i) wk->x[i] = -wk->y0[i];
+  lac_band_bwd((const lac_blk(*)[4]) wk->LT, wk->x);
+  return n > 0 ? lac_qp_warm_start(wk, lo, hi, vlo, vhi, rows, sides, n, max_iter, deadline, info) : 0;
+}
 
+/* The dual method from wk->x with the m active constraints in wk: the most violated constraint is
+ * added until none is. Returns the status; *m is the active count at the end. */
+static int lac_qp_iterate(lac_qp_work* wk, const double* lo, const double* hi, const double* vlo, const double* vhi,
+                          int max_iter, double deadline, int* m_io, lac_qp_info* info) {
+  double* x = wk->x;
+  int i, m = *m_io, status = LAC_QP_OPTIMAL;
   for (;;) {
     int p = -1, k0;
     signed char p_side = 0;
@@ -502,7 +527,7 @@ static int lac_qp_solve_warm(lac_qp_work* wk, const lac_blk HB[LAC_N][4], const 
     if (p < 0) break; /* every constraint holds: optimal */
     if (deadline > 0.0 && lac_clock() > deadline) { /* work is left and no time for it */
       status = LAC_QP_DEADLINE;
-      goto done;
+      break;
     }
     k0 = lac_row_solve(wk, p, p_side, wk->v);
     vn = sqrt(lac_dot(wk->v, wk->v, k0 * LAC_NQ));
@@ -517,7 +542,7 @@ static int lac_qp_solve_warm(lac_qp_work* wk, const lac_blk HB[LAC_N][4], const 
       const int from = k0 * LAC_NQ;
       if (info->iterations >= max_iter) { /* the cap: reported, never taken for an optimum */
         status = LAC_QP_CAP;
-        goto done;
+        goto out;
       }
       ++info->iterations;
       wn2 = lac_qp_orthogonalise(wk, m, from, vn);
@@ -543,7 +568,7 @@ static int lac_qp_solve_warm(lac_qp_work* wk, const lac_blk HB[LAC_N][4], const 
       }
       if (t1 == INFINITY && t2 == INFINITY) {
         status = LAC_QP_INFEASIBLE;
-        goto done;
+        goto out;
       }
       t = t2 < t1 ? t2 : t1;
       if (t2 < INFINITY)
@@ -561,6 +586,245 @@ static int lac_qp_solve_warm(lac_qp_work* wk, const lac_blk HB[LAC_N][4], const 
     lac_band_bwd((const lac_blk(*)[4]) wk->LT, wk->z);
     for (i = 0; i < LAC_NV; ++i) x[i] += wk->z[i];
   }
+out:
+  *m_io = m;
+  return status;
+}
+
+/* The guess as per-row sides in wk->gstate: rows out of range, unused (rate rows of stage 0),
+ * unbounded on the guessed side, or repeated are left out. */
+static void lac_qp_guess_state(lac_qp_work* wk, const double* lo, const double* hi, const double* vlo,
+                               const double* vhi, const int* rows, const signed char* sides, int n) {
+  int q;
+  memset(wk->gstate, 0, sizeof(wk->gstate));
+  for (q = 0; q < n; ++q) {
+    const int c = rows[q], side = sides[q] < 0 ? -1 : 1;
+    if (c < 0 || c >= LAC_NC || (c >= LAC_NV && c < LAC_NV + LAC_NQ) || wk->gstate[c]) continue;
+    if (!isfinite(lac_row_bound(c, side, lo, hi, vlo, vhi))) continue;
+    wk->gstate[c] = (signed char) side;
+  }
+}
+
+/* The guess's rows in their order (rows, sides [n]) that wk->gstate still holds and wk->state does
+ * not: into wk->rest, wk->rest_side. Returns their count. */
+static int lac_qp_rest(lac_qp_work* wk, const int* rows, const signed char* sides, int n) {
+  int q, k = 0;
+  for (q = 0; q < n && k < LAC_NV; ++q) {
+    const int c = rows[q];
+    if (c < 0 || c >= LAC_NC || !wk->gstate[c] || wk->state[c] || wk->gstate[c] != (sides[q] < 0 ? -1 : 1)) continue;
+    wk->rest[k] = c;
+    wk->rest_side[k++] = wk->gstate[c];
+  }
+  return k;
+}
+
+/* The reduced start. A guessed row fixes a variable when it is the variable's box row, or its rate
+ * row from a variable fixed before it in the same joint's chain (the step-1 rate limits are box
+ * rows, so a joint moving at its velocity limit from q_0 on is a chain of fixed variables). The QP
+ * over the free variables, with each fixed variable's value moved into g, is the QP of HF (H with the
+ * fixed rows and columns those of the identity) and gf (g + H c on the free variables, -c on the
+ * fixed ones): its minimiser keeps the fixed values exactly, since the factor of HF and the normals
+ * (with their fixed entries dropped) are zero there, and the band is that of H. The active rows that
+ * fix their variable then cost no working-set change: what the guess guessed right costs one
+ * factorisation, as a QP with nothing binding does. Rows all of whose variables are fixed must hold
+ * at the fixed values (or there is no reduced start); they are kept out of the dual method (state
+ * 2). Sets wk->fixed, fixrow, cf, state, HF and gf; returns the rows that fix a variable (0: the
+ * guess fixes nothing, or is inconsistent, and the reduced start is not taken). */
+static int lac_qp_fix(lac_qp_work* wk, const lac_blk HB[LAC_N][4], const double* g, const double* lo,
+                      const double* hi, const double* vlo, const double* vhi) {
+  int i, k, l, c, r, k0, nf = 0;
+  memset(wk->state, 0, sizeof(wk->state));
+  memset(wk->fixed, 0, sizeof(wk->fixed));
+  for (i = 0; i < LAC_NV; ++i) { /* stage by stage: a chain's predecessor comes first */
+    wk->fixrow[i] = -1;
+    if (wk->gstate[i]) {
+      wk->fixrow[i] = i;
+      wk->cf[i] = wk->gstate[i] < 0 ? lo[i] : hi[i];
+    } else if (i >= LAC_NQ && wk->gstate[LAC_NV + i] && wk->fixed[i - LAC_NQ]) {
+      wk->fixrow[i] = LAC_NV + i;
+      wk->cf[i] = wk->cf[i - LAC_NQ] + (wk->gstate[LAC_NV + i] < 0 ? vlo[i] : vhi[i]);
+    }
+    if (wk->fixrow[i] >= 0) {
+      if (!isfinite(wk->cf[i])) {
+        nf = 0;
+        break;
+      }
+      wk->fixed[i] = 1;
+      wk->state[wk->fixrow[i]] = wk->gstate[wk->fixrow[i]];
+      ++nf;
+    }
+  }
+  for (i = 0; i < LAC_NV && nf; ++i) { /* the rows of fixed variables only */
+    signed char sd = 0;
+    if (wk->fixed[i] && wk->fixrow[i] != i) {
+      if (lac_violation(wk->cf[i], lo[i], hi[i], &sd) > 0.0) nf = 0;
+      wk->state[i] = 2;
+    }
+    if (nf && i >= LAC_NQ && wk->fixed[i] && wk->fixed[i - LAC_NQ] && wk->fixrow[i] != LAC_NV + i) {
+      if (lac_violation(wk->cf[i] - wk->cf[i - LAC_NQ], vlo[i], vhi[i], &sd) > 0.0) nf = 0;
+      wk->state[LAC_NV + i] = 2;
+    }
+  }
+  if (!nf) {
+    memset(wk->state, 0, sizeof(wk->state));
+    memset(wk->fixed, 0, sizeof(wk->fixed));
+    return 0;
+  }
+  /* gf = g + H c on the free variables (c: the fixed values, 0 elsewhere), -c on the fixed ones */
+  for (i = 0; i < LAC_NV; ++i) wk->v[i] = wk->fixed[i] ? wk->cf[i] : 0.0;
+  lac_band_mv(HB, wk->v, wk->w);
+  for (i = 0; i < LAC_NV; ++i) wk->gf[i] = wk->fixed[i] ? -wk->cf[i] : g[i] + wk->w[i];
+  /* HF from the first stage whose fixed variables differ from those of the HF already there (a
+   * second reduced start of the same solve): block (k, k - l) is H's with the rows of the fixed
+   * variables of stage k and the columns of those of stage k - l zeroed, and ones on the diagonal */
+  k0 = 0;
+  if (wk->fac_valid) {
+    k0 = LAC_N;
+    for (i = 0; i < LAC_NV && k0 == LAC_N; ++i)
+      if (wk->fixed[i] != wk->fac_fixed[i]) k0 = i / LAC_NQ;
+  }
+  if (k0 < LAC_N) memcpy(wk->HF + k0, HB + k0, sizeof(lac_blk) * (size_t) (LAC_N - k0) * 4);
+  for (k = k0; k < LAC_N; ++k)
+    for (l = 0; l <= 3 && l <= k; ++l) {
+      const signed char* fr = wk->fixed + k * LAC_NQ;
+      const signed char* fc = wk->fixed + (k - l) * LAC_NQ;
+      for (c = 0; c < LAC_NQ; ++c) {
+        if (fc[c]) {
+          memset(wk->HF[k][l][c], 0, sizeof(wk->HF[k][l][c]));
+          continue;
+        }
+        for (r = 0; r < LAC_NQ; ++r)
+          if (fr[r]) wk->HF[k][l][c][r] = 0.0;
+      }
+      if (l == 0)
+        for (r = 0; r < LAC_NQ; ++r)
+          if (fr[r]) wk->HF[k][0][r][r] = 1.0;
+    }
+  return nf;
+}
+
+/* The multipliers of the rows that fix a variable, from the stationarity of the whole QP at x:
+ * H x + g + lam_box + D' lam_vel = 0, with the m active rows' multipliers known. Along each joint's
+ * chain, from its last fixed variable back, a fixed variable's residual is its fixing row's
+ * multiplier (with the sign of the normal), which a rate row passes on to its predecessor. Into
+ * wk->lf (per fixed variable). A multiplier of the wrong sign beyond the noise floor (1e-10 times the
+ * size of the gradient and of H x) marks its row as guessed wrong: it is cleared from wk->gstate.
+ * Returns the rows so cleared. */
+static int lac_qp_fixed_multipliers(lac_qp_work* wk, const lac_blk HB[LAC_N][4], const double* g, int m) {
+  double* rho = wk->w;
+  double scale = 1.0;
+  int i, j, bad = 0;
+  lac_band_mv(HB, wk->x, rho);
+  for (i = 0; i < LAC_NV; ++i) {
+    const double a = fabs(rho[i]) > fabs(g[i]) ? fabs(rho[i]) : fabs(g[i]);
+    if (a > scale) scale = a;
+    rho[i] += g[i];
+  }
+  for (j = 0; j < m; ++j) {
+    const double lam = wk->side[j] * wk->u[j];
+    const int c = wk->act[j];
+    if (c < LAC_NV) rho[c] += lam;
+    else {
+      rho[c - LAC_NV] += lam;
+      rho[c - LAC_NV - LAC_NQ] -= lam;
+    }
+  }
+  for (i = LAC_NV - 1; i >= 0; --i) {
+    const int c = wk->fixrow[i];
+    double lam;
+    if (c < 0) continue;
+    lam = -rho[i];
+    wk->lf[i] = lam;
+    if (c >= LAC_NV) rho[i - LAC_NQ] -= lam;
+    if (wk->gstate[c] * lam < -1e-10 * scale) {
+      wk->gstate[c] = 0;
+      ++bad;
+    }
+  }
+  return bad;
+}
+
+/* Solve the QP (see the top of this file). Returns info->status. d, lam_box and lam_vel
+ * [LAC_NV] receive the solution and its multipliers (on failure: the last iterate, multipliers 0).
+ * max_iter <= 0: the default cap on working-set changes, 4 NV + 20. deadline > 0: a time on
+ * lac_clock after which no further constraint is added (status LAC_QP_DEADLINE; the dual iterate
+ * left is not feasible, so a caller must not take it as a step); <= 0: none. warm_rows and warm_sides
+ * [n_warm] guess the active set (constraint rows as in wk->act, sides +1 upper / -1 lower; the
+ * previous QP's, say): any guess gives the same solution, a good one fewer changes. After a solve,
+ * wk->act and wk->side [info->n_active] hold the active set found.
+ *
+ * With a guess, the solve first tries the reduced start (lac_qp_fix): the guessed rows that fix a
+ * variable are eliminated, the dual method solves the QP of the other variables, and the fixing
+ * rows' multipliers follow from stationarity. When all of them have the right sign the solution is
+ * optimal for the whole QP. When some do not, their rows leave the guess and the reduced start is
+ * tried once more; then (or when the reduced QP is infeasible) the solve starts over on H itself
+ * from what is left of the guess. Each start factorises once (info->factorizations). */
+static int lac_qp_solve_warm(lac_qp_work* wk, const lac_blk HB[LAC_N][4], const double* g, const double* lo,
+                             const double* hi, const double* vlo, const double* vhi, int max_iter,
+                             double deadline, const int* warm_rows, const signed char* warm_sides, int n_warm,
+                             double* d, double* lam_box, double* lam_vel, lac_qp_info* info) {
+  double* x = wk->x;
+  int i, k, l, c, m = 0, nf = 0, n_rest = 0, attempt, status = LAC_QP_OPTIMAL;
+  if (max_iter <= 0) max_iter = 4 * LAC_NV + 20;
+  info->iterations = info->factorizations = info->n_active = info->fixed = 0;
+  memset(lam_box, 0, LAC_NV * sizeof(double));
+  memset(lam_vel, 0, LAC_NV * sizeof(double));
+  memset(wk->state, 0, sizeof(wk->state));
+  memset(wk->fixed, 0, sizeof(wk->fixed));
+  wk->fac_valid = 0;
+  for (i = 0; i < LAC_NV; ++i) d[i] = 0.0;
+  /* the inputs: H and g finite, no NaN bound, every interval non-empty */
+  for (k = 0; k < LAC_N; ++k)
+    for (l = 0; l <= 3 && l <= k; ++l)
+      for (c = 0; c < LAC_NQ; ++c)
+        for (i = 0; i < LAC_NQ; ++i)
+          if (!isfinite(HB[k][l][c][i])) status = LAC_QP_NONFINITE;
+  for (i = 0; i < LAC_NV; ++i) {
+    if (!isfinite(g[i]) || lo[i] != lo[i] || hi[i] != hi[i]) status = LAC_QP_NONFINITE;
+    if (i >= LAC_NQ && (vlo[i] != vlo[i] || vhi[i] != vhi[i])) status = LAC_QP_NONFINITE;
+  }
+  if (status == LAC_QP_OPTIMAL)
+    for (i = 0; i < LAC_NV; ++i)
+      if (lo[i] > hi[i] || (i >= LAC_NQ && vlo[i] > vhi[i])) status = LAC_QP_INFEASIBLE;
+  if (status != LAC_QP_OPTIMAL) {
+    info->status = status;
+    return status;
+  }
+  if (n_warm > 0) lac_qp_guess_state(wk, lo, hi, vlo, vhi, warm_rows, warm_sides, n_warm);
+  for (attempt = 0; LAC_QP_FIX && n_warm > 0 && attempt < 2; ++attempt) {
+    nf = lac_qp_fix(wk, HB, g, lo, hi, vlo, vhi);
+    if (!nf) break;
+    n_rest = lac_qp_rest(wk, warm_rows, warm_sides, n_warm);
+    m = lac_qp_start(wk, (const lac_blk(*)[4]) wk->HF, wk->gf, lo, hi, vlo, vhi, wk->rest, wk->rest_side, n_rest,
+                     max_iter, deadline, info);
+    if (m < 0) break; /* not positive definite: H is not either, which the start on H reports */
+    status = lac_qp_iterate(wk, lo, hi, vlo, vhi, max_iter, deadline, &m, info);
+    if (status == LAC_QP_CAP || status == LAC_QP_DEADLINE) goto done;
+    if (status != LAC_QP_OPTIMAL) break; /* infeasible with these variables fixed: the start on H decides */
+    if (!lac_qp_fixed_multipliers(wk, HB, g, m)) {
+      for (i = 0; i < LAC_NV; ++i) /* the fixing rows join the active set after the dual method's */
+        if (wk->fixrow[i] >= 0) {
+          c = wk->fixrow[i];
+          wk->act[m] = c;
+          wk->side[m] = wk->gstate[c];
+          wk->u[m++] = wk->gstate[c] * wk->lf[i];
+        }
+      info->fixed = nf;
+      goto done;
+    }
+  }
+  status = LAC_QP_OPTIMAL;
+  /* the start on H itself, from the guess less the rows found wrong */
+  memset(wk->state, 0, sizeof(wk->state));
+  memset(wk->fixed, 0, sizeof(wk->fixed));
+  nf = 0;
+  n_rest = n_warm > 0 ? lac_qp_rest(wk, warm_rows, warm_sides, n_warm) : 0;
+  m = lac_qp_start(wk, HB, g, lo, hi, vlo, vhi, wk->rest, wk->rest_side, n_rest, max_iter, deadline, info);
+  if (m < 0) {
+    info->status = LAC_QP_NOT_PD;
+    return LAC_QP_NOT_PD;
+  }
+  status = lac_qp_iterate(wk, lo, hi, vlo, vhi, max_iter, deadline, &m, info);
 done:
   info->status = status;
   info->n_active = m;

@@ -607,8 +607,8 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
       int a, b, right = 0;
       for (a = 0; a < s->guess_n; ++a)
         for (b = 0; b < qi.n_active; ++b) right += s->guess_rows[a] == s->qp.act[b] && s->guess_sides[a] == s->qp.side[b];
-      fprintf(stderr, "qp guess %d right %d active %d changes %d status %d\n", s->guess_n, right, qi.n_active,
-              qi.iterations, qi.status);
+      fprintf(stderr, "qp guess %d right %d active %d changes %d status %d starts %d fixed %d\n", s->guess_n, right,
+              qi.n_active, qi.iterations, qi.status, qi.factorizations, qi.fixed);
     }
 #endif
     s->guess_n = qi.status == LAC_QP_OPTIMAL ? qi.n_active : 0;
@@ -672,15 +672,13 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
     continue;
 #else
     if (step_inf <= LAC_TOL_STEP || -model <= LAC_TOL_DEC * (1.0 + fabs(f))) {
-      /* Converged only by the undamped model: a damped step can be short far from a minimum. */
-      if (lm > LAC_LM_MIN) {
+      /* Converged only by the undamped model: a damped step can be short far from a minimum; nor
+       * by a corrected model: a correction carried from an earlier update can overstate the
+       * curvature along a flat direction, and its steps there end short of the minimum. One QP
+       * with neither confirms it. */
+      if (lm > LAC_LM_MIN || corrected) {
         lm = LAC_LM_MIN;
-        continue;
-      }
-      /* nor by a corrected model: a correction carried from an earlier update can overstate the
-       * curvature along a flat direction, and its steps there end short of the minimum */
-      if (corrected) {
-        confirm = 1;
+        confirm = corrected;
         continue;
       }
       status = step_inf <= LAC_TOL_STEP ? 0 : 1;
