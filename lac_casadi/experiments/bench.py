@@ -202,13 +202,16 @@ def ipopt_agreement(problem: LacProblem, calls: list[Call], limit: int | None = 
     """Re-solve recorded (x0, p) instances with in-process Ipopt (tol 1e-10) and compare the costs.
 
     Returns the largest and median relative cost difference (gn - Ipopt) / |Ipopt|
-    of the converged gn solutions ``calls`` carries as (x0, p, x_gn).
+    of the converged gn solutions ``calls`` carries as (x0, p, x_gn), over every instance and
+    (``max_rel_cost_diff_converged``) over those where Ipopt converged or stopped at its precision
+    limit, so that an Ipopt failure does not read as a disagreement; and the largest signed
+    difference (``gn_above_ipopt_max``: positive where gn ended above Ipopt).
     """
     from ..nlp.nlp_backend import horizon_reference
 
     fns = problem.horizon_functions()
     ref = horizon_reference(problem, SolverOptions(tol=1e-10, max_iter=500, warm_start=False), "lac_bench_ref")
-    rel, failed, precision = [], 0, 0
+    rel, converged, failed, precision = [], [], 0, 0
     if limit is not None and len(calls) > limit:  # spread over the whole run
         calls = [calls[i] for i in np.linspace(0, len(calls) - 1, limit).round().astype(int)]
     for x0, p, x_gn in calls:
@@ -220,12 +223,15 @@ def ipopt_agreement(problem: LacProblem, calls: list[Call], limit: int | None = 
         failed += not ok and status != "Search_Direction_Becomes_Too_Small"
         f_ref, f_gn = float(fns.cost(x_ref, p)), float(fns.cost(x_gn, p))
         rel.append((f_gn - f_ref) / max(abs(f_ref), 1e-12))
-    rel = np.array(rel)
+        converged.append(ok or status == "Search_Direction_Becomes_Too_Small")
+    rel, converged = np.array(rel), np.array(converged, dtype=bool)
     return {
         "instances": len(rel),
         "ipopt_failed": failed,
         "ipopt_precision_limit": precision,
         "max_rel_cost_diff": float(np.abs(rel).max()) if len(rel) else float("nan"),
+        "max_rel_cost_diff_converged": float(np.abs(rel[converged]).max()) if converged.any() else float("nan"),
+        "gn_above_ipopt_max": float(rel.max()) if len(rel) else float("nan"),
         "median_rel_cost_diff": float(np.median(np.abs(rel))) if len(rel) else float("nan"),
         "gn_lower_than_ipopt": int(np.sum(rel < 0)),
     }

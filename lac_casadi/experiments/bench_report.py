@@ -123,12 +123,16 @@ def check_targets(report: BenchReport) -> list[dict[str, Any]]:
     if seq is not None:
         check("sequential SLSQP (Algorithm 1) successful updates", seq.success_rate, TARGETS["sequential_ok"], le=False)
     if report.agreement:
-        check("relative cost difference to Ipopt", report.agreement["max_rel_cost_diff"], TARGETS["ipopt_rel_cost"])
+        check(
+            "relative cost difference to Ipopt, where Ipopt converged",
+            report.agreement["max_rel_cost_diff_converged"],
+            TARGETS["ipopt_rel_cost"],
+        )
     cl = report.closed_loop
     if cl:
         check(
-            "relative cost difference to Ipopt, closed loop",
-            cl["agreement"]["max_rel_cost_diff"],
+            "relative cost difference to Ipopt, closed loop, where Ipopt converged",
+            cl["agreement"]["max_rel_cost_diff_converged"],
             TARGETS["ipopt_rel_cost"],
         )
     if rti is not None:
@@ -217,9 +221,10 @@ def format_table(report: BenchReport) -> str:
         lines += [
             "",
             f"gn against Ipopt (tol 1e-10, same initial guess) on {a['instances']} of the gn updates: "
-            f"max relative cost difference {a['max_rel_cost_diff']:.2e}, median {a['median_rel_cost_diff']:.2e} "
-            f"(Ipopt failed on {a['ipopt_failed']}; on {a.get('ipopt_precision_limit', 0)} it stopped at its precision "
-            "limit, 'search direction too small')",
+            f"max relative cost difference {a['max_rel_cost_diff_converged']:.2e} where Ipopt converged, "
+            f"{a['max_rel_cost_diff']:.2e} over all (gn above Ipopt by at most {a['gn_above_ipopt_max']:.2e}), "
+            f"median {a['median_rel_cost_diff']:.2e} (Ipopt failed on {a['ipopt_failed']}; on "
+            f"{a['ipopt_precision_limit']} it stopped at its precision limit, 'search direction too small')",
         ]
     if report.scaling:
         lines += [
@@ -258,8 +263,9 @@ def format_table(report: BenchReport) -> str:
             f"({100 * rt['position_max_change']:+.2f} %)",
             "",
             f"gn against Ipopt on {a['instances']} of the closed-loop updates: max relative cost difference "
-            f"{a['max_rel_cost_diff']:.2e}, median {a['median_rel_cost_diff']:.2e} (Ipopt failed on "
-            f"{a['ipopt_failed']}; precision limit on {a['ipopt_precision_limit']})",
+            f"{a['max_rel_cost_diff_converged']:.2e} where Ipopt converged, {a['max_rel_cost_diff']:.2e} over all "
+            f"(gn above Ipopt by at most {a['gn_above_ipopt_max']:.2e}), median {a['median_rel_cost_diff']:.2e} "
+            f"(Ipopt failed on {a['ipopt_failed']}; precision limit on {a['ipopt_precision_limit']})",
         ]
     if report.worst_case:
         lines += ["", *worst_case_lines(report.worst_case)]

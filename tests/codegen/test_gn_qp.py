@@ -21,11 +21,11 @@ LAC_GN_QP_DIR names the folder holding gn_qp.h (default: lac_casadi/codegen/temp
 from __future__ import annotations
 
 import ctypes
-from collections import Counter
 import dataclasses
 import os
 import subprocess
 import threading
+from collections import Counter
 from dataclasses import dataclass, replace
 from pathlib import Path
 

@@ -57,7 +57,15 @@ def _report(rtf_horizon, rtf_rti, rel_cost):
             _entry("fatrop", 70.0, speedup=140.0),
             _entry("slsqp-sequential", 200.0, speedup=float("nan"), formulation="sequential", ok=0.95),
         ],
-        agreement={"instances": 100, "max_rel_cost_diff": 1e-8, "median_rel_cost_diff": 1e-11, "ipopt_failed": 0},
+        agreement={
+            "instances": 100,
+            "max_rel_cost_diff": 1e-2,  # a failed Ipopt solve: not a disagreement
+            "max_rel_cost_diff_converged": 1e-8,
+            "gn_above_ipopt_max": 1e-8,
+            "median_rel_cost_diff": 1e-11,
+            "ipopt_failed": 1,
+            "ipopt_precision_limit": 0,
+        },
         scaling=[_scale(5, 0.3, 0.1), _scale(40, 6.0, 0.8)],
     )
     run = {
@@ -80,6 +88,8 @@ def _report(rtf_horizon, rtf_rti, rel_cost):
         "agreement": {
             "instances": 100,
             "max_rel_cost_diff": rel_cost,
+            "max_rel_cost_diff_converged": rel_cost,
+            "gn_above_ipopt_max": rel_cost,
             "median_rel_cost_diff": 1e-10,
             "ipopt_failed": 0,
             "ipopt_precision_limit": 3,
@@ -91,7 +101,8 @@ def _report(rtf_horizon, rtf_rti, rel_cost):
 def test_checks_compare_each_target_in_its_direction():
     met = {c["target"]: c["met"] for c in check_targets(_report(12.0, 2.0, 1e-8))}
     assert met["closed loop horizon real-time factor [x]"] and met["closed loop rti 1 kHz real-time factor [x]"]
-    assert met["relative cost difference to Ipopt, closed loop"]
+    assert met["relative cost difference to Ipopt, closed loop, where Ipopt converged"]
+    assert met["relative cost difference to Ipopt, where Ipopt converged"]  # the 1e-2 is a failed Ipopt solve's
     assert met["gn speed-up over the fastest structure-exploiting library peer (HPIPM, fatrop), like for like [x]"]
     assert met["gn speed-up over the fastest library solver of any kind, like for like [x]"]
     assert met["RTI cost gap to the optimum, median (share of the decrease left)"]  # 0.05 <= 0.1
@@ -102,7 +113,7 @@ def test_checks_compare_each_target_in_its_direction():
     assert met["realtime against instant plans, largest change"]
     met = {c["target"]: c["met"] for c in check_targets(_report(8.0, 0.5, 2e-6))}
     assert not met["closed loop horizon real-time factor [x]"] and not met["closed loop rti 1 kHz real-time factor [x]"]
-    assert not met["relative cost difference to Ipopt, closed loop"]
+    assert not met["relative cost difference to Ipopt, closed loop, where Ipopt converged"]
     report = _report(12.0, 2.0, 1e-8)
     by = {e.name: i for i, e in enumerate(report.entries)}
     report.entries[by["sqp-generated"]] = _entry("sqp-generated", 5.0, speedup=9.6)
@@ -406,7 +417,10 @@ def test_run_bench_on_a_tiny_instance(tiny_bench):
     assert seq.formulation == "sequential" and np.isnan(seq.gn_speedup) and seq.common == 0
     assert seq.success_rate == 1.0, seq.first_failure
     assert gn.median_ms > 0 and gn.c_total_ms <= gn.median_ms  # the C call is part of the whole call
-    assert tiny_bench.agreement["instances"] == 4 and tiny_bench.agreement["max_rel_cost_diff"] < 1e-6
+    a = tiny_bench.agreement
+    assert a["instances"] == 4 and a["max_rel_cost_diff"] < 1e-6
+    assert a["max_rel_cost_diff_converged"] <= a["max_rel_cost_diff"]
+    assert a["gn_above_ipopt_max"] <= a["max_rel_cost_diff"]
 
 
 def test_bench_times_the_whole_solve_call():

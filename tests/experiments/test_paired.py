@@ -6,8 +6,6 @@ import importlib.util
 from pathlib import Path
 from types import SimpleNamespace
 
-import numpy as np
-
 from lac_casadi.codegen import load_solver
 from lac_casadi.codegen.build import NATIVE_FLAGS
 from lac_casadi.experiments.paired import PairedSolver
