@@ -466,18 +466,26 @@ static int lac_qp_warm_start(lac_qp_work* wk, const double* lo, const double* hi
   return m;
 }
 
+/* The first stage whose fixed variables differ from those of the factor in wk: the stage a new
+ * factor (and HF) must be computed from. 0 when wk holds no factor of this solve; LAC_N when none
+ * differs. */
+static int lac_qp_changed_from(const lac_qp_work* wk) {
+  int i;
+  if (!wk->fac_valid) return 0;
+  for (i = 0; i < LAC_NV; ++i)
+    if (wk->fixed[i] != wk->fac_fixed[i]) return i / LAC_NQ;
+  return LAC_N;
+}
+
 /* Factorise H (of blocks HB) into wk, set x to the minimiser of 1/2 x'Hx + g'x, and start from the
  * guess (rows, sides) [n] (lac_qp_warm_start). Returns m, or -1 when H is not positive definite. */
 static int lac_qp_start(lac_qp_work* wk, const lac_blk HB[LAC_N][4], const double* g, const double* lo,
                         const double* hi, const double* vlo, const double* vhi, const int* rows,
                         const signed char* sides, int n, int max_iter, double deadline, lac_qp_info* info) {
-  int i, k0 = LAC_N;
   /* a later start of the same solve refactorises from the first stage whose fixed variables
    * changed: the rows of HB (H, or HF) before it are those of the factor already there */
-  if (wk->fac_valid)
-    for (i = 0; i < LAC_NV && k0 == LAC_N; ++i)
-      if (wk->fixed[i] != wk->fac_fixed[i]) k0 = i / LAC_NQ;
-  if (!wk->fac_valid) k0 = 0;
+  int i;
+  const int k0 = lac_qp_changed_from(wk);
   wk->fac_valid = 0;
   if (k0 < LAC_N) {
     if (lac_band_factor(wk->L, HB, k0)) return -1;
@@ -677,12 +685,7 @@ static int lac_qp_fix(lac_qp_work* wk, const lac_blk HB[LAC_N][4], const double*
   /* HF from the first stage whose fixed variables differ from those of the HF already there (a
    * second reduced start of the same solve): block (k, k - l) is H's with the rows of the fixed
    * variables of stage k and the columns of those of stage k - l zeroed, and ones on the diagonal */
-  k0 = 0;
-  if (wk->fac_valid) {
-    k0 = LAC_N;
-    for (i = 0; i < LAC_NV && k0 == LAC_N; ++i)
-      if (wk->fixed[i] != wk->fac_fixed[i]) k0 = i / LAC_NQ;
-  }
+  k0 = lac_qp_changed_from(wk);
   if (k0 < LAC_N) memcpy(wk->HF + k0, HB + k0, sizeof(lac_blk) * (size_t) (LAC_N - k0) * 4);
   for (k = k0; k < LAC_N; ++k)
     for (l = 0; l <= 3 && l <= k; ++l) {
