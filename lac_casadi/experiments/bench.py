@@ -219,11 +219,12 @@ def ipopt_agreement(problem: LacProblem, calls: list[Call], limit: int | None = 
         x_ref, status, ok = res.x, res.status, res.success
         # From a start that is already optimal to ~1e-11, Ipopt at tol 1e-10 often ends with
         # "search direction too small": it stopped at its precision limit, not a failure.
-        precision += status == "Search_Direction_Becomes_Too_Small"
-        failed += not ok and status != "Search_Direction_Becomes_Too_Small"
+        at_limit = status == "Search_Direction_Becomes_Too_Small"
+        precision += at_limit
+        failed += not ok and not at_limit
         f_ref, f_gn = float(fns.cost(x_ref, p)), float(fns.cost(x_gn, p))
         rel.append((f_gn - f_ref) / max(abs(f_ref), 1e-12))
-        converged.append(ok or status == "Search_Direction_Becomes_Too_Small")
+        converged.append(ok or at_limit)
     rel, converged = np.array(rel), np.array(converged, dtype=bool)
     return {
         "instances": len(rel),
