@@ -8,7 +8,9 @@ the script prints the share of the available decrease it left undone,
 (f_cut - f*) / (f0 - f*), with f* the cost of the solve without a deadline and f0 the cost of the
 (feasible) start both solves began from; 0 is a cut that reached the optimum anyway, 1 a cut that
 took no step. Which solves are cut depends on the machine's speed at the time; the printout says how
-many were cut.
+many were cut. The instance with the deadline starts from the other's plan, so it reuses none of its
+own previous evaluations (gn_sqp.c's lac_record): it is cut somewhat more often than in a loop of
+its own, and the shares measured here err on the side of the cut.
 
     python benchmarks/deadline_cut.py [--updates 2500] [--deadline-ms 0.8] [--out CACHE]
 """

@@ -2,14 +2,16 @@
 
 The worst case's two rollouts of the bench (N = 10: the bench motion, and the one where joint
 bounds and velocity limits bind) are driven by the generated gn solver at the default
-``SolverOptions.tol``. At each update the same request is solved again, from the same warm start,
-by a second library built with ``SolverOptions(tol=...)`` (the gn step tolerance is 100 tol, its
-decrease tolerance tol). The script prints, per rollout, both solvers' mean and largest SQP
-iteration counts, their C-measured solve times (median, p99, p99.9, max) and the ratio of each
-to the default's, and what the looser tolerance gives up: the cost above the default's, relative
-to max(1, |f|), and the largest joint difference of the two plans. Each instance carries its own
-state from update to update (secant corrections, active-set guesses), so a looser solve can also
-take more iterations than the default's; the printout counts those updates.
+``SolverOptions.tol``. At each update the same request is solved again by a second library built
+with ``SolverOptions(tol=...)`` (the gn step tolerance is 100 tol, its decrease tolerance tol),
+warm-started from its own previous plan (``PairedSolver(own_warm=True)``: a start from the other
+instance's plan would forfeit its stage cache), the two in turn first. The script prints, per
+rollout, both solvers' mean and largest SQP iteration counts, their C-measured solve times
+(median, p99, p99.9, max) and the ratio of each to the default's, and what the looser tolerance
+gives up: the cost above the default's, relative to max(1, |f|), and the largest joint difference
+of the two plans. Each instance carries its own
+state from update to update (its plans, secant corrections, active-set guesses), so a looser solve
+can also take more iterations than the default's; the printout counts those updates.
 
     python benchmarks/tolerance_tail.py [--updates 2000] [--tol 1e-6] [--out CACHE]
 """
@@ -56,7 +58,9 @@ def main(argv: list[str] | None = None) -> int:
             diff = float(np.abs(u.lead.q_traj - u.other.q_traj).max())
             return (ia, 1e3 * ta, ib, 1e3 * tb, gap, diff, u.lead.success, u.other.success)
 
-        paired = PairedSolver(default, loose, weights, record, stats=("iterations", "t_total"))
+        paired = PairedSolver(
+            default, loose, weights, record, stats=("iterations", "t_total"), alternate=True, own_warm=True
+        )
         rollout(problem, paired, q_start, targets, args.updates + 1, weights=weights)
         r = np.array(paired.rows, dtype=float)
         # each instance carries its own secant corrections and active-set guesses from its own previous

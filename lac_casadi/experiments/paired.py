@@ -1,10 +1,10 @@
 """Two solvers on one rollout: one drives it, the other solves each update again from the same warm start.
 
 The benchmarks that compare two builds or settings of the generated gn solver on the worst case's
-rollouts (``benchmarks/deadline_cut.py``, ``tolerance_tail.py``, ``reduced_start.py``) need the same
-thing: a rollout driven by one solver (the *lead*, whose plans the rollout follows), and at every
-update the same request solved by a second one from the same warm start, so that both see the
-same sequence of problems. :class:`PairedSolver` is that solver; each update after the first (the
+rollouts (``benchmarks/deadline_cut.py``, ``tolerance_tail.py``, ``reduced_start.py``,
+``pose_curvature.py``) need the same thing: a rollout driven by one solver (the *lead*, whose
+plans the rollout follows), and at every update the same request solved by a second one, so
+that both see the same sequence of problems. :class:`PairedSolver` is that solver; each update after the first (the
 cold start) is handed to a callback as a :class:`PairedUpdate`, and what the callback returns (other
 than ``None``) is kept in :attr:`PairedSolver.rows`.
 """
@@ -15,10 +15,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from ..nlp import LacResult, PlanRequest, Solver, Weights
+import numpy as np
+
+from ..nlp import LacProblem, LacResult, PlanRequest, Solver, Weights, rollout
+from .bench_motion import bench_cycle_targets, binding_start_and_targets
 from .worst_case import stats_reader
 
-__all__ = ["PairedSolver", "PairedUpdate"]
+__all__ = ["BUILD_COLUMNS", "BUILD_STATS", "PairedSolver", "PairedUpdate", "build_comparison_lines", "compare_builds"]
 
 
 @dataclass(frozen=True)
@@ -27,7 +30,7 @@ class PairedUpdate:
 
     Attributes:
         request: The update's request.
-        warm: The warm start both solves began from (the lead's previous plan).
+        warm: The lead's warm start (its previous plan): the other's too unless ``own_warm``.
         lead, other: The two results.
         lead_stats, other_stats: The ``last_stats`` fields asked for, after each solve (empty when none).
     """
@@ -45,13 +48,22 @@ class PairedSolver:
 
     Args:
         lead: The solver whose plans the rollout follows.
-        other: The solver that solves each update again from the lead's warm start.
+        other: The solver that solves each update again: from the lead's warm start, or with
+            ``own_warm`` from its own previous result.
         weights: The weights of every solve.
         record: Called with each update after the first; its value, unless ``None``, joins :attr:`rows`.
         stats: ``last_stats`` fields to read after each solve (both must be generated gn solvers then).
         alternate: Solve in turn lead first and other first, so that neither always runs with the
             caches the other left (for timings); False: the lead first.
         evaluate: Passed to both solves (``True``: each result carries its cost terms).
+        own_warm: The other warm-starts from its own previous result instead of the lead's, so
+            that each instance continues its own solves. For timings: a generated gn instance
+            keeps state from one solve to the next (the evaluations at its returned plan, reused
+            where the next start is that plan shifted bitwise; its secant corrections; its guess
+            of the active set), and a start from another instance's plan, which differs in the
+            last bits if at all, forfeits it. Both still solve the lead's requests. False: both
+            start from the lead's warm start (for comparisons of what two solves from one start
+            reach).
 
     Attributes:
         rows: What ``record`` returned, one entry per recorded update, in order.
@@ -66,9 +78,11 @@ class PairedSolver:
         stats: tuple[str, ...] = (),
         alternate: bool = False,
         evaluate: bool = True,
+        own_warm: bool = False,
     ) -> None:
         self.lead, self.other, self.weights, self.record = lead, other, weights, record
-        self.alternate, self.evaluate = alternate, evaluate
+        self.alternate, self.evaluate, self.own_warm = alternate, evaluate, own_warm
+        self._other_last: LacResult | None = None
         self._read = (stats_reader(lead.last_stats, stats), stats_reader(other.last_stats, stats)) if stats else None
         self._turn = 0
         self.rows: list[Any] = []
@@ -82,14 +96,93 @@ class PairedSolver:
     ) -> LacResult:
         read_lead, read_other = self._read or (None, None)
         self._turn += 1
+        # the rollout's first update is cold (warm None) for both; later ones warm for both
+        other_warm = (self._other_last if warm is not None else None) if self.own_warm else warm
         if self.alternate and self._turn % 2 == 0:
-            other, other_stats = self._one(self.other, read_other, request, warm)
+            other, other_stats = self._one(self.other, read_other, request, other_warm)
             lead, lead_stats = self._one(self.lead, read_lead, request, warm)
         else:
             lead, lead_stats = self._one(self.lead, read_lead, request, warm)
-            other, other_stats = self._one(self.other, read_other, request, warm)
+            other, other_stats = self._one(self.other, read_other, request, other_warm)
+        self._other_last = other
         if warm is not None:  # the first update starts cold: not recorded
             row = self.record(PairedUpdate(request, warm, lead, other, lead_stats, other_stats))
             if row is not None:
                 self.rows.append(row)
         return lead
+
+
+# The last_stats fields compare_builds reads after each solve.
+BUILD_STATS = ("t_total", "t_qp", "iterations", "qp_iterations")
+# The columns of each row of compare_builds.
+BUILD_COLUMNS = (
+    "t_ms", "qp_ms", "iterations", "qp_changes",
+    "base_t_ms", "base_qp_ms", "base_iterations", "base_qp_changes",
+    "plan_difference", "ok", "base_ok",
+)  # fmt: skip
+
+
+def _build_row(u: PairedUpdate) -> tuple[float, ...]:
+    (ta, qa, ia, wa), (tb, qb, ib, wb) = u.lead_stats, u.other_stats
+    diff = float(np.abs(u.lead.q_traj - u.other.q_traj).max())
+    return (1e3 * ta, 1e3 * qa, ia, wa, 1e3 * tb, 1e3 * qb, ib, wb, diff, u.lead.success, u.other.success)
+
+
+def compare_builds(problem: LacProblem, solver: Solver, baseline: Solver, updates: int) -> dict[str, np.ndarray]:
+    """Two generated gn builds of ``problem`` on the worst case's two rollouts, for timings.
+
+    ``solver`` drives each rollout (the bench motion, and the one where joint bounds and velocity
+    limits bind: :mod:`~lac_casadi.experiments.bench_motion`); ``baseline`` solves every update's
+    request too, warm-started from its own previous plan (``own_warm``: each instance keeps its own
+    stage cache, secant corrections and active-set guess), the two in turn first.
+
+    Returns:
+        Per rollout (``"bench"``, ``"binding"``), one row per warm-started update with the columns
+        :data:`BUILD_COLUMNS`: C-measured solve and QP times [ms], SQP iterations and QP
+        working-set changes (``lac_stats.qp_iterations``) of each, the largest joint difference of
+        the two plans [rad], and whether each succeeded.
+    """
+    weights = Weights()
+    out = {}
+    rollouts = {"bench": bench_cycle_targets(problem), "binding": binding_start_and_targets(problem)}
+    for name, (q_start, targets) in rollouts.items():
+        paired = PairedSolver(
+            solver, baseline, weights, _build_row, stats=BUILD_STATS, alternate=True, evaluate=False, own_warm=True
+        )
+        rollout(problem, paired, q_start, targets, updates + 1, weights=weights)
+        out[name] = np.array(paired.rows, dtype=float).reshape(-1, len(BUILD_COLUMNS))
+    return out
+
+
+def _quantiles(t: np.ndarray) -> np.ndarray:
+    return np.array([*np.quantile(t, [0.5, 0.99, 0.999]), t.max()])
+
+
+def build_comparison_lines(rows: dict[str, np.ndarray], label: str, baseline_label: str) -> list[str]:
+    """The Markdown table of :func:`compare_builds`: per rollout and build, the iterations and QP
+    changes (mean / max), the C-measured times (median, p99, p99.9, max), their ratios to the
+    baseline's (median / p99.9 / max), and the time in QPs (median, p99.9, ratios)."""
+    lines = [
+        "| rollout | build | iterations mean / max | QP changes mean / max | C median [ms] | p99 | p99.9 | max "
+        "| ratio median / p99.9 / max | QP median [ms] | QP p99.9 | QP ratio median / p99.9 |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    notes = []
+    for name, r in rows.items():
+        if not (r[:, 9].all() and r[:, 10].all()):
+            notes.append(f"({name}: {int((r[:, 9] == 0).sum())} {label} and {int((r[:, 10] == 0).sum())} "
+                         f"{baseline_label} solves failed)")  # fmt: skip
+        base_t, base_q = _quantiles(r[:, 4]), _quantiles(r[:, 5])
+        for lab, c in ((f"{baseline_label} (baseline)", 4), (label, 0)):
+            t, q = _quantiles(r[:, c]), _quantiles(r[:, c + 1])
+            it, qc = r[:, c + 2], r[:, c + 3]
+            ratio, qratio = t / base_t, q / base_q
+            lines.append(
+                f"| {name} | {lab} | {it.mean():.2f} / {it.max():.0f} | {qc.mean():.1f} / {qc.max():.0f} "
+                f"| {t[0]:.3f} | {t[1]:.3f} | {t[2]:.3f} | {t[3]:.3f} "
+                f"| {ratio[0]:.2f} / {ratio[2]:.2f} / {ratio[3]:.2f} "
+                f"| {q[0]:.3f} | {q[2]:.3f} | {qratio[0]:.2f} / {qratio[2]:.2f} |"
+            )
+        notes.append(f"({name}: the two plans differ by at most {r[:, 8].max():.1e} rad)")
+    return [*lines, "", *notes, "", "QP changes: working-set changes of all the update's QPs, plus one per QP "
+            "(lac_stats.qp_iterations)"]  # fmt: skip

@@ -226,10 +226,16 @@ class FusedStage:
             its generalised Gauss-Newton Hessian (the same matrix as
             :attr:`StageFunctions.hessian`), from one forward pass.
         value: ``lac_stage_value(q, target, w) -> f``, the cost alone (line search).
+        pose_curvature: ``lac_stage_pose_curvature(q, target, w) -> S``: the lower
+            triangle of the pose term's second-order part, the exact Hessian of
+            w_1 f_1 less its Gauss-Newton block 2 w_1 J_1' J_1, i.e.
+            2 w_1 sum_i r_i d^2 r_i / dq^2 over the pose residuals r (indefinite in
+            general; large where a target is out of reach).
     """
 
     evaluate: ca.Function
     value: ca.Function
+    pose_curvature: ca.Function
 
 
 def _sx_pair_distances(sym: SymbolicModel) -> tuple[ca.SX, ca.SX]:
@@ -320,4 +326,10 @@ def build_fused_stage(sym: SymbolicModel, config: ProblemConfig) -> FusedStage:
         "lac_stage_eval", [q, target, w, sw], ca.cse([f, g, H]), ["q", "target", "w", "sqrt_w"], ["f", "g", "H"]
     )
     value_fn = ca.Function("lac_stage_value", [q, target, w], ca.cse([value]), ["q", "target", "w"], ["f"])
-    return FusedStage(evaluate, value_fn)
+    # r_i d^2 r_i = c_i d^2 x_i with c = 2 w_1 scale * r1 (r1 = scale * (x - x_d)), held constant
+    # while the flange stack x is differentiated twice: a Hessian of c'x, not of the cost
+    c = ca.SX.sym("c", flange.shape[0])
+    weighted_flange = ca.Function("lac_weighted_flange_hessian", [q, c], [ca.hessian(ca.dot(c, flange), q)[0]])
+    S = ca.densify(ca.tril(weighted_flange(q, 2 * w[0] * ca.DM(scale) * r1)))
+    curvature = ca.Function("lac_stage_pose_curvature", [q, target, w], ca.cse([S]), ["q", "target", "w"], ["S"])
+    return FusedStage(evaluate, value_fn, curvature)

@@ -81,6 +81,27 @@ def test_fused_stage_equals_the_mx_stage_and_its_derivatives(sym, rng, form):
     assert checked_collision, "no configuration exercised the collision gradient"
 
 
+def test_pose_curvature_is_the_exact_hessian_of_the_pose_term_less_its_gauss_newton_block(sym, rng):
+    problem = LacProblem(sym, ProblemConfig(horizon=2))
+    fused, stage = problem.fused_stage(), problem.stage
+    largest = 0.0
+    for w1 in (1000.0, 3.0):
+        w = np.array([w1, 1e-3, 1.0, 1.0, 1e-8])  # the other weights must not enter S
+        only_pose = np.array([w1, 0.0, 0.0, 0.0, 0.0])
+        for q in _configs(problem, rng, 6):
+            req = hold_request(problem, q + rng.normal(scale=0.3, size=problem.nq))  # targets out of reach
+            target = problem.pack_targets(req)[:, 0]
+            S = np.asarray(fused.pose_curvature(q, target, w))
+            exact = np.asarray(stage.exact_hessian(q, target, only_pose))
+            gn = np.asarray(stage.hessian(q, target, np.sqrt(only_pose)))
+            ref = np.tril(exact - gn)
+            assert np.array_equal(S, np.tril(S)), "only the lower triangle is written"
+            np.testing.assert_allclose(S, ref, rtol=1e-8, atol=1e-10 * np.abs(exact).max())
+            largest = max(largest, float(np.abs(ref).max() / np.abs(np.tril(gn)).max()))
+    # the second-order part is not negligible at these residuals, so the comparison says something
+    assert largest > 1e-2
+
+
 def _rollout_requests(problem, n, seed):
     """Requests with moving targets and a moving history, and shifted initial guesses."""
     rng = np.random.default_rng(seed)

@@ -368,6 +368,44 @@ def test_a_deadline_that_never_arrives_changes_nothing(small, cache):
     assert np.array_equal(free, generous)
 
 
+def test_the_pose_curvature_changes_the_iterations_not_the_optimum(small, gn, cache):
+    """gn's default model (the stage blocks with the pose term's second-order part) against the
+    Gauss-Newton blocks alone of a build with -DLAC_POSE_CURV=0, on the same closed-loop requests:
+    the same optimum to the solvers' tolerance, along other iterates."""
+    no_curvature = _load(small, cache, extra_flags=("-DLAC_POSE_CURV=0",))
+    rows = _paired_loop(gn, no_curvature, _moving_requests(small, 60, 5))
+    w = Weights()
+    for req, res, ref, _, _ in rows:
+        cost, cost_ref = small.evaluate(res.q_traj, req, w)[0], small.evaluate(ref.q_traj, req, w)[0]
+        assert abs(cost - cost_ref) <= 1e-6 * (1.0 + abs(cost_ref)), (cost, cost_ref)
+        err, err_ref = small.position_errors(res.q_traj, req.target_p), small.position_errors(ref.q_traj, req.target_p)
+        assert np.abs(err - err_ref).max() <= 1e-4
+    iters, iters_ref = np.array([r[3] for r in rows]), np.array([r[4] for r in rows])
+    assert not np.array_equal(iters, iters_ref), "the pose curvature changed no iterate: is it in the model?"
+
+
+def test_an_indefinite_pose_curvature_is_dropped_and_the_solve_goes_on(small, cache):
+    """Targets out of reach leave large pose residuals, whose second-order part makes the model
+    indefinite: the QP says so, the solve drops the pose curvature and converges to the optimum of
+    the Gauss-Newton blocks alone (-DLAC_POSE_CURV=0). Near the targets it is kept."""
+    hooked = _load(small, cache, extra_flags=("-DLAC_TEST_HOOKS",))
+    no_curvature = _load(small, cache, extra_flags=("-DLAC_POSE_CURV=0",))
+    drops = hooked._backend._lib.lac_test_pose_curvature_drops
+    drops.argtypes, drops.restype = [ctypes.c_void_p], ctypes.c_int
+    handle, w, q0 = hooked._backend._handle, Weights(), mirrored(HOME)
+    near = hold_request(small, q0, shift=np.full((2, 3), 1e-3))
+    hooked.solve(near, w)
+    assert hooked.last_stats.status in (0, 1) and drops(handle) == 0
+    for offset in ([0.1, 0.0, 0.0], [0.0, 0.0, 0.1]):
+        req = hold_request(small, q0, shift=np.array([offset, offset]))
+        before = drops(handle)
+        res, ref = hooked.solve(req, w), no_curvature.solve(req, w)
+        assert drops(handle) == before + 1, offset
+        assert hooked.last_stats.status in (0, 1), res.status  # converged, not QP_Failed
+        cost, ref_cost = small.evaluate(res.q_traj, req, w)[0], small.evaluate(ref.q_traj, req, w)[0]
+        assert abs(cost - ref_cost) <= 1e-8 * (1 + abs(ref_cost)), (cost, ref_cost)
+
+
 def test_a_deadline_is_refused_where_it_means_nothing(small, cache):
     from lac_casadi.errors import InputError, LacError
 

@@ -1,18 +1,14 @@
-"""PairedSolver (lac_casadi/experiments/paired.py) and benchmarks/reduced_start.py, short."""
+"""PairedSolver and compare_builds (lac_casadi/experiments/paired.py), short."""
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
 from types import SimpleNamespace
 
 from lac_casadi.codegen import load_solver
 from lac_casadi.codegen.build import NATIVE_FLAGS
-from lac_casadi.experiments.paired import PairedSolver
+from lac_casadi.experiments.paired import PairedSolver, build_comparison_lines, compare_builds
 from lac_casadi.experiments.worst_case import WORST_CASE_HORIZON
 from lac_casadi.nlp import LacProblem, ProblemConfig, SolverOptions, Weights
-
-ROOT = Path(__file__).resolve().parents[2]
 
 
 class _Logged:
@@ -52,11 +48,19 @@ def test_alternate_takes_turns():
     assert [e[0] for e in log] == ["lead", "other", "other", "lead", "lead", "other", "other", "lead"]
 
 
-def _script(name: str):
-    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def test_own_warm_starts_the_other_from_its_own_previous_result():
+    log: list = []
+    paired = PairedSolver(_Logged("lead", log), _Logged("other", log), Weights(), lambda u: None, own_warm=True)
+    warm = None
+    for request in range(4):
+        warm = paired.solve(request, warm=warm)
+    leads, others = log[::2], log[1::2]
+    assert [e[0] for e in leads] == ["lead"] * 4 and [e[0] for e in others] == ["other"] * 4
+    assert leads[0][2] is None and others[0][2] is None  # the cold first update is cold for both
+    for k in range(1, 4):
+        assert leads[k][2].name == "lead" and leads[k][2].request == k - 1
+        assert others[k][2].name == "other" and others[k][2].request == k - 1  # its own, not the lead's
+        assert others[k][1] == k  # the lead's request
 
 
 def test_reduced_start_and_start_on_h_give_the_same_plans(sym, generated_cache):
@@ -66,7 +70,7 @@ def test_reduced_start_and_start_on_h_give_the_same_plans(sym, generated_cache):
     kw = {"out": generated_cache, "progress": False, "log": False}
     reduced = load_solver(problem, "gn", **kw)
     on_h = load_solver(problem, "gn", SolverOptions(), flags=(*NATIVE_FLAGS, "-DLAC_QP_FIX=0"), **kw)
-    rows = _script("reduced_start").paired_rows(problem, reduced, on_h, 40)
+    rows = compare_builds(problem, reduced, on_h, 40)
     for name, r in rows.items():
         assert r.shape == (40, 11), (name, r.shape)
         assert r[:, 9].all() and r[:, 10].all(), f"{name}: a solve failed"
@@ -74,3 +78,7 @@ def test_reduced_start_and_start_on_h_give_the_same_plans(sym, generated_cache):
         assert r[:, 3].sum() <= r[:, 7].sum(), f"{name}: {r[:, 3].sum()} QP changes against {r[:, 7].sum()} on H"
     binding = rows["binding"]  # a joint on its bound in every update: its rows fix their variables
     assert binding[:, 3].sum() < binding[:, 7].sum(), (binding[:, 3].sum(), binding[:, 7].sum())
+    lines = build_comparison_lines(rows, "reduced", "on H")
+    table = [line for line in lines if line.startswith("| bench |") or line.startswith("| binding |")]
+    assert [line.split(" | ")[1] for line in table] == ["on H (baseline)", "reduced"] * 2
+    assert all(line.split(" | ")[8].startswith("1.00 / 1.00 / 1.00") for line in table[::2])  # baseline / itself

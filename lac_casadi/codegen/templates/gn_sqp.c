@@ -2,7 +2,8 @@
  *
  * Appended to the CasADi-generated stage functions lac_stage_eval (cost, gradient and
  * lower-triangular generalised Gauss-Newton Hessian of one horizon step, every term but
- * the jerk), lac_stage_value (the cost alone) and lac_flange_positions. lac_plan.h (the one
+ * the jerk), lac_stage_value (the cost alone), lac_stage_pose_curvature (the pose term's
+ * second-order part, see lac_pose_model) and lac_flange_positions. lac_plan.h (the one
  * definition of the C interface and of lac_stats) and the macros LAC_MAX_ITER, LAC_MAX_LS,
  * LAC_TOL_STEP, LAC_TOL_DEC, LAC_TOL_FINAL, LAC_RTI, LAC_IW_SIZE, LAC_W_SIZE and the arrays
  * lac_lbx, lac_ubx (joint bounds) and lac_max_step (rate limits) come before this file.
@@ -13,8 +14,9 @@
  * s = velocity_fraction * v_max * dt the joints' largest change per step.
  *
  * Each iteration solves the QP  min_d 1/2 d'Hd + g'd  over the same constraints shifted to x,
- * with H the Gauss-Newton Hessian (its stage blocks corrected along the last steps by secants of
- * the stage gradients, see lac_secant): stage blocks on the diagonal plus the jerk's constant part,
+ * with H the Gauss-Newton Hessian (its stage blocks with the pose term's exact curvature, see
+ * lac_pose_model, and corrected along the last steps by secants of the stage gradients, see
+ * lac_secant): stage blocks on the diagonal plus the jerk's constant part,
  * which couples q_k only to q_{k-1..k-3} of the same joint. Ordered stage by stage, H is a band
  * matrix of half-bandwidth 3 nq, and the rate constraints couple only neighbouring stages: the
  * QP of gn_qp.h (a dual active-set method on the banded Cholesky factor, factorised once per QP)
@@ -66,6 +68,12 @@
 #ifndef LAC_SECANT
 #define LAC_SECANT 1
 #endif
+/* 1: the model's stage blocks add the pose term's second-order part (lac_pose_model); 0: they are
+ * the Gauss-Newton blocks alone. Kind 'gn-rti' takes undamped steps with no line search to guard
+ * a model of less curvature, so it keeps the Gauss-Newton blocks. */
+#ifndef LAC_POSE_CURV
+#define LAC_POSE_CURV (!LAC_RTI)
+#endif
 #define LAC_NV (LAC_N * LAC_NQ)
 #include "gn_qp.h"
 
@@ -107,6 +115,10 @@ struct lac_solver {
   /* the secant corrections of the stage blocks (full, column-major), and the iterate and stage
    * gradients before the last accepted step */
   double sc[LAC_N][LAC_NQ * LAC_NQ], x_prev[LAC_NV], gs_prev[LAC_N][LAC_NQ];
+  /* the pose term's second-order parts (lower, column-major) at the inputs recorded with them
+   * (lac_pose_model); pc_on: this QP's model has them */
+  double pc[LAC_N][LAC_NQ * LAC_NQ], pc_q[LAC_N][LAC_NQ], pc_t[LAC_N][LAC_NT], pc_w;
+  int pc_valid, pc_on;
   int cache_valid, cache_hits;
   int sc_on; /* some correction is not zero */
   double eval_time, qp_time;
@@ -119,7 +131,8 @@ struct lac_solver {
   double p[LAC_NP], x0[LAC_NV]; /* lac_plan's packed inputs */
 #ifdef LAC_TEST_HOOKS
   int test_poor;  /* the next solve treats the plain model as poor from its first QP */
-  int test_drops; /* corrections dropped for an indefinite QP Hessian, over the instance's life */
+  int test_drops;    /* corrections dropped for an indefinite QP Hessian, over the instance's life */
+  int test_pc_drops; /* solves whose models dropped the pose curvature for an indefinite QP Hessian */
 #endif
 };
 
@@ -237,8 +250,47 @@ static int lac_eval_cost(lac_solver* s, const double* x, const double* p, double
   return ret;
 }
 
-/* The blocks of H: stage blocks, the jerk's 2 w5 D'D, a small diagonal shift, and the
- * Levenberg-Marquardt damping lm on the diagonal. */
+/* The pose term's second-order part S_k of every stage at x, into pc (the exact Hessian of w1 f1 less
+ * its Gauss-Newton block: 2 w1 sum_i r_i d^2 r_i / dq^2 over the pose residuals r). Where a target
+ * is out of reach the residuals stay large, and the Gauss-Newton model, which drops S_k, misses or
+ * overstates the cost's curvature along the self-motion and across the active bounds: the steps then
+ * deliver a steady multiple of their predicted decrease and the SQP converges linearly
+ * (docs/performance.md). With S_k the model is the exact Hessian but for the smaller terms f2 and f4
+ * (f3 is linear in its residual's square, and the jerk is exact).
+ * S_k is indefinite in general; the QP's factorisation says when the model is (lac_solve_packed
+ * then drops S for the rest of the solve). `shift`: the previous solve's values serve stage k when
+ * its inputs (q_k, target_k, w1) are bitwise those of stage k + 1 there, as lac_eval_full reuses
+ * its evaluations. Returns 0, or 1 if the function failed or gave a non-finite value. */
+static int lac_pose_model(lac_solver* s, const double* x, const double* p, int shift) {
+  const double* w = p + 3 * LAC_NQ + LAC_N * LAC_NT;
+  double t0 = lac_now();
+  int k, ret = 0;
+  shift = shift && s->pc_valid && s->pc_w == w[0];
+  for (k = 0; k < LAC_N && !ret; ++k) {
+    const double* tk = p + 3 * LAC_NQ + k * LAC_NT;
+    if (shift && k + 1 < LAC_N && !memcmp(x + k * LAC_NQ, s->pc_q[k + 1], sizeof(s->pc_q[0])) &&
+        !memcmp(tk, s->pc_t[k + 1], sizeof(s->pc_t[0]))) {
+      memcpy(s->pc[k], s->pc[k + 1], sizeof(s->pc[0])); /* stage k + 1 is not yet overwritten */
+    } else {
+      s->arg[0] = x + k * LAC_NQ;
+      s->arg[1] = tk;
+      s->arg[2] = w;
+      s->res[0] = s->pc[k];
+      ret = lac_stage_pose_curvature(s->arg, s->res, s->iw, s->w, 0);
+      if (!ret && !lac_all_finite(s->pc[k], LAC_NQ * LAC_NQ)) ret = 1;
+    }
+    memcpy(s->pc_q[k], x + k * LAC_NQ, sizeof(s->pc_q[0]));
+    memcpy(s->pc_t[k], tk, sizeof(s->pc_t[0]));
+  }
+  s->pc_w = w[0];
+  s->pc_valid = !ret;
+  s->eval_time += lac_now() - t0;
+  return ret != 0;
+}
+
+/* The blocks of H: stage blocks (with the pose curvature when s->pc_on, and the secant corrections
+ * when `corrected`), the jerk's 2 w5 D'D, a small diagonal shift, and the Levenberg-Marquardt
+ * damping lm on the diagonal. */
 static void lac_assemble(lac_solver* s, double hs[LAC_N][LAC_NQ * LAC_NQ], double w5, double lm, int corrected) {
   const double s2 = 2.0 * w5 / (LAC_DT * LAC_DT * LAC_DT * LAC_DT * LAC_DT * LAC_DT);
   double dmax = 0.0, shift;
@@ -247,7 +299,8 @@ static void lac_assemble(lac_solver* s, double hs[LAC_N][LAC_NQ * LAC_NQ], doubl
   for (k = 0; k < LAC_N; ++k)
     for (j = 0; j < LAC_NQ; ++j)
       for (i = j; i < LAC_NQ; ++i)
-        s->HB[k][0][j][i] = s->HB[k][0][i][j] = hs[k][j * LAC_NQ + i] + (corrected ? s->sc[k][j * LAC_NQ + i] : 0.0);
+        s->HB[k][0][j][i] = s->HB[k][0][i][j] = hs[k][j * LAC_NQ + i] + (corrected ? s->sc[k][j * LAC_NQ + i] : 0.0) +
+                                                (s->pc_on ? s->pc[k][j * LAC_NQ + i] : 0.0);
   /* jerk: residual k (1..N) touches q_{k-a}, q_{k-b} (a <= b) of the same joint */
   if (w5 != 0.0)
     for (k = 1; k <= LAC_N; ++k)
@@ -484,6 +537,9 @@ void lac_test_plant_correction(lac_solver* s, double c) {
 
 /* Tests only: how often a solve of this instance dropped its corrections for an indefinite QP. */
 int lac_test_correction_drops(const lac_solver* s) { return s->test_drops; }
+
+/* Tests only: how many solves of this instance dropped the pose curvature for an indefinite QP. */
+int lac_test_pose_curvature_drops(const lac_solver* s) { return s->test_pc_drops; }
 #endif
 
 /* No time left before the solve's deadline (t_end on lac_clock; 0: none) for work that takes `need` s? */
@@ -552,6 +608,8 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
   double t_start = lac_now(), f = 0.0, ft = 0.0, step_inf = 0.0, du = 0.0, cost = NAN, nu = 2.0;
   double lm = LAC_RTI ? 0.0 : LAC_LM_MIN; /* one rti step is the plain Gauss-Newton step */
   int corrected = 0, confirm = 0; /* this QP's model has the secant corrections; the next one must not */
+  /* the models of this solve have the pose curvature (until one is indefinite); pc holds it at x */
+  int pc_want = LAC_POSE_CURV, pc_fresh = 0, pc_have = 0;
   /* a step of this solve was backtracked or delivered less than half or more than twice its
    * prediction: from then on the QPs use the corrected model (see lac_secant) */
   int poor = 0;
@@ -599,6 +657,12 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
     }
     lac_qp_bounds(s, s->x);
     corrected = LAC_SECANT && s->sc_on && poor && !confirm;
+    if (pc_want && !corrected && !pc_fresh) { /* at the solve's first iterate, from the previous solve's */
+      pc_have = !lac_pose_model(s, s->x, p, it == 0);
+      pc_fresh = 1;
+    }
+    /* the secant corrections are fitted to the Gauss-Newton blocks: a model has them or S, not both */
+    s->pc_on = pc_want && pc_have && pc_fresh && !corrected;
     lac_assemble(s, s->hs, w5, lm, corrected);
     lac_qp_solve_warm(&s->qp, (const lac_blk(*)[4]) s->HB, s->g, s->lo, s->hi, s->vlo, s->vhi, LAC_QP_MAX_ITER,
                       t_end > 0.0 ? t_end - s->t_full : 0.0, s->guess_rows, s->guess_sides, s->guess_n, s->d, s->lam, s->lam_v, &qi);
@@ -607,8 +671,8 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
       int a, b, right = 0;
       for (a = 0; a < s->guess_n; ++a)
         for (b = 0; b < qi.n_active; ++b) right += s->guess_rows[a] == s->qp.act[b] && s->guess_sides[a] == s->qp.side[b];
-      fprintf(stderr, "qp guess %d right %d active %d changes %d status %d starts %d fixed %d\n", s->guess_n, right,
-              qi.n_active, qi.iterations, qi.status, qi.factorizations, qi.fixed);
+      fprintf(stderr, "qp guess %d right %d active %d changes %d status %d starts %d fixed %d pc %d\n", s->guess_n, right,
+              qi.n_active, qi.iterations, qi.status, qi.factorizations, qi.fixed, s->pc_on);
     }
 #endif
     s->guess_n = qi.status == LAC_QP_OPTIMAL ? qi.n_active : 0;
@@ -625,7 +689,7 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
     qp_active = qi.n_active;
     du = lac_kkt_residual(s);
 #if LAC_SECANT
-    if (qi.status == LAC_QP_NOT_PD && s->sc_on) { /* the correction made the model indefinite: drop it */
+    if (qi.status == LAC_QP_NOT_PD && corrected) { /* the correction made the model indefinite: drop it */
       memset(s->sc, 0, sizeof(s->sc));
       s->sc_on = 0;
 #ifdef LAC_TEST_HOOKS
@@ -634,6 +698,13 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
       continue;
     }
 #endif
+    if (qi.status == LAC_QP_NOT_PD && s->pc_on) { /* the pose curvature made the model indefinite */
+      pc_want = 0;
+#ifdef LAC_TEST_HOOKS
+      ++s->test_pc_drops;
+#endif
+      continue;
+    }
     if (qi.status == LAC_QP_DEADLINE) { /* the QP's iterate is not a feasible step: none is taken */
       status = 8;
       break;
@@ -743,6 +814,7 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
     memcpy(s->x_prev, s->x, sizeof(s->x));
     memcpy(s->gs_prev, s->rec.g, sizeof(s->gs_prev));
     memcpy(s->x, s->xt, sizeof(s->x));
+    pc_fresh = 0;
     evaluated = 0;
     if (final && ls == 0 && ft - f <= 0.5 * model && ft - f >= 1.5 * model) {
       /* stop without the QP that would confirm it; the full evaluation still serves the next solve */
