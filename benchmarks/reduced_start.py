@@ -18,34 +18,19 @@ same QPs, so only rounding and the paths it opens separate them).
 
 from __future__ import annotations
 
-import argparse
-
-from lac_casadi import load_robot
-from lac_casadi.codegen import load_solver
-from lac_casadi.codegen.build import NATIVE_FLAGS
-from lac_casadi.experiments.bench import machine_reference_ms
-from lac_casadi.experiments.paired import build_comparison_lines, compare_builds
-from lac_casadi.experiments.worst_case import WORST_CASE_HORIZON
-from lac_casadi.nlp import LacProblem, ProblemConfig, SolverOptions
+from lac_casadi.experiments.paired import build_comparison_main
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--updates", type=int, default=2500, help="warm-started updates per rollout (default 2500)")
-    ap.add_argument("--out", default=None, help="cache folder of the generated solvers (default: as lac-casadi's)")
-    args = ap.parse_args(argv)
-
-    problem = LacProblem(load_robot(), ProblemConfig(horizon=WORST_CASE_HORIZON))
-    reduced = load_solver(problem, "gn", out=args.out)
-    on_h = load_solver(problem, "gn", SolverOptions(), out=args.out, flags=(*NATIVE_FLAGS, "-DLAC_QP_FIX=0"))
-    before = machine_reference_ms()
-    rows = compare_builds(problem, reduced, on_h, args.updates)
-    after = machine_reference_ms()
-    print(f"gn, N = {problem.horizon}, {args.updates} warm-started updates per rollout; the QP's reduced start")
-    print(f"against its start on H (-DLAC_QP_FIX=0); machine reference {before:.1f} ms before, {after:.1f} ms after")
-    print()
-    print("\n".join(build_comparison_lines(rows, "reduced", "on H")), flush=True)
-    return 0
+    return build_comparison_main(
+        argv,
+        __doc__,
+        (),
+        ("-DLAC_QP_FIX=0",),
+        "reduced",
+        "on H",
+        "the QP's reduced start against its start on H",
+    )
 
 
 if __name__ == "__main__":

@@ -59,7 +59,6 @@ from .bench_motion import (
 from .bench_report import PEER_NAMES, TARGETS, BenchEntry, BenchReport, check_targets, format_table, write_json
 from .worst_case import (
     DEADLINE_LABEL,
-    NO_POSE_CURVATURE_LABEL,
     PLAIN_LABEL,
     WORST_CASE_DEADLINE_S,
     WORST_CASE_HORIZON,
@@ -328,9 +327,8 @@ def run_bench(
 def _worst_case_solvers(problem: LacProblem, out: Path) -> tuple[LacProblem, Solver, dict[str, tuple[Solver, str]]]:
     """The N = 10 problem of the worst-case section, its generated gn solver and the variants run
     beside it (:func:`worst_case`): the same solver with a deadline of
-    :data:`WORST_CASE_DEADLINE_S`, the build whose model leaves out the pose curvature
-    (``-DLAC_POSE_CURV=0``), and the plain Gauss-Newton build, which also leaves out the secant
-    correction (``-DLAC_POSE_CURV=0 -DLAC_SECANT=0``); all checked for their statistics."""
+    :data:`WORST_CASE_DEADLINE_S`, and the plain Gauss-Newton build (``-DLAC_SECANT=0``); all
+    checked for their statistics."""
     from ..codegen import load_solver
     from ..codegen.build import NATIVE_FLAGS
 
@@ -339,26 +337,19 @@ def _worst_case_solvers(problem: LacProblem, out: Path) -> tuple[LacProblem, Sol
         prob_wc = LacProblem(problem.sym, ProblemConfig(horizon=WORST_CASE_HORIZON))
     solver = _makers(prob_wc, out)["gn-generated"]()
     deadline = load_solver(prob_wc, "gn", SolverOptions(deadline=WORST_CASE_DEADLINE_S), out=out)
-    no_curvature = load_solver(prob_wc, "gn", SolverOptions(), out=out, flags=(*NATIVE_FLAGS, "-DLAC_POSE_CURV=0"))
-    plain_flags = (*NATIVE_FLAGS, "-DLAC_POSE_CURV=0", "-DLAC_SECANT=0")
-    plain = load_solver(prob_wc, "gn", SolverOptions(), out=out, flags=plain_flags)
+    plain = load_solver(prob_wc, "gn", SolverOptions(), out=out, flags=(*NATIVE_FLAGS, "-DLAC_SECANT=0"))
     variants = {
         DEADLINE_LABEL: (
             deadline,
             f"the same solver with `SolverOptions(deadline={WORST_CASE_DEADLINE_S:g})`: a solve that would run "
             "longer returns its last accepted iterate (within the limits, no costlier than its start)",
         ),
-        NO_POSE_CURVATURE_LABEL: (
-            no_curvature,
-            "the same solver built without the pose term's second-order part in its model (`-DLAC_POSE_CURV=0`)",
-        ),
         PLAIN_LABEL: (
             plain,
-            "the same solver built with the Gauss-Newton blocks alone: neither the pose curvature nor the "
-            "secant correction (`-DLAC_POSE_CURV=0 -DLAC_SECANT=0`)",
+            "the same solver built without the stage blocks' secant correction (`-DLAC_SECANT=0`)",
         ),
     }
-    for s in (solver, deadline, no_curvature, plain):
+    for s in (solver, deadline, plain):
         stats_reader(s.last_stats, WORST_CASE_STATS)
     return prob_wc, solver, variants
 

@@ -21,7 +21,15 @@ from ..nlp import LacProblem, LacResult, PlanRequest, Solver, Weights, rollout
 from .bench_motion import bench_cycle_targets, binding_start_and_targets
 from .worst_case import stats_reader
 
-__all__ = ["BUILD_COLUMNS", "BUILD_STATS", "PairedSolver", "PairedUpdate", "build_comparison_lines", "compare_builds"]
+__all__ = [
+    "BUILD_COLUMNS",
+    "BUILD_STATS",
+    "PairedSolver",
+    "PairedUpdate",
+    "build_comparison_lines",
+    "build_comparison_main",
+    "compare_builds",
+]
 
 
 @dataclass(frozen=True)
@@ -186,3 +194,51 @@ def build_comparison_lines(rows: dict[str, np.ndarray], label: str, baseline_lab
         notes.append(f"({name}: the two plans differ by at most {r[:, 8].max():.1e} rad)")
     return [*lines, "", *notes, "", "QP changes: working-set changes of all the update's QPs, plus one per QP "
             "(lac_stats.qp_iterations)"]  # fmt: skip
+
+
+def build_comparison_main(
+    argv: list[str] | None,
+    doc: str,
+    flags: tuple[str, ...],
+    baseline_flags: tuple[str, ...],
+    label: str,
+    baseline_label: str,
+    subject: str,
+) -> int:
+    """The command line of a benchmark that compares two builds of the gn solver, each the generated
+    code with extra compiler ``flags`` (``()``: as generated; ``benchmarks/reduced_start.py``,
+    ``pose_curvature.py``): ``--updates`` per rollout and ``--out`` (the cache), then
+    :func:`compare_builds` and its table, with the machine reference before and after. ``doc``: the
+    script's docstring (its first line is the description); ``subject``: what is compared, for the
+    heading."""
+    import argparse
+
+    from ..codegen import load_solver
+    from ..codegen.build import NATIVE_FLAGS
+    from ..nlp import ProblemConfig, SolverOptions
+    from ..robots import load_robot
+    from .bench import machine_reference_ms
+    from .worst_case import WORST_CASE_HORIZON
+
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap.add_argument("--updates", type=int, default=2500, help="warm-started updates per rollout (default 2500)")
+    ap.add_argument("--out", default=None, help="cache folder of the generated solvers (default: as lac-casadi's)")
+    args = ap.parse_args(argv)
+
+    problem = LacProblem(load_robot(), ProblemConfig(horizon=WORST_CASE_HORIZON))
+
+    def build(extra: tuple[str, ...]) -> Solver:
+        return load_solver(
+            problem, "gn", SolverOptions(), out=args.out, flags=(*NATIVE_FLAGS, *extra) if extra else None
+        )
+
+    solver, baseline = build(flags), build(baseline_flags)
+    before = machine_reference_ms()
+    rows = compare_builds(problem, solver, baseline, args.updates)
+    after = machine_reference_ms()
+    names = " ".join(flags) or "as generated", " ".join(baseline_flags) or "as generated"
+    print(f"gn, N = {problem.horizon}, {args.updates} warm-started updates per rollout; {subject}")
+    print(f"({names[0]} against {names[1]}); machine reference {before:.1f} ms before, {after:.1f} ms after")
+    print()
+    print("\n".join(build_comparison_lines(rows, label, baseline_label)), flush=True)
+    return 0

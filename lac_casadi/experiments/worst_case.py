@@ -26,7 +26,6 @@ from .bench_motion import bench_cycle_targets, binding_start_and_targets
 __all__ = [
     "BINDING_TOLERANCE",
     "DEADLINE_LABEL",
-    "NO_POSE_CURVATURE_LABEL",
     "PLAIN_LABEL",
     "WORST_CASE_DEADLINE_S",
     "UpdateRecords",
@@ -48,7 +47,6 @@ BINDING_TOLERANCE = 1e-9  # [rad] a plan this close to a joint bound or a veloci
 WORST_CASE_DEADLINE_S = 0.8e-3
 DEADLINE_LABEL = f"deadline {1e3 * WORST_CASE_DEADLINE_S:g} ms"
 PLAIN_LABEL = "plain Gauss-Newton"
-NO_POSE_CURVATURE_LABEL = "no pose curvature"
 
 
 def stats_reader(stats: Any, names: tuple[str, ...]) -> Callable[[], tuple[Any, ...]]:

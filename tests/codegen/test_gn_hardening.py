@@ -369,11 +369,11 @@ def test_a_deadline_that_never_arrives_changes_nothing(small, cache):
 
 
 def test_the_pose_curvature_changes_the_iterations_not_the_optimum(small, gn, cache):
-    """gn's default model (the stage blocks with the pose term's second-order part) against the
-    Gauss-Newton blocks alone of a build with -DLAC_POSE_CURV=0, on the same closed-loop requests:
-    the same optimum to the solvers' tolerance, along other iterates."""
-    no_curvature = _load(small, cache, extra_flags=("-DLAC_POSE_CURV=0",))
-    rows = _paired_loop(gn, no_curvature, _moving_requests(small, 60, 5))
+    """The opt-in model (-DLAC_POSE_CURV=1: the stage blocks with the pose term's second-order part)
+    against gn's default Gauss-Newton blocks, on the same closed-loop requests: the same optimum to
+    the solvers' tolerance, along other iterates."""
+    curvature = _load(small, cache, extra_flags=("-DLAC_POSE_CURV=1",))
+    rows = _paired_loop(curvature, gn, _moving_requests(small, 60, 5))
     w = Weights()
     for req, res, ref, _, _ in rows:
         cost, cost_ref = small.evaluate(res.q_traj, req, w)[0], small.evaluate(ref.q_traj, req, w)[0]
@@ -385,11 +385,12 @@ def test_the_pose_curvature_changes_the_iterations_not_the_optimum(small, gn, ca
 
 
 def test_an_indefinite_pose_curvature_is_dropped_and_the_solve_goes_on(small, cache):
-    """Targets out of reach leave large pose residuals, whose second-order part makes the model
-    indefinite: the QP says so, the solve drops the pose curvature and converges to the optimum of
-    the Gauss-Newton blocks alone (-DLAC_POSE_CURV=0). Near the targets it is kept."""
-    hooked = _load(small, cache, extra_flags=("-DLAC_TEST_HOOKS",))
-    no_curvature = _load(small, cache, extra_flags=("-DLAC_POSE_CURV=0",))
+    """With the opt-in pose curvature (-DLAC_POSE_CURV=1): targets out of reach leave large pose
+    residuals, whose second-order part makes the model indefinite: the QP says so, the solve drops
+    the pose curvature and converges to the optimum of
+    the Gauss-Newton blocks alone (the default build). Near the targets it is kept."""
+    hooked = _load(small, cache, extra_flags=("-DLAC_POSE_CURV=1", "-DLAC_TEST_HOOKS"))
+    no_curvature = _load(small, cache)
     drops = hooked._backend._lib.lac_test_pose_curvature_drops
     drops.argtypes, drops.restype = [ctypes.c_void_p], ctypes.c_int
     handle, w, q0 = hooked._backend._handle, Weights(), mirrored(HOME)

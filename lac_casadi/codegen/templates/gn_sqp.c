@@ -14,9 +14,9 @@
  * s = velocity_fraction * v_max * dt the joints' largest change per step.
  *
  * Each iteration solves the QP  min_d 1/2 d'Hd + g'd  over the same constraints shifted to x,
- * with H the Gauss-Newton Hessian (its stage blocks with the pose term's exact curvature, see
- * lac_pose_model, and corrected along the last steps by secants of the stage gradients, see
- * lac_secant): stage blocks on the diagonal plus the jerk's constant part,
+ * with H the Gauss-Newton Hessian (its stage blocks corrected along the last steps by secants of
+ * the stage gradients, see lac_secant; with -DLAC_POSE_CURV=1 also the pose term's second-order
+ * part, see lac_pose_model): stage blocks on the diagonal plus the jerk's constant part,
  * which couples q_k only to q_{k-1..k-3} of the same joint. Ordered stage by stage, H is a band
  * matrix of half-bandwidth 3 nq, and the rate constraints couple only neighbouring stages: the
  * QP of gn_qp.h (a dual active-set method on the banded Cholesky factor, factorised once per QP)
@@ -68,11 +68,12 @@
 #ifndef LAC_SECANT
 #define LAC_SECANT 1
 #endif
-/* 1: the model's stage blocks add the pose term's second-order part (lac_pose_model); 0: they are
- * the Gauss-Newton blocks alone. Kind 'gn-rti' takes undamped steps with no line search to guard
- * a model of less curvature, so it keeps the Gauss-Newton blocks. */
+/* 1: the model's stage blocks add the pose term's second-order part (lac_pose_model); 0 (the
+ * default): they are the Gauss-Newton blocks alone. Opt-in: it cuts the iterations where targets
+ * are out of reach but adds them where the flanges track, because the other terms' second-order
+ * parts, which the model still leaves out, cancel it along the self-motion (docs/performance.md). */
 #ifndef LAC_POSE_CURV
-#define LAC_POSE_CURV (!LAC_RTI)
+#define LAC_POSE_CURV 0
 #endif
 #define LAC_NV (LAC_N * LAC_NQ)
 #include "gn_qp.h"
@@ -252,11 +253,11 @@ static int lac_eval_cost(lac_solver* s, const double* x, const double* p, double
 
 /* The pose term's second-order part S_k of every stage at x, into pc (the exact Hessian of w1 f1 less
  * its Gauss-Newton block: 2 w1 sum_i r_i d^2 r_i / dq^2 over the pose residuals r). Where a target
- * is out of reach the residuals stay large, and the Gauss-Newton model, which drops S_k, misses or
- * overstates the cost's curvature along the self-motion and across the active bounds: the steps then
- * deliver a steady multiple of their predicted decrease and the SQP converges linearly
- * (docs/performance.md). With S_k the model is the exact Hessian but for the smaller terms f2 and f4
- * (f3 is linear in its residual's square, and the jerk is exact).
+ * is out of reach the residuals stay large, and the Gauss-Newton model, which drops S_k, overstates
+ * the cost's curvature along the steps: they then deliver a steady multiple of their predicted
+ * decrease and the SQP converges linearly (docs/performance.md). With S_k the model is the exact
+ * Hessian but for the second-order parts of f2 and f4. Where the flanges track their targets those
+ * cancel S_k along the self-motion, and S_k alone overstates the curvature there: hence opt-in.
  * S_k is indefinite in general; the QP's factorisation says when the model is (lac_solve_packed
  * then drops S for the rest of the solve). `shift`: the previous solve's values serve stage k when
  * its inputs (q_k, target_k, w1) are bitwise those of stage k + 1 there, as lac_eval_full reuses
