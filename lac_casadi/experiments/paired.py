@@ -1,12 +1,13 @@
-"""Two solvers on one rollout: one drives it, the other solves each update again from the same warm start.
+"""Two solvers on one rollout: one drives it, the other solves each update's request again.
 
 The benchmarks that compare two builds or settings of the generated gn solver on the worst case's
 rollouts (``benchmarks/deadline_cut.py``, ``tolerance_tail.py``, ``reduced_start.py``,
 ``pose_curvature.py``) need the same thing: a rollout driven by one solver (the *lead*, whose
-plans the rollout follows), and at every update the same request solved by a second one, so
-that both see the same sequence of problems. :class:`PairedSolver` is that solver; each update after the first (the
-cold start) is handed to a callback as a :class:`PairedUpdate`, and what the callback returns (other
-than ``None``) is kept in :attr:`PairedSolver.rows`.
+plans the rollout follows), and at every update the same request solved by a second one, from
+the lead's warm start or its own, so that both see the same sequence of problems.
+:class:`PairedSolver` is that solver; each update after the first (the cold start) is handed to a
+callback as a :class:`PairedUpdate`, and what the callback returns (other than ``None``) is kept
+in :attr:`PairedSolver.rows`. :func:`compare_builds` times two builds with it.
 """
 
 from __future__ import annotations
