@@ -9,12 +9,17 @@ Runs, one after another (``uptime`` before each pair),
 
 and prints one table row per run (after the bench's machine reference, a fixed Python loop timed
 before and after the launches): the minimum distance, the flange errors, the message rates,
-the latencies (``ros.json``), the solve times, the largest joint difference from the ``run``
-of the same deadline over the run (from the two ``log.npz``), and the counts that explain a
-difference (clock slips, late plans rejected, holds, failed and best-effort solves, plans computed
-from a sample off the update grid).
+the latencies (``ros.json``), the solve times (each plan's solve, wherever it ran:
+``metrics.json``'s ``solve_ms_*``), the largest joint difference from the ``run`` of the same
+deadline over the run (from the two ``log.npz``), and the counts that explain a difference (clock
+slips, late plans rejected, holds, failed and best-effort solves, plans computed from a sample off
+the update grid) and the plans the planner solved ahead of their samples.
+
+``--no-solve-ahead`` passes the same flag to every launch: the planner solves each update once its
+sample is in.
 
     python benchmarks/ros_series.py [--scenario collision] [--duration 3] [--pairs 5] [--out runs/series]
+        [--no-solve-ahead]
 """
 
 from __future__ import annotations
@@ -40,8 +45,10 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=3.0)
     ap.add_argument("--pairs", type=int, default=5)
     ap.add_argument("--out", default="runs/series")
+    ap.add_argument("--no-solve-ahead", action="store_true", help="the launches' planner solves on each sample")
     args = ap.parse_args()
     out, common = Path(args.out), ["--scenario", args.scenario, "--duration", str(args.duration)]
+    on_sample = ["--no-solve-ahead"] if args.no_solve_ahead else []
     deadline = ["--deadline-ms", "0.8"]
     runs = {"rt": ("`run --realtime`", []), "rt-dl": ("`run --realtime --deadline-ms 0.8`", deadline)}
     for name, (_, extra) in runs.items():
@@ -56,7 +63,7 @@ def main() -> None:
             ("c", f"`ros launch` {i}", []),
             ("d", f"`ros launch --deadline-ms 0.8` {i}", deadline),
         ):
-            code = lac("ros", "launch", *common, *extra, "--out", str(out / f"ros-{tag}-{i}"))
+            code = lac("ros", "launch", *common, *extra, *on_sample, "--out", str(out / f"ros-{tag}-{i}"))
             launches.append((f"ros-{tag}-{i}", label, "rt" if tag == "c" else "rt-dl", code))
     print("#", subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip())
     print(f"# machine reference after the launches: {machine_reference_ms():.1f} ms")
@@ -64,9 +71,10 @@ def main() -> None:
     print(
         "| | min distance [m] | flange RMS / max error [mm] | `/joint_states` [Hz] | plans [Hz] "
         "| sample to plan, median / p99 [ms] | to the sim, median / p99 [ms] | solve, median / p99 [ms] "
-        "| joints from `run`, max [rad] | slips / rejected / holds / failed / best effort / off grid |"
+        "| joints from `run`, max [rad] | slips / rejected / holds / failed / best effort / off grid "
+        "| solved ahead |"
     )
-    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
 
     def metrics(name: str) -> dict:
         return json.loads((out / name / "metrics.json").read_text())["metrics"]
@@ -78,23 +86,23 @@ def main() -> None:
         m = metrics(name)
         print(
             f"| {label} | {errors(m)} | - | 100 | - | - | {m['solve_ms_median']:.2f} / - | - "
-            f"| - / - / - / {m['failed_solves']} / {m['best_effort_solves']} / - |"
+            f"| - / - / - / {m['failed_solves']} / {m['best_effort_solves']} / - | - |"
         )
     for name, label, ref, code in launches:
         if code != 0 or not (out / name / "metrics.json").exists():
             print(f"| {label} | exit status {code} (see {out / name}) |")
             continue
         m, r = metrics(name), json.loads((out / name / "ros.json").read_text())
-        b = r["latency_breakdown_ms"]["solve"]
         q, q_ref = np.load(out / name / "log.npz")["q"], np.load(out / ref / "log.npz")["q"]
         n = min(len(q), len(q_ref))
         print(
             f"| {label} | {errors(m)} | {r['joint_states_rate_hz']:.0f} | {r['plan_rate_hz']:.1f} "
             f"| {r['latency_sample_to_plan_ms_median']:.2f} / {r['latency_sample_to_plan_ms_p99']:.2f} "
             f"| {r['latency_from_write_ms_median']:.2f} / {r['latency_from_write_ms_p99']:.2f} "
-            f"| {b['median']:.2f} / {b['p99']:.2f} | {np.abs(q[:n] - q_ref[:n]).max():.1e} "
+            f"| {m['solve_ms_median']:.2f} / {m['solve_ms_p99']:.2f} | {np.abs(q[:n] - q_ref[:n]).max():.1e} "
             f"| {r['clock_slips']} / {r['plans_rejected']} / {r['plan_holds']} / {m['failed_solves']} / "
-            f"{m['best_effort_solves']} / {r.get('plans_off_grid', '-')} |"
+            f"{m['best_effort_solves']} / {r.get('plans_off_grid', '-')} "
+            f"| {r.get('plans_solved_ahead', '-')} / {r['plans_applied']} |"
         )
 
 

@@ -445,6 +445,11 @@ def _add_ros(sub: SubParsers) -> None:
             node.add_argument(
                 "--deadline-ms", type=_positive_float, default=None, help="the planner's solve deadline [ms] (none)"
             )
+            node.add_argument(
+                "--no-solve-ahead",
+                action="store_true",
+                help="solve each update once its sample is in, not ahead with the inputs it will have",
+            )
         if name == "launch":
             node.add_argument("--mcap", metavar="FILE", help="record every topic to an MCAP file")
         else:

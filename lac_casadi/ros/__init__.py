@@ -62,7 +62,14 @@ def run_node(node: str, args: dict[str, Any]) -> int:
     if node == "planner":
         from .planner_node import PlannerOptions, run_planner
 
-        run_planner(PlannerOptions(**common, wait_start=args["wait_start"], deadline_ms=args.get("deadline_ms")))
+        run_planner(
+            PlannerOptions(
+                **common,
+                wait_start=args["wait_start"],
+                deadline_ms=args.get("deadline_ms"),
+                solve_ahead=not args.get("no_solve_ahead", False),
+            )
+        )
         return 0
     if node == "trajectory":
         from .trajectory_node import TrajectoryOptions, run_trajectory
@@ -85,6 +92,7 @@ def _launch(common: dict[str, Any], args: dict[str, Any]) -> int:
         out=out,
         mcap=args.get("mcap"),
         deadline_ms=args.get("deadline_ms"),
+        solve_ahead=not args.get("no_solve_ahead", False),
     )
     res = launch(opts)
     m, ros = res.metrics.get("metrics", {}), res.ros

@@ -47,6 +47,8 @@ class LaunchOptions:
         domain: The DDS domain (``None``: ``$ROS_DOMAIN_ID`` or 0).
         ready_timeout_s: How long the nodes may take to get ready [s] (a first build of the solver: ~30 s).
         deadline_ms: The planner's solve deadline [ms] (:attr:`~lac_casadi.sim.RunSettings.deadline_ms`), or ``None``.
+        solve_ahead: The planner solves each update ahead of its sample
+            (:attr:`~lac_casadi.ros.planner_node.PlannerOptions.solve_ahead`).
     """
 
     scenario: str = "collision"
@@ -57,6 +59,7 @@ class LaunchOptions:
     domain: int | None = None
     ready_timeout_s: float = 300.0
     deadline_ms: float | None = None
+    solve_ahead: bool = True
 
 
 @dataclass(frozen=True)
@@ -91,6 +94,8 @@ def node_command(node: str, opts: LaunchOptions, out: Path) -> list[str]:
         cmd += ["--trajectory", str(opts.trajectory)]
     if node == "planner" and opts.deadline_ms is not None:
         cmd += ["--deadline-ms", repr(float(opts.deadline_ms))]
+    if node == "planner" and not opts.solve_ahead:
+        cmd += ["--no-solve-ahead"]
     return cmd
 
 

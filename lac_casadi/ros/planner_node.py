@@ -14,6 +14,25 @@ stamp, and publishes
 
 A failed solve (or a non-finite plan) publishes no plan, only an ERROR diagnostic: the
 receiver keeps its last plan. Bad samples and paths are reported and skipped.
+
+**Solved ahead.** The NLP of an update depends on its sample only through the sample's stamp:
+the q_d history, the q_d the plan starts from and the targets are all read at that stamp, and
+the measured q is only the initial guess of a cold start, which a warm-started update does not
+use. So once an update is made, the node solves the next one, due at the next grid time, with
+the paths in hand (``solve_ahead``, the default; :class:`_Ahead`). When that update's sample
+comes, its inputs are assembled as always and compared with the ones solved ahead, bit for bit;
+if they are the same (the same stamp, history, target poses and warm start; the NLP does not read
+the target twists) the plan solved ahead is the plan of that sample, the very plan a solve then
+would return (the solve ahead was the solver's next solve, as that one would have been), and is
+published at once. Otherwise (a sample off the grid, a path that changed the targets) the update
+is solved from the sample; so is an update the planner is late for (:data:`AHEAD_LEAD`). A solve
+from the sample after an unused solve ahead follows the unused one on the solver, whose carried state
+(gn's corrections and active set, each moved a step per solve) then starts a step off: its plan
+meets the same tolerance, and differs from the plan of a planner that did not solve ahead by
+rounding (``tests/ros/test_ros_solve_ahead.py`` allows 1e-9 rad). With targets that change after
+every solve ahead (paths sent later than the update before their use), each update is solved
+twice: ``solve_ahead=False`` (``--no-solve-ahead``) solves each once, from its sample.
+``solve_ms`` is the solve's time wherever it ran; ``solved_ahead`` says which.
 """
 
 from __future__ import annotations
@@ -48,7 +67,12 @@ from .messages import Path as PathMsg
 from .node import Node
 from .targets import ArmPath, TargetPaths
 
-__all__ = ["PlannerOptions", "UpdateGrid", "run_planner"]
+__all__ = ["AHEAD_LEAD", "PlannerOptions", "UpdateGrid", "run_planner"]
+
+# An update is solved ahead only if there is this share of an update period left before its stamp;
+# later (the planner behind, after a long solve), its sample is waited for (the sim writes each
+# sample 0.8-0.9 ms before its stamp; a solve ahead then would only make the planner later still).
+AHEAD_LEAD = 0.1
 
 
 class UpdateGrid:
@@ -73,6 +97,20 @@ class UpdateGrid:
         """Whether a sample stamped ``stamp`` [ns] is due for an update."""
         return self.next_ns is None or stamp >= self.next_ns - self.period_ns // 20
 
+    def on_grid(self, stamp: int) -> bool:
+        """Whether ``stamp`` [ns] is a grid time at or after the update due (to a twentieth of a period)."""
+        if self.next_ns is None:
+            return False
+        tol = self.period_ns // 20
+        return stamp >= self.next_ns - tol and (stamp - self.next_ns + tol) % self.period_ns <= 2 * tol
+
+    def pick(self, stamps: list[int]) -> int | None:
+        """Which of the samples taken at once (their stamps, oldest first) to plan from: the newest on
+        the grid (:meth:`on_grid`), else the newest; ``None`` for none. A planner that wakes late
+        with the due sample and later ones waiting plans from the due one, as ``run --realtime`` would."""
+        on = [i for i, s in enumerate(stamps) if self.on_grid(s)]
+        return on[-1] if on else (len(stamps) - 1 if stamps else None)
+
     def advance(self, stamp: int) -> None:
         """An update was made from the sample stamped ``stamp``: the next is due at the grid time after it."""
         if self.next_ns is None:
@@ -93,6 +131,8 @@ class PlannerOptions:
         quiet: No diagnostics on stderr.
         deadline_ms: The solve deadline [ms] (:attr:`~lac_casadi.sim.RunSettings.deadline_ms`): a
             solve that would run longer publishes its last accepted iterate; ``None``: none.
+        solve_ahead: Solve each update before its sample comes, with the inputs it will have (see
+            the module's description); ``False``: solve each update once its sample is in.
     """
 
     scenario: str = "collision"
@@ -101,6 +141,38 @@ class PlannerOptions:
     wait_start: bool = False
     quiet: bool = False
     deadline_ms: float | None = None
+    solve_ahead: bool = True
+
+
+@dataclass(frozen=True)
+class _Ahead:
+    """An update solved before its sample came (see the module's description).
+
+    Attributes:
+        stamp: The grid time it was solved for [ns].
+        history: (3, nq) the q_d history it planned from [rad].
+        targets: The target poses (p, R) at its N horizon steps (the NLP does not read the twists).
+        warm: The result it was warm-started from.
+        result: Its result.
+    """
+
+    stamp: int
+    history: np.ndarray
+    targets: tuple[np.ndarray, np.ndarray]
+    warm: PlannerResult
+    result: PlannerResult
+
+    def matches(
+        self, stamp: int, history: np.ndarray, targets: tuple[np.ndarray, ...], warm: PlannerResult | None
+    ) -> bool:
+        """Whether an update with these inputs (``targets``: p, R, ...) is this one: then its solve, the
+        next on the solver, would return :attr:`result`."""
+        return (
+            stamp == self.stamp
+            and warm is self.warm
+            and np.array_equal(history, self.history)
+            and all(np.array_equal(a, b) for a, b in zip(targets[:2], self.targets, strict=True))
+        )
 
 
 class _Planner:
@@ -137,9 +209,12 @@ class _Planner:
         self.last_plan: Plan | None = None  # in seconds after `base_ns`
         self.base_ns = 0
         self.warm: PlannerResult | None = None
-        self.history: list[np.ndarray] = []
+        self.history = np.zeros((3, len(self.names)))  # the q_d of the last three updates
+        self.solve_ahead = opts.solve_ahead
+        self.ahead: _Ahead | None = None
         self.failed = 0
         self.solves = 0
+        self.solved_ahead = 0  # updates whose plan was solved ahead
 
     def poll_paths(self, now: int) -> None:
         for arm, reader in self.path_readers.items():
@@ -153,10 +228,11 @@ class _Planner:
                 self.paths.update(arm, ArmPath(*newest))
 
     def latest_sample(self, marks: dict[str, int]) -> tuple[int, np.ndarray] | None:
-        """The newest valid joint state waiting, or ``None``; each one waiting is checked (and a bad one reported)."""
+        """The valid joint state waiting to plan from (:meth:`UpdateGrid.pick`: the newest on the update
+        grid, else the newest), or ``None``; each one waiting is checked (and a bad one reported)."""
         msgs = Bus.take(self.js_reader)
         now = marks["taken"] = now_ns()
-        latest = None
+        valid: list[tuple[int, np.ndarray]] = []
         for msg in msgs:
             try:
                 stamp, q, _ = read_joint_state(msg, self.names)
@@ -164,9 +240,10 @@ class _Planner:
             except (BadMessage, LateMessage) as exc:
                 self.node.report(ERROR if isinstance(exc, BadMessage) else WARN, f"joint_states rejected: {exc}")
                 continue
-            latest = (stamp, q)
+            valid.append((stamp, q))
         marks["decoded"] = now_ns()
-        return latest
+        pick = self.grid.pick([s for s, _ in valid])
+        return None if pick is None else valid[pick]
 
     def horizon_targets(self, stamp: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The targets at the N horizon steps after ``stamp``: the ones prepared ahead if they are for it."""
@@ -176,12 +253,36 @@ class _Planner:
         return p, R, v
 
     def prepare(self) -> None:
-        """Sample the targets of the next update ahead (its sample is expected at the stamp it is due)."""
+        """Sample the targets of the next update ahead (its sample is expected at the stamp it is due),
+        and with ``solve_ahead`` solve that update, once: if a path moves its targets after that, its
+        sample finds them changed and is solved from (a second solve ahead would not be the solver's
+        next solve after the update before, which is what makes the plan solved ahead the sample's)."""
         stamp = self.grid.next_ns
         if stamp is None or not self.paths.covers(stamp + self.period_ns * self.horizon):
             return
         if self.prepared is None or self.prepared[:2] != (stamp, self.paths.version):
             self.prepared = (stamp, self.paths.version, self.horizon_targets(stamp))
+        if not self.solve_ahead or self.warm is None:
+            return  # a cold start plans from the measured q: it waits for the sample
+        if now_ns() > stamp - int(AHEAD_LEAD * self.period_ns):
+            return  # the planner is late: the sample is (nearly) here, and may not be the one due
+        if self.ahead is not None and self.ahead.stamp == stamp:
+            return
+        _, history = self.history_at(stamp, self.history[-1])
+        targets = self.prepared[2]
+        # the measured q is only a cold start's guess: with a warm start any finite q gives this plan
+        res = self.planner.plan(PlanInput(self.history[-1], history, *targets, self.period), self.warm)
+        self.ahead = _Ahead(stamp, history, targets[:2], self.warm, res)
+
+    def history_at(self, stamp: int, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(q_d at ``stamp``, the (3, nq) q_d history the update at ``stamp`` plans from); changes nothing.
+
+        The first update (no plan yet) holds the measured ``q``.
+        """
+        if self.last_plan is None:
+            return q.copy(), np.array([q, q, q])
+        q_d_now = self.last_plan((stamp - self.base_ns) * 1e-9)
+        return q_d_now, np.vstack([self.history[1:], q_d_now[None]])
 
     def update(self, stamp: int, q: np.ndarray, marks: dict[str, int]) -> None:
         """A look-ahead update from the sample ``(stamp, q)``; ``marks``: the wall times [ns] of its stages so far."""
@@ -191,17 +292,22 @@ class _Planner:
         if not self.paths.covers(int(horizon_ns[-1])):
             self.node.report(WARN, "no target path reaches the horizon yet; not planning")
             return
-        if self.last_plan is None:
-            self.base_ns, self.history = stamp, [q.copy(), q.copy(), q.copy()]
-        t = (stamp - self.base_ns) * 1e-9
-        q_d_now = self.last_plan(t) if self.last_plan is not None else q.copy()
-        self.history = self.history[1:] + [q_d_now]
-        p, R, v = self.horizon_targets(stamp)
-        inputs = PlanInput(q, np.array(self.history), p, R, v, self.period)
+        q_d_now, history = self.history_at(stamp, q)
+        targets = self.horizon_targets(stamp)
         marks["assembled"] = now_ns()
-        res = self.planner.plan(inputs, self.warm)
+        ahead, self.ahead = self.ahead, None
+        solved_ahead = ahead is not None and ahead.matches(stamp, history, targets, self.warm)
+        if ahead is not None and solved_ahead:
+            res = ahead.result
+        else:
+            res = self.planner.plan(PlanInput(q, history, *targets, self.period), self.warm)
         marks["solved"] = now_ns()
+        if self.last_plan is None:
+            self.base_ns = stamp
+        t = (stamp - self.base_ns) * 1e-9
+        self.history = history
         self.solves += 1
+        self.solved_ahead += solved_ahead
         self.grid.advance(stamp)
         usable = (res.success or res.best_effort) and bool(np.all(np.isfinite(res.q_traj)))
         latency_ms = float("nan")
@@ -216,10 +322,17 @@ class _Planner:
             self.last_plan, self.warm = Plan(t + times, values), res
         else:
             self.failed += 1
-        self._diagnose(res, usable, stamp, q, latency_ms, marks)
+        self._diagnose(res, usable, stamp, q, latency_ms, marks, solved_ahead)
 
     def _diagnose(
-        self, res: PlannerResult, usable: bool, stamp: int, q: np.ndarray, latency_ms: float, marks: dict[str, int]
+        self,
+        res: PlannerResult,
+        usable: bool,
+        stamp: int,
+        q: np.ndarray,
+        latency_ms: float,
+        marks: dict[str, int],
+        solved_ahead: bool = False,
     ) -> None:
         distance = np.asarray(self.distances(q)).reshape(-1)
         values: dict[str, object] = {
@@ -230,6 +343,7 @@ class _Planner:
             "latency_ms": latency_ms,  # NaN when no plan was published: status() leaves it out
             "best_effort": bool(res.best_effort),
             "deadline_cut": bool(res.deadline_cut),
+            "solved_ahead": bool(solved_ahead),  # solve_ms ran before the sample came
             "stamp_ns": stamp,
             # each stage's end, in ms after the sample's stamp: the latency's breakdown
             **{f"{stage}_ms": (t - stamp) * 1e-6 for stage, t in marks.items()},

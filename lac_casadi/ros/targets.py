@@ -195,7 +195,11 @@ class ArmPath:
         # (T, 3, 4): the weights of the value, its first and its second derivative in t
         weights = np.stack([value, slope * rate[:, None], curve * (rate * rate)[:, None]], axis=1)
         x, v, a = np.einsum("tmj,tjc->mtc", weights, self._all[k])
-        return x[:, :3], exp_so3(x[:, 3:]) @ self.rotations[k], v, a
+        R = exp_so3(x[:, 3:]) @ self.rotations[k]
+        # at and after the last pose it is that pose, bit for bit as :meth:`sample` gives it (s = 1 of
+        # the last segment reaches it only to rounding): two paths that share a pose give the same targets there
+        R[t >= ts[-1]] = self.rotations[-1]
+        return x[:, :3], R, v, a
 
     def sample(self, t_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(p (3,) [m], R (3, 3), twist (6,) [m/s, rad/s], acceleration (6,) [m/s^2, rad/s^2])`` at ``t_ns``."""

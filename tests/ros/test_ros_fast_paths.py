@@ -171,6 +171,26 @@ def test_batched_target_sampling_matches_one_time_at_a_time():
     assert held.any() and not np.abs(many[2][held]).any()  # after the end the target rests
 
 
+def test_paths_that_share_poses_give_the_same_targets_bit_for_bit_there():
+    """The trajectory node's paths one period apart share all but one pose; the planner compares the
+    targets it solved ahead with those of the newer path bit for bit, the last pose of the older
+    path included (where the batched sampling ends its last segment at s = 1)."""
+    from lac_casadi.tasks.scenarios import load_scenario
+
+    traj = load_scenario("collision").trajectory
+    period = 10_000_000
+    t0 = 600_000_000
+    older, newer = ((t0 + period * (k + np.arange(14))).astype(np.int64) for k in (0, 1))
+    paths = []
+    for stamps in (older, newer):
+        p, R, _ = traj.sample_many(stamps * 1e-9)
+        paths.append(ArmPath(stamps, p[:, 0], R[:, 0]))
+    shared = newer[:-1]  # the older path's poses from its second on, its last included
+    for got, want in zip(paths[0].sample_many(shared)[:2], paths[1].sample_many(shared)[:2], strict=True):
+        assert np.array_equal(got, want)
+    assert np.array_equal(paths[0].sample_many(older[-1:])[1][0], paths[0].rotations[-1])
+
+
 def test_batched_quaternions_match_matrix_to_quat():
     rng = np.random.default_rng(RNG_SEED)
     vectors = np.array(

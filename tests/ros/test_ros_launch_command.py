@@ -28,6 +28,13 @@ def test_without_a_deadline_the_planner_has_none(tmp_path):
     assert _parsed("planner", LaunchOptions(scenario="collision"), tmp_path).deadline_ms is None
 
 
+def test_the_planner_solves_ahead_unless_the_launch_says_not(tmp_path):
+    assert not _parsed("planner", LaunchOptions(scenario="collision"), tmp_path).no_solve_ahead
+    assert _parsed("planner", LaunchOptions(scenario="collision", solve_ahead=False), tmp_path).no_solve_ahead
+    for node in ("sim", "trajectory"):
+        assert not hasattr(_parsed(node, LaunchOptions(solve_ahead=False), tmp_path), "no_solve_ahead")
+
+
 @pytest.mark.parametrize(("status", "cut", "counted"), [("Deadline_Reached", True, 1), ("Solve_Succeeded", False, 0)])
 def test_a_cut_solve_reaches_the_sims_metrics_through_the_planners_diagnostics(status, cut, counted):
     """The planner's diagnostic of a solve, sent as CDR, read by the sim into metrics.json's counts."""
@@ -47,13 +54,14 @@ def test_a_cut_solve_reaches_the_sims_metrics_through_the_planners_diagnostics(s
     res = SimpleNamespace(
         wall_time=4e-4, status=status, best_effort=False, success=True, q_traj=np.zeros((3, 14)), deadline_cut=cut
     )
-    _Planner._diagnose(planner, res, True, 7, np.zeros(14), 0.5, {})
+    _Planner._diagnose(planner, res, True, 7, np.zeros(14), 0.5, {}, solved_ahead=cut)
     wire = DiagnosticArray.deserialize(diagnostic_array(0, published).serialize())
-    sim = SimpleNamespace(metrics=MetricsAccumulator(2), planner_latency_ms=[], planner_marks={})
+    sim = SimpleNamespace(metrics=MetricsAccumulator(2), planner_latency_ms=[], planner_marks={}, solved_ahead=0)
     sim._planner_status = lambda st, t: _Sim._planner_status(sim, st, t)
     _Sim._planner_diagnostics(sim, wire, 0.0)
     metrics = sim.metrics.metrics(0.001, 1.0)
     assert metrics["deadline_cut_solves"] == counted and metrics["failed_solves"] == 0
+    assert sim.solved_ahead == counted  # the planner's solved_ahead flag, counted for ros.json
     assert sim.metrics.solve_ms == [pytest.approx(0.4)]
 
 
@@ -79,6 +87,7 @@ def test_unreadable_planner_diagnostics_are_reported_and_the_sim_goes_on(values,
         metrics=MetricsAccumulator(2),
         planner_latency_ms=[],
         planner_marks={},
+        solved_ahead=0,
         node=SimpleNamespace(report=lambda level, message: reports.append((level, message))),
     )
     sim._planner_status = lambda st, t: _Sim._planner_status(sim, st, t)

@@ -157,6 +157,9 @@ def test_launch_streams_plans_and_joint_states(launched):
     # sim skips whole periods (slip_quantum), so only a pause of half the run would reach that floor.
     assert ros["joint_states_rate_hz"] >= 250, load
     assert np.isfinite(ros["latency_in_sim_ms_median"]) and np.isfinite(ros["latency_from_write_ms_median"])
+    # the planner solves ahead by default: its plans reach the sim counted as such (an update it is
+    # late for, on a loaded runner, is solved from its sample instead)
+    assert 0 < ros["plans_solved_ahead"] <= ros["plans_applied"], load
 
 
 def test_launch_breaks_the_latency_down_by_stage(launched, robot):

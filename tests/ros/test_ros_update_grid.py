@@ -71,3 +71,16 @@ def test_a_paused_sim_keeps_its_stamps_on_the_update_grid():
             assert after == [0] * len(after)
         else:
             assert all(s > 0 for s in after)
+
+
+def test_a_planner_waking_late_plans_from_the_due_sample_among_those_taken():
+    """Samples at 10, 12 and 14 ms taken at once (the planner woke late): the one due at 10 ms is
+    planned from, not the newest; with none on the grid, the newest; the first update, the newest."""
+    grid = UpdateGrid(PERIOD)
+    assert grid.pick([0, 2 * MS]) == 1 and grid.pick([]) is None
+    grid.advance(0)
+    assert grid.pick([8 * MS, 10 * MS, 12 * MS, 14 * MS]) == 1
+    assert grid.pick([10 * MS - PERIOD // 20, 12 * MS]) == 0  # just before the grid time counts as it
+    assert grid.pick([11 * MS, 13 * MS]) == 1  # none on the grid: the newest (an update off the grid)
+    assert grid.pick([10 * MS, 20 * MS, 22 * MS]) == 1  # more than a period late: the newest grid time
+    assert grid.pick([0, 2 * MS]) == 1 and not grid.on_grid(0)  # before the update due: not on the grid
