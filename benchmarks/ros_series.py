@@ -13,7 +13,8 @@ the latencies (``ros.json``), the solve times (each plan's solve, wherever it ra
 ``metrics.json``'s ``solve_ms_*``), the largest joint difference from the ``run`` of the same
 deadline over the run (from the two ``log.npz``), and the counts that explain a difference (clock
 slips, late plans rejected, holds, failed and best-effort solves, plans computed from a sample off
-the update grid) and the plans the planner solved ahead of their samples.
+the update grid), the plans the planner solved ahead of their samples and the solves ahead it
+did not use (solved again from the sample).
 
 ``--no-solve-ahead`` passes the same flag to every launch: the planner solves each update once its
 sample is in.
@@ -72,7 +73,7 @@ def main() -> None:
         "| | min distance [m] | flange RMS / max error [mm] | `/joint_states` [Hz] | plans [Hz] "
         "| sample to plan, median / p99 [ms] | to the sim, median / p99 [ms] | solve, median / p99 [ms] "
         "| joints from `run`, max [rad] | slips / rejected / holds / failed / best effort / off grid "
-        "| solved ahead |"
+        "| solved ahead / unused / applied |"
     )
     print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
 
@@ -102,7 +103,7 @@ def main() -> None:
             f"| {m['solve_ms_median']:.2f} / {m['solve_ms_p99']:.2f} | {np.abs(q[:n] - q_ref[:n]).max():.1e} "
             f"| {r['clock_slips']} / {r['plans_rejected']} / {r['plan_holds']} / {m['failed_solves']} / "
             f"{m['best_effort_solves']} / {r.get('plans_off_grid', '-')} "
-            f"| {r.get('plans_solved_ahead', '-')} / {r['plans_applied']} |"
+            f"| {r.get('plans_solved_ahead', '-')} / {r.get('solves_ahead_unused', '-')} / {r['plans_applied']} |"
         )
 
 

@@ -1,42 +1,50 @@
 """``lac-casadi ros planner``: the look-ahead optimiser, streaming the nullspace plan.
 
 Each time a ``/joint_states`` sample arrives whose stamp has reached the next update (one
-every ``1 / lac_rate`` seconds of stamps), the node solves the look-ahead NLP with the
-scenario's generated solver (the kind of the run mode ``horizon``, :func:`~lac_casadi.sim.choice.pick_solver`;
-built on first use) from that sample and the target paths at the N horizon steps after its
-stamp, and publishes
+every ``1 / lac_rate`` seconds of stamps), the node plans that update with the scenario's
+generated solver (the kind of the run mode ``horizon``, :func:`~lac_casadi.sim.choice.pick_solver`;
+built on first use): the look-ahead NLP of that sample and the target paths at the N horizon
+steps after its stamp, solved from the sample or solved ahead with the same inputs (below), and
+publishes
 
 * ``/lac/nullspace_plan``: N + 1 points, the q_d it started from at the sample's stamp
   (``time_from_start`` 0) and the N planned knots, one update period apart, with each
-  segment's velocity; the header stamp is the sample's, so a receiver knows what it was computed from;
+  segment's velocity; the header stamp is the sample's, so a receiver knows what it is for;
 * ``/lac/diagnostics``: the solve time, status, failed solves so far, the smallest capsule
-  distance at the measured q, and the time from the sample's stamp to the publication.
+  distance at the measured q, the time from the sample's stamp to the publication, and whether
+  the plan was solved ahead.
 
 A failed solve (or a non-finite plan) publishes no plan, only an ERROR diagnostic: the
-receiver keeps its last plan. Bad samples and paths are reported and skipped.
+receiver keeps its last plan. Bad samples and paths are reported and skipped. Valid samples
+taken after the one planned from wait (while fresh) for the updates after it, so a planner that
+wakes late makes each update from its due sample (:meth:`UpdateGrid.pick`); the first update
+waits up to :data:`FIRST_PATHS_WAIT` of a period for the first paths.
 
 **Solved ahead.** The NLP of an update depends on its sample only through the sample's stamp:
 the q_d history, the q_d the plan starts from and the targets are all read at that stamp, and
 the measured q is only the initial guess of a cold start, which a warm-started update does not
 use. So once an update is made, the node solves the next one, due at the next grid time, with
-the paths in hand (``solve_ahead``, the default; :class:`_Ahead`). When that update's sample
-comes, its inputs are assembled as always and compared with the ones solved ahead, bit for bit;
-if they are the same (the same stamp, history, target poses and warm start; the NLP does not read
-the target twists) the plan solved ahead is the plan of that sample, the very plan a solve then
-would return (the solve ahead was the solver's next solve, as that one would have been), and is
-published at once. Otherwise (a sample off the grid, a path that changed the targets) the update
-is solved from the sample; so is an update the planner is late for (:data:`AHEAD_LEAD`). A solve
-from the sample after an unused solve ahead follows the unused one on the solver, whose carried state
+the paths in hand (``solve_ahead``, the default; :class:`_Ahead`), once they reach
+:data:`AHEAD_PATH_MARGIN` periods past its horizon. When that update's sample comes, its inputs
+are assembled as always and compared with the ones solved ahead, bit for bit (the same stamp,
+history, target poses and warm start; the NLP does not read the target twists). If they are the
+same, the plan solved ahead is published at once: it is the plan a solve then would return, as
+the solve ahead was the solver's next solve after the update before, as that one would have
+been (with a solve deadline, one of the plans it could return: where a solve is cut depends on
+the wall time). Otherwise (a sample off the grid, a path that moved the targets after the solve
+ahead) the update is solved from the sample; so is an update the planner is late for
+(:data:`AHEAD_LEAD`). That solve follows the unused one on the solver, whose carried state
 (gn's corrections and active set, each moved a step per solve) then starts a step off: its plan
-meets the same tolerance, and differs from the plan of a planner that did not solve ahead by
-rounding (``tests/ros/test_ros_solve_ahead.py`` allows 1e-9 rad). With targets that change after
-every solve ahead (paths sent later than the update before their use), each update is solved
-twice: ``solve_ahead=False`` (``--no-solve-ahead``) solves each once, from its sample.
-``solve_ms`` is the solve's time wherever it ran; ``solved_ahead`` says which.
+meets the same tolerance and may differ, within it, from the plan of a planner that did not
+solve ahead. After :data:`AHEAD_GIVE_UP` unused solves ahead in a row (targets that change
+after every solve ahead) the node solves on each sample for :data:`AHEAD_PAUSE` updates, with a
+WARN; ``solve_ahead=False`` (``--no-solve-ahead``) always does. ``solve_ms`` is the solve's time
+wherever it ran; ``solved_ahead`` and ``ahead_unused`` say which.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -67,12 +75,36 @@ from .messages import Path as PathMsg
 from .node import Node
 from .targets import ArmPath, TargetPaths
 
-__all__ = ["AHEAD_LEAD", "PlannerOptions", "UpdateGrid", "run_planner"]
+__all__ = [
+    "AHEAD_GIVE_UP",
+    "AHEAD_LEAD",
+    "AHEAD_PATH_MARGIN",
+    "AHEAD_PAUSE",
+    "PlannerOptions",
+    "UpdateGrid",
+    "run_planner",
+]
 
 # An update is solved ahead only if there is this share of an update period left before its stamp;
 # later (the planner behind, after a long solve), its sample is waited for (the sim writes each
 # sample 0.8-0.9 ms before its stamp; a solve ahead then would only make the planner later still).
 AHEAD_LEAD = 0.1
+# After this many updates in a row whose solve ahead went unused, the planner solves on each sample
+# for the next AHEAD_PAUSE updates, then tries again (with a WARN each time it stops): targets that
+# change between updates, or an update grid that falls between the poses of paths whose
+# interpolation differs in its last bits, would otherwise have every update solved twice.
+AHEAD_GIVE_UP = 10
+AHEAD_PAUSE = 100
+# A solve ahead waits for paths that reach this many periods past its horizon: then the segments and
+# the five-pose slope stencils its targets are sampled from are interior, the same in the next path
+# (ArmPath's arithmetic is the same wherever a path starts), and an update grid between the paths'
+# poses still finds its targets unchanged. The trajectory node sends N + 4 periods.
+AHEAD_PATH_MARGIN = 2
+# The first sample can come before the first paths (the sim writes it just before the run's time 0,
+# the trajectory node its first paths at time 0): the first update waits up to this share of a period
+# for them, so that the update grid starts at the first sample, as the updates of `run` start at t = 0
+# (a grid a period later takes another nullspace path: flange errors 10 % off `run`'s were measured).
+FIRST_PATHS_WAIT = 1.0
 
 
 class UpdateGrid:
@@ -81,9 +113,10 @@ class UpdateGrid:
     The first update is due at the first sample; update k at ``first + k period``. A sample
     within a twentieth of a period before a grid time counts as that time's (stamps are whole
     control steps, the period a whole number of them). An update made from a later sample than
-    its grid time (the planner busy, or the due sample rejected) does not move the grid: the
-    next is due at the next grid time after that sample, as ``run --realtime`` updates at fixed
-    times whatever its solves take.
+    its grid time (the due sample rejected or lost, or stale by the time the planner got to it)
+    does not move the grid: the next is due at the next grid time after that sample, as
+    ``run --realtime`` updates at fixed times whatever its solves take (:meth:`pick` has a planner
+    that wakes late take the due samples in turn).
 
     Args:
         period_ns: The update period [ns] (> 0).
@@ -98,18 +131,19 @@ class UpdateGrid:
         return self.next_ns is None or stamp >= self.next_ns - self.period_ns // 20
 
     def on_grid(self, stamp: int) -> bool:
-        """Whether ``stamp`` [ns] is a grid time at or after the update due (to a twentieth of a period)."""
+        """Whether ``stamp`` [ns] is within a twentieth of a period of a grid time: the due one or a later one."""
         if self.next_ns is None:
             return False
         tol = self.period_ns // 20
         return stamp >= self.next_ns - tol and (stamp - self.next_ns + tol) % self.period_ns <= 2 * tol
 
     def pick(self, stamps: list[int]) -> int | None:
-        """Which of the samples taken at once (their stamps, oldest first) to plan from: the newest on
-        the grid (:meth:`on_grid`), else the newest; ``None`` for none. A planner that wakes late
-        with the due sample and later ones waiting plans from the due one, as ``run --realtime`` would."""
+        """Which of the samples waiting (their stamps, oldest first) to plan from next: the oldest on
+        the grid (:meth:`on_grid`), else the newest; ``None`` for none. A planner that wakes late,
+        with the due sample and later ones waiting, plans from the due one and then from each later
+        one on the grid in turn, as ``run --realtime`` makes every update whatever its solves take."""
         on = [i for i, s in enumerate(stamps) if self.on_grid(s)]
-        return on[-1] if on else (len(stamps) - 1 if stamps else None)
+        return on[0] if on else (len(stamps) - 1 if stamps else None)
 
     def advance(self, stamp: int) -> None:
         """An update was made from the sample stamped ``stamp``: the next is due at the grid time after it."""
@@ -212,9 +246,13 @@ class _Planner:
         self.history = np.zeros((3, len(self.names)))  # the q_d of the last three updates
         self.solve_ahead = opts.solve_ahead
         self.ahead: _Ahead | None = None
+        self.waiting: list[tuple[int, np.ndarray]] = []  # valid samples taken, not yet planned from or passed
         self.failed = 0
         self.solves = 0
         self.solved_ahead = 0  # updates whose plan was solved ahead
+        self.ahead_unused = 0  # solves ahead whose update's inputs turned out other
+        self.unused_in_a_row = 0
+        self.ahead_paused_until = 0  # no solve ahead before this many updates (AHEAD_GIVE_UP)
 
     def poll_paths(self, now: int) -> None:
         for arm, reader in self.path_readers.items():
@@ -227,12 +265,14 @@ class _Planner:
             if newest is not None:
                 self.paths.update(arm, ArmPath(*newest))
 
-    def latest_sample(self, marks: dict[str, int]) -> tuple[int, np.ndarray] | None:
-        """The valid joint state waiting to plan from (:meth:`UpdateGrid.pick`: the newest on the update
-        grid, else the newest), or ``None``; each one waiting is checked (and a bad one reported)."""
+    def next_sample(self, marks: dict[str, int]) -> tuple[int, np.ndarray] | None:
+        """The valid joint state to plan from next (:meth:`UpdateGrid.pick`: the oldest on the update grid,
+        else the newest), or ``None``; each new one is checked (and a bad one reported). The samples after
+        the one returned wait for the next call (:attr:`waiting`) until they are older than the oldest
+        sample planned from (``max_sample_age_s``)."""
         msgs = Bus.take(self.js_reader)
         now = marks["taken"] = now_ns()
-        valid: list[tuple[int, np.ndarray]] = []
+        valid = [w for w in self.waiting if now - w[0] <= self.js_guard.max_age_ns]
         for msg in msgs:
             try:
                 stamp, q, _ = read_joint_state(msg, self.names)
@@ -243,6 +283,7 @@ class _Planner:
             valid.append((stamp, q))
         marks["decoded"] = now_ns()
         pick = self.grid.pick([s for s, _ in valid])
+        self.waiting = [] if pick is None else valid[pick + 1 :]
         return None if pick is None else valid[pick]
 
     def horizon_targets(self, stamp: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -262,12 +303,14 @@ class _Planner:
             return
         if self.prepared is None or self.prepared[:2] != (stamp, self.paths.version):
             self.prepared = (stamp, self.paths.version, self.horizon_targets(stamp))
-        if not self.solve_ahead or self.warm is None:
+        if not self.solve_ahead or self.warm is None or self.solves < self.ahead_paused_until:
             return  # a cold start plans from the measured q: it waits for the sample
         if now_ns() > stamp - int(AHEAD_LEAD * self.period_ns):
             return  # the planner is late: the sample is (nearly) here, and may not be the one due
         if self.ahead is not None and self.ahead.stamp == stamp:
             return
+        if not self.paths.covers(stamp + self.period_ns * (self.horizon + AHEAD_PATH_MARGIN)):
+            return  # the path to come would sample other targets near its horizon's end
         _, history = self.history_at(stamp, self.history[-1])
         targets = self.prepared[2]
         # the measured q is only a cold start's guess: with a warm start any finite q gives this plan
@@ -289,6 +332,8 @@ class _Planner:
         horizon_ns = stamp + self.period_ns * np.arange(1, self.horizon + 1)
         if not self.paths.covers(int(horizon_ns[-1])):
             self.poll_paths(now_ns())  # the paths are read after each solve; before the first, one may be waiting
+        if self.last_plan is None:
+            self._wait_for_paths(int(horizon_ns[-1]))
         if not self.paths.covers(int(horizon_ns[-1])):
             self.node.report(WARN, "no target path reaches the horizon yet; not planning")
             return
@@ -308,6 +353,8 @@ class _Planner:
         self.history = history
         self.solves += 1
         self.solved_ahead += solved_ahead
+        unused = ahead is not None and not solved_ahead
+        self._count_unused(unused, solved_ahead)
         self.grid.advance(stamp)
         usable = (res.success or res.best_effort) and bool(np.all(np.isfinite(res.q_traj)))
         latency_ms = float("nan")
@@ -322,7 +369,26 @@ class _Planner:
             self.last_plan, self.warm = Plan(t + times, values), res
         else:
             self.failed += 1
-        self._diagnose(res, usable, stamp, q, latency_ms, marks, solved_ahead)
+        self._diagnose(res, usable, stamp, q, latency_ms, marks, solved_ahead, unused)
+
+    def _wait_for_paths(self, end_ns: int) -> None:
+        """Read the paths until they reach ``end_ns``, for up to :data:`FIRST_PATHS_WAIT` of a period."""
+        give_up = now_ns() + int(FIRST_PATHS_WAIT * self.period_ns)
+        while not self.paths.covers(end_ns) and now_ns() < give_up and not self.node.stop.is_set():
+            time.sleep(2e-4)
+            self.poll_paths(now_ns())
+
+    def _count_unused(self, unused: bool, used: bool) -> None:
+        """Count a solve ahead that went unused; after :data:`AHEAD_GIVE_UP` in a row, pause solving ahead."""
+        self.ahead_unused += unused
+        self.unused_in_a_row = self.unused_in_a_row + 1 if unused else (0 if used else self.unused_in_a_row)
+        if self.unused_in_a_row >= AHEAD_GIVE_UP:
+            self.unused_in_a_row, self.ahead_paused_until = 0, self.solves + AHEAD_PAUSE
+            self.node.report(
+                WARN,
+                f"the last {AHEAD_GIVE_UP} solves ahead went unused (the targets changed after them, or the updates "
+                f"fall between the paths' poses): solving on each sample for the next {AHEAD_PAUSE} updates",
+            )
 
     def _diagnose(
         self,
@@ -333,6 +399,7 @@ class _Planner:
         latency_ms: float,
         marks: dict[str, int],
         solved_ahead: bool = False,
+        ahead_unused: bool = False,
     ) -> None:
         distance = np.asarray(self.distances(q)).reshape(-1)
         values: dict[str, object] = {
@@ -344,6 +411,7 @@ class _Planner:
             "best_effort": bool(res.best_effort),
             "deadline_cut": bool(res.deadline_cut),
             "solved_ahead": bool(solved_ahead),  # solve_ms ran before the sample came
+            "ahead_unused": bool(ahead_unused),  # a solve ahead was made for this update, with other inputs
             "stamp_ns": stamp,
             # each stage's end, in ms after the sample's stamp: the latency's breakdown
             **{f"{stage}_ms": (t - stamp) * 1e-6 for stage, t in marks.items()},
@@ -369,12 +437,13 @@ def run_planner(opts: PlannerOptions) -> int:
     planner = _Planner(opts, node)
     node.ready()
     while not node.stop.is_set():
-        planner.waitset.wait(duration(milliseconds=50))
+        if not planner.waiting:  # samples left from the last wake: a planner catching up takes them first
+            planner.waitset.wait(duration(milliseconds=50))
         marks: dict[str, int] = {}
-        sample = planner.latest_sample(marks)
+        sample = planner.next_sample(marks)
         if sample is not None and planner.grid.due(sample[0]):
             planner.update(*sample, marks)
-        # After the solve: the path in hand reaches past the horizon (the trajectory node sends N + 2 periods).
+        # After the solve: the path in hand reaches past the horizon (the trajectory node sends N + 4 periods).
         planner.poll_paths(now_ns())
         planner.prepare()
     node.close()

@@ -194,7 +194,7 @@ class _Sim:
         self.arrived_ns: dict[int, int] = {}
         self.planner_marks: dict[int, dict[str, float]] = {}
         self.plans_applied = self.plans_rejected = self.paths_rejected = self.holds = self.late_steps = 0
-        self.published = self.solved_ahead = 0
+        self.published = self.solved_ahead = self.ahead_unused = 0
         self.held = False
         self.slip_ns, self.slips = 0, 0
         self.waitset = WaitSet(bus.participant)
@@ -295,6 +295,7 @@ class _Sim:
             self.metrics.best_effort_solves += values.get("best_effort") == "True"
             self.metrics.deadline_cut_solves += values.get("deadline_cut") == "True"
             self.solved_ahead += values.get("solved_ahead") == "True"
+            self.ahead_unused += values.get("ahead_unused") == "True"
             if st.level == ERROR:
                 self.metrics.add_failure(t_s, st.message)
         if np.isfinite(numbers.get("latency_ms", np.nan)):
@@ -393,6 +394,8 @@ class _Sim:
             "plans_rejected": self.plans_rejected,
             # plans the planner solved before their sample came (planner_node: solved ahead)
             "plans_solved_ahead": self.solved_ahead,
+            # updates solved from their sample after a solve ahead with other inputs (a solve made twice)
+            "solves_ahead_unused": self.ahead_unused,
             "paths_rejected": self.paths_rejected,
             "plan_holds": self.holds,
             "late_steps": self.late_steps,

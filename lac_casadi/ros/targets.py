@@ -19,6 +19,11 @@ the first pose and after the last the target holds that pose at rest.
 :meth:`ArmPath.sample_many` evaluates many times at once from every segment's coefficients,
 computed once when the path arrives (batched rotation logarithms and exponentials); its slow
 twin :meth:`ArmPath.sample` evaluates one time with Pinocchio's ``log3`` / ``exp3``.
+
+The times enter only as whole-nanosecond differences within a segment or a slope's stencil
+(s = (t - t_k) / (t_(k+1) - t_k), h and the stencils' offsets from integer stamps): two paths that
+share poses (the trajectory node's, one period apart) give the same targets, bit for bit, at a
+time whose segment and slope stencils they share, wherever their first poses are.
 """
 
 from __future__ import annotations
@@ -67,48 +72,53 @@ def exp_so3(vectors: np.ndarray) -> np.ndarray:
     return np.eye(3) + a[:, None, None] * K + b[:, None, None] * (K @ K)
 
 
-def _slope_weights(rel: tuple[float, ...], poses: int) -> tuple[np.ndarray, np.ndarray]:
-    ts = np.array(rel)
-    K = len(ts)
-    n = min(poses, K)
-    lo = np.clip(np.arange(K) - n // 2, 0, K - n)
-    nodes = ts[lo[:, None] + np.arange(n)]  # (K, n): the stencil of each knot
-    w = np.zeros((K, n))
-    # L_i'(t_j) = sum over m != i of 1 / (t_i - t_m) times the product over q != i, m of (t_j - t_q) / (t_i - t_q)
+def _slope_weights(rel: np.ndarray) -> np.ndarray:
+    """(K, n) weights from each knot's stencil, its times relative to the knot (K, n)."""
+    n = rel.shape[1]
+    w = np.zeros(rel.shape)
+    # L_i'(t_j) = sum over m != i of 1 / (t_i - t_m) times the product over q != i, m of (t_j - t_q) / (t_i - t_q),
+    # with every time relative to t_j (so t_j - t_q = -rel_q)
     for i in range(n):
         for m in range(n):
             if m == i:
                 continue
-            term = 1.0 / (nodes[:, i] - nodes[:, m])
+            term = 1.0 / (rel[:, i] - rel[:, m])
             for q in range(n):
                 if q not in (i, m):
-                    term = term * (ts - nodes[:, q]) / (nodes[:, i] - nodes[:, q])
+                    term = term * (-rel[:, q]) / (rel[:, i] - rel[:, q])
             w[:, i] += term
-    return lo, w
+    return w
 
 
-_WEIGHTS: dict[tuple[int, tuple[float, ...]], tuple[np.ndarray, np.ndarray]] = {}
+_WEIGHTS: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 
 
-def slope_weights(times: np.ndarray, poses: int = SLOPE_POSES) -> tuple[np.ndarray, np.ndarray]:
+def slope_weights(times: np.ndarray, poses: int = SLOPE_POSES, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """The slope of each knot as weights of poses: ``(lo (K,), w (K, n))`` with
     m_j = sum_i w[j, i] x_(lo[j] + i), n = min(poses, K): the derivative at t_j of the polynomial
     through the n knots from lo[j] (Lagrange's basis), exact for polynomials of degree n - 1.
 
-    Cached by the times relative to the first (the trajectory node's paths repeat one spacing).
+    Each knot's weights come from its stencil's offsets ``times[lo[j] + i] - times[j]`` alone, taken
+    in the type of ``times`` (whole nanoseconds for integer stamps: exact) and then multiplied by
+    ``scale`` (1e-9 for seconds): knots with the same offsets get the same weights, bit for bit.
+    Cached by the offsets (the trajectory node's paths repeat one spacing).
 
     Raises:
         InputError: ``poses`` below 2.
     """
     if poses < 2:
         raise InputError(f"a slope needs at least 2 poses; got slope_poses={poses}")
-    ts = np.asarray(times, dtype=float)
-    key = (int(poses), tuple((ts - ts[0]).tolist()))
+    t = np.asarray(times)
+    K = len(t)
+    n = min(int(poses), K)
+    lo = np.clip(np.arange(K) - n // 2, 0, K - n)
+    offsets = t[lo[:, None] + np.arange(n)] - t[:, None]  # (K, n): each knot's stencil, from the knot
+    key = (n, float(scale), offsets.dtype.str, offsets.tobytes())
     got = _WEIGHTS.get(key)
     if got is None:
         if len(_WEIGHTS) > 64:
             _WEIGHTS.clear()
-        got = _WEIGHTS[key] = _slope_weights(key[1], key[0])
+        got = _WEIGHTS[key] = (lo, _slope_weights(offsets * scale))
     return got
 
 
@@ -127,23 +137,27 @@ class ArmPath:
         self, times_ns: np.ndarray, positions: np.ndarray, rotations: np.ndarray, *, slope_poses: int = SLOPE_POSES
     ) -> None:
         self.slope_poses = int(slope_poses)
-        self.t0_ns = int(times_ns[0])
-        self.times = (np.asarray(times_ns, dtype=np.int64) - self.t0_ns) * 1e-9  # [s] after t0_ns
+        self.stamps = np.asarray(times_ns, dtype=np.int64)  # [ns]; times enter as differences of these
+        self.t0_ns = int(self.stamps[0])
         self.positions, self.rotations = np.asarray(positions, float), np.asarray(rotations, float)
         self._segment: tuple[int, np.ndarray] | None = None
-        self._all = self._all_coefficients() if len(self.times) > 1 else np.zeros((0, 4, 6))
+        self._all = self._all_coefficients() if len(self.stamps) > 1 else np.zeros((0, 4, 6))
 
     @property
     def end_ns(self) -> int:
         """The last pose's stamp [ns]."""
-        return self.t0_ns + int(round(self.times[-1] * 1e9))
+        return int(self.stamps[-1])
+
+    def _h(self, k: np.ndarray | int) -> np.ndarray | float:
+        """The length of segment k [s], from its stamps' difference."""
+        return (self.stamps[k + 1] - self.stamps[k]) * 1e-9
 
     def _coefficients(self, k: int) -> np.ndarray:
         """(4, 6): x_k, h m_k, x_(k+1), h m_(k+1) of segment k (position, then rotation vector)."""
         if self._segment is not None and self._segment[0] == k:
             return self._segment[1]
-        ts, R_k = self.times, self.rotations[k]
-        lo, w = slope_weights(ts, self.slope_poses)
+        R_k = self.rotations[k]
+        lo, w = slope_weights(self.stamps, self.slope_poses, 1e-9)
         x = {
             j: np.concatenate([self.positions[j], pin.log3(self.rotations[j] @ R_k.T)])
             for j in range(lo[k], lo[k + 1] + w.shape[1])
@@ -152,17 +166,17 @@ class ArmPath:
         def slope(j: int) -> np.ndarray:
             return sum(w[j, i] * x[lo[j] + i] for i in range(w.shape[1]))
 
-        h = ts[k + 1] - ts[k]
+        h = self._h(k)
         coef = np.stack([x[k], h * slope(k), x[k + 1], h * slope(k + 1)])
         self._segment = (k, coef)
         return coef
 
     def _all_coefficients(self) -> np.ndarray:
         """(K - 1, 4, 6): :meth:`_coefficients` of every segment, batched."""
-        ts, P, R = self.times, self.positions, self.rotations
-        last = len(ts) - 1
+        P, R = self.positions, self.rotations
+        last = len(self.stamps) - 1
         k = np.arange(last)
-        lo, w = slope_weights(ts, self.slope_poses)
+        lo, w = slope_weights(self.stamps, self.slope_poses, 1e-9)
         n = w.shape[1]
         R_kT = np.transpose(R[k], (0, 2, 1))
         # (K - 1, n + 1, 6): the poses lo_k .. lo_k + n (the stencils of knots k and k + 1) in
@@ -174,19 +188,19 @@ class ArmPath:
         rows = k[:, None]
         m_k = np.einsum("ki,kic->kc", w[k], X[rows, np.arange(n)])
         m_after = np.einsum("ki,kic->kc", w[k + 1], X[rows, (lo[k + 1] - lo[k])[:, None] + np.arange(n)])
-        h = (ts[k + 1] - ts[k])[:, None]
+        h = self._h(k)[:, None]
         return np.stack([X[k, k - lo[k]], h * m_k, X[k, k + 1 - lo[k]], h * m_after], axis=1)
 
     def sample_many(self, t_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`sample` at each of ``t_ns`` (T,): p (T, 3), R (T, 3, 3), twists and accelerations (T, 6)."""
-        t, ts = (np.asarray(t_ns, dtype=np.int64) - self.t0_ns) * 1e-9, self.times
+        t, ts = np.asarray(t_ns, dtype=np.int64), self.stamps
         if len(ts) == 1:
             n = len(t)
             return np.tile(self.positions[0], (n, 1)), np.tile(self.rotations[0], (n, 1, 1)), *np.zeros((2, n, 6))
         # Outside the path, segment 0 at s = 0 or the last one at s = 1 is the end pose; it holds at rest.
         k = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, len(ts) - 2)
-        h = ts[k + 1] - ts[k]
-        s = np.clip((t - ts[k]) / h, 0.0, 1.0)
+        h = self._h(k)
+        s = np.clip((t - ts[k]) / (ts[k + 1] - ts[k]), 0.0, 1.0)  # whole-ns differences
         rate = ((t > ts[0]) & (t < ts[-1])) / h  # ds/dt, 0 where the target holds
         s2, s3 = s * s, s * s * s
         value = np.stack([2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, 3 * s2 - 2 * s3, s3 - s2], axis=1)
@@ -203,14 +217,14 @@ class ArmPath:
 
     def sample(self, t_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(p (3,) [m], R (3, 3), twist (6,) [m/s, rad/s], acceleration (6,) [m/s^2, rad/s^2])`` at ``t_ns``."""
-        t, ts = (t_ns - self.t0_ns) * 1e-9, self.times
+        t, ts = int(t_ns), self.stamps
         if t <= ts[0] or len(ts) == 1:
             return self.positions[0].copy(), self.rotations[0].copy(), np.zeros(6), np.zeros(6)
         if t >= ts[-1]:
             return self.positions[-1].copy(), self.rotations[-1].copy(), np.zeros(6), np.zeros(6)
         k = int(np.searchsorted(ts, t, side="right")) - 1
-        h = ts[k + 1] - ts[k]
-        s = (t - ts[k]) / h
+        h = self._h(k)
+        s = (t - int(ts[k])) / int(ts[k + 1] - ts[k])
         c = self._coefficients(k)
         s2, s3 = s * s, s * s * s
         x = np.array([2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, 3 * s2 - 2 * s3, s3 - s2]) @ c

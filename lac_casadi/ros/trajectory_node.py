@@ -1,9 +1,10 @@
 """``lac-casadi ros trajectory``: the flange targets, as one ``nav_msgs/Path`` per arm.
 
 At ``rate`` Hz it publishes, on ``/lac/<arm>/target_path``, the arm's flange poses (world frame)
-at the run times from one horizon step before now to ``horizon + 2`` steps after it, one update
+at the run times from one horizon step before now to ``horizon + 4`` steps after it, one update
 period apart, each pose stamped with its time: the poses the planner's horizon and the
-controller's interpolation need. The poses come from the scenario's trajectory or a
+controller's interpolation need, and two more for the planner's solve ahead
+(:data:`~lac_casadi.ros.planner_node.AHEAD_PATH_MARGIN`). The poses come from the scenario's trajectory or a
 trajectory CSV; before the run's time 0 and after the trajectory's end they hold its ends.
 """
 
@@ -62,7 +63,7 @@ def run_trajectory(opts: TrajectoryOptions) -> int:
     writers = {a: node.bus.writer(target_path_topic(a), PathMsg) for a in arms}
     node.ready(default_delay_s=0.0)
     start, sent = node.start_ns, 0
-    offsets = np.arange(-1, sc.horizon + 3)
+    offsets = np.arange(-1, sc.horizon + 5)  # N + 4 ahead: solving ahead needs 2 past the horizon
     while not node.stop.is_set():
         k_now = (now_ns() - start) // step_ns
         stamps = start + (k_now + offsets) * step_ns

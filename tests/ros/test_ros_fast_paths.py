@@ -189,6 +189,15 @@ def test_paths_that_share_poses_give_the_same_targets_bit_for_bit_there():
     for got, want in zip(paths[0].sample_many(shared)[:2], paths[1].sample_many(shared)[:2], strict=True):
         assert np.array_equal(got, want)
     assert np.array_equal(paths[0].sample_many(older[-1:])[1][0], paths[0].rotations[-1])
+    # between the poses, where both paths' segment and five-pose slope stencils are the same (two poses
+    # in from either path's ends), every output is the same bit for bit: the times enter as whole-ns
+    # differences (1.3 ms and 7.9 ms into the segments)
+    between = np.concatenate([newer[2:-4] + 1_300_000, newer[2:-4] + 7_900_000])
+    for got, want in zip(paths[0].sample_many(between), paths[1].sample_many(between), strict=True):
+        assert np.array_equal(got, want)
+    one = [paths[1].sample(int(t)) for t in between]
+    for j, got in enumerate(paths[0].sample_many(between)):  # the slow twin agrees (its own arithmetic)
+        np.testing.assert_allclose(got, np.array([o[j] for o in one]), atol=1e-9)
 
 
 def test_batched_quaternions_match_matrix_to_quat():

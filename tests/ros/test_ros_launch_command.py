@@ -54,14 +54,17 @@ def test_a_cut_solve_reaches_the_sims_metrics_through_the_planners_diagnostics(s
     res = SimpleNamespace(
         wall_time=4e-4, status=status, best_effort=False, success=True, q_traj=np.zeros((3, 14)), deadline_cut=cut
     )
-    _Planner._diagnose(planner, res, True, 7, np.zeros(14), 0.5, {}, solved_ahead=cut)
+    _Planner._diagnose(planner, res, True, 7, np.zeros(14), 0.5, {}, solved_ahead=cut, ahead_unused=not cut)
     wire = DiagnosticArray.deserialize(diagnostic_array(0, published).serialize())
-    sim = SimpleNamespace(metrics=MetricsAccumulator(2), planner_latency_ms=[], planner_marks={}, solved_ahead=0)
+    sim = SimpleNamespace(
+        metrics=MetricsAccumulator(2), planner_latency_ms=[], planner_marks={}, solved_ahead=0, ahead_unused=0
+    )
     sim._planner_status = lambda st, t: _Sim._planner_status(sim, st, t)
     _Sim._planner_diagnostics(sim, wire, 0.0)
     metrics = sim.metrics.metrics(0.001, 1.0)
     assert metrics["deadline_cut_solves"] == counted and metrics["failed_solves"] == 0
-    assert sim.solved_ahead == counted  # the planner's solved_ahead flag, counted for ros.json
+    # the planner's solved_ahead and ahead_unused flags, counted for ros.json
+    assert (sim.solved_ahead, sim.ahead_unused) == (counted, 1 - counted)
     assert sim.metrics.solve_ms == [pytest.approx(0.4)]
 
 
@@ -88,6 +91,7 @@ def test_unreadable_planner_diagnostics_are_reported_and_the_sim_goes_on(values,
         planner_latency_ms=[],
         planner_marks={},
         solved_ahead=0,
+        ahead_unused=0,
         node=SimpleNamespace(report=lambda level, message: reports.append((level, message))),
     )
     sim._planner_status = lambda st, t: _Sim._planner_status(sim, st, t)

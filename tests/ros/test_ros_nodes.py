@@ -158,8 +158,11 @@ def test_launch_streams_plans_and_joint_states(launched):
     assert ros["joint_states_rate_hz"] >= 250, load
     assert np.isfinite(ros["latency_in_sim_ms_median"]) and np.isfinite(ros["latency_from_write_ms_median"])
     # the planner solves ahead by default: its plans reach the sim counted as such (an update it is
-    # late for, on a loaded runner, is solved from its sample instead)
-    assert 0 < ros["plans_solved_ahead"] <= ros["plans_applied"], load
+    # late for, on a loaded runner, is solved from its sample instead); each count is of solves, whose
+    # plans were applied, refused, or not published (a failed solve)
+    failed = json.loads((out / "metrics.json").read_text())["metrics"]["failed_solves"]
+    solves = ros["plans_applied"] + ros["plans_rejected"] + failed
+    assert 0 < ros["plans_solved_ahead"] <= solves and 0 <= ros["solves_ahead_unused"] <= solves, load
 
 
 def test_launch_breaks_the_latency_down_by_stage(launched, robot):
