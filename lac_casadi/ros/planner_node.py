@@ -80,6 +80,7 @@ __all__ = [
     "AHEAD_LEAD",
     "AHEAD_PATH_MARGIN",
     "AHEAD_PAUSE",
+    "CATCH_UP",
     "PlannerOptions",
     "UpdateGrid",
     "run_planner",
@@ -105,6 +106,12 @@ AHEAD_PATH_MARGIN = 2
 # for them, so that the update grid starts at the first sample, as the updates of `run` start at t = 0
 # (a grid a period later takes another nullspace path: flange errors 10 % off `run`'s were measured).
 FIRST_PATHS_WAIT = 1.0
+
+
+# A planner that wakes late catches up on the updates due at most this many periods before its newest
+# sample (the /joint_states reader keeps the last 10 samples: 20 ms at 500 Hz); further behind, it skips
+# to the recent ones (UpdateGrid.pick).
+CATCH_UP = 2
 
 
 class UpdateGrid:
@@ -139,11 +146,22 @@ class UpdateGrid:
 
     def pick(self, stamps: list[int]) -> int | None:
         """Which of the samples waiting (their stamps, oldest first) to plan from next: the oldest on
-        the grid (:meth:`on_grid`), else the newest; ``None`` for none. A planner that wakes late,
-        with the due sample and later ones waiting, plans from the due one and then from each later
-        one on the grid in turn, as ``run --realtime`` makes every update whatever its solves take."""
-        on = [i for i, s in enumerate(stamps) if self.on_grid(s)]
-        return on[0] if on else (len(stamps) - 1 if stamps else None)
+        the grid (:meth:`on_grid`) at most :data:`CATCH_UP` periods before the newest, else the
+        newest; ``None`` for none. A planner that wakes late, with the due sample and later ones
+        waiting, plans from the due one and then from each later one on the grid in turn, as
+        ``run --realtime`` makes every update whatever its solves take; one further behind skips
+        to the recent grid times, so that its plans do not stay behind."""
+        if not stamps:
+            return None
+        recent = stamps[-1] - CATCH_UP * self.period_ns
+        on = [i for i, s in enumerate(stamps) if self.on_grid(s) and s >= recent]
+        return on[0] if on else len(stamps) - 1
+
+    def skipped(self, stamp: int) -> int:
+        """How many grid times an update from the sample stamped ``stamp`` passes over without an update."""
+        if self.next_ns is None:
+            return 0
+        return max((stamp + self.period_ns // 20 - self.next_ns) // self.period_ns, 0)
 
     def advance(self, stamp: int) -> None:
         """An update was made from the sample stamped ``stamp``: the next is due at the grid time after it."""
@@ -159,7 +177,8 @@ class PlannerOptions:
 
     Attributes:
         scenario: The scenario (robot, weights, update rate, horizon).
-        max_sample_age_s: A joint state older than this on arrival is skipped as stale [s].
+        max_sample_age_s: A joint state older than this when taken, or when it is to be planned from
+            after waiting (:meth:`_Planner.next_sample`), is skipped as stale [s].
         domain: The DDS domain (``None``: ``$ROS_DOMAIN_ID`` or 0).
         wait_start: Say ``ready`` and take the stop from stdin (``lac-casadi ros launch``).
         quiet: No diagnostics on stderr.
@@ -268,8 +287,8 @@ class _Planner:
     def next_sample(self, marks: dict[str, int]) -> tuple[int, np.ndarray] | None:
         """The valid joint state to plan from next (:meth:`UpdateGrid.pick`: the oldest on the update grid,
         else the newest), or ``None``; each new one is checked (and a bad one reported). The samples after
-        the one returned wait for the next call (:attr:`waiting`) until they are older than the oldest
-        sample planned from (``max_sample_age_s``)."""
+        the one returned wait for the next call (:attr:`waiting`), and are dropped there once older than
+        ``max_sample_age_s``."""
         msgs = Bus.take(self.js_reader)
         now = marks["taken"] = now_ns()
         valid = [w for w in self.waiting if now - w[0] <= self.js_guard.max_age_ns]
@@ -355,6 +374,9 @@ class _Planner:
         self.solved_ahead += solved_ahead
         unused = ahead is not None and not solved_ahead
         self._count_unused(unused, solved_ahead)
+        skipped = self.grid.skipped(stamp)
+        if skipped:
+            self.node.report(WARN, f"{skipped} updates skipped: no fresh sample for them (the planner behind)")
         self.grid.advance(stamp)
         usable = (res.success or res.best_effort) and bool(np.all(np.isfinite(res.q_traj)))
         latency_ms = float("nan")

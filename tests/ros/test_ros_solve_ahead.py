@@ -28,8 +28,9 @@ def planners():
     for ahead in (True, False):
         domain = fresh_domain()
         node = Node("planner", domain, quiet=True)
-        node.report = lambda level, message, values=None, ahead=ahead: reports.append((ahead, level, message))
         made.append((node, _Planner(PlannerOptions("collision", domain=domain, quiet=True, solve_ahead=ahead), node)))
+        # the reports from here on (not the set-up's, such as a note on building the solver)
+        node.report = lambda level, message, values=None, ahead=ahead: reports.append((ahead, level, message))
     yield made[0][1], made[1][1], reports
     for node, _ in made:
         node.close()
@@ -176,7 +177,7 @@ def test_an_update_the_planner_is_late_for_is_not_solved_ahead(robot):
         node.close()
 
 
-def test_the_first_update_waits_for_paths_that_come_just_after_its_sample(planners, robot):
+def test_the_first_update_waits_for_paths_that_come_just_after_its_sample(planners, robot, monkeypatch):
     """The first sample comes before the first paths (the sim writes it just before time 0, the trajectory
     node its paths at time 0): the first update waits for them, so the update grid starts at that sample."""
     ahead, _, reports = planners
@@ -191,6 +192,7 @@ def test_the_first_update_waits_for_paths_that_come_just_after_its_sample(planne
                 ahead.paths.update(arm, path)
 
     ahead.poll_paths = poll
+    monkeypatch.setattr(planner_node, "FIRST_PATHS_WAIT", 100.0)  # a loaded machine may take long over 5 reads
     ahead.update(start, sc.q_init, {})
     assert len(polls) == 5 and ahead.solves == 1 and ahead.base_ns == start and not reports
     assert ahead.warm is not None and ahead.grid.next_ns == start + ahead.period_ns
@@ -214,7 +216,9 @@ def test_samples_taken_after_the_one_planned_from_wait_for_the_next_update(plann
 
     ahead, _, _ = planners
     names, period = list(robot.joint_names), ahead.period_ns
-    t0 = now_ns() - 3 * period  # samples of the last 30 ms: fresh (at most 50 ms old)
+    t0 = 1_800_000_000_000_000_000
+    clock = [t0 + 3 * period]  # the samples below are then of the last 30 ms: fresh (at most 50 ms old)
+    monkeypatch.setattr(planner_node, "now_ns", lambda: clock[0])
     inbox = [[joint_state_msg(names, t0 + 2_000_000 * i, np.zeros(robot.nq)) for i in range(14)]]
     monkeypatch.setattr(planner_node.Bus, "take", staticmethod(lambda reader: inbox.pop() if inbox else []))
     ahead.grid.advance(t0)  # an update was made at t0: the next is due at t0 + 10 ms
@@ -224,6 +228,16 @@ def test_samples_taken_after_the_one_planned_from_wait_for_the_next_update(plann
     ahead.grid.advance(got[0])
     assert ahead.next_sample({})[0] == t0 + 2 * period  # from the samples left waiting
     assert [s for s, _ in ahead.waiting] == [t0 + 2_000_000 * i for i in range(11, 14)]
-    ahead.js_guard.max_age_ns = now_ns() - (t0 + 2_000_000 * 12) - 1  # the 22 and 24 ms samples turn stale
+    clock[0] = t0 + 2_000_000 * 12 + ahead.js_guard.max_age_ns + 1  # the 22 and 24 ms samples turn stale
     ahead.grid.advance(t0 + 2 * period)
     assert ahead.next_sample({})[0] == t0 + 2_000_000 * 13 and ahead.waiting == []  # none on the grid: the newest
+
+
+def test_an_update_past_grid_times_without_one_is_reported(planners, robot):
+    ahead, _, reports = planners
+    sc = load_scenario("collision", robot=robot)
+    start = now_ns() + 30_000_000_000
+    step((ahead,), sc, start, 0, sc.q_init)
+    step((ahead,), sc, start, 3, sc.q_init)  # the samples of 10 and 20 ms never came
+    assert [m for _, _, m in reports] == ["2 updates skipped: no fresh sample for them (the planner behind)"]
+    assert ahead.grid.next_ns == start + 4 * ahead.period_ns

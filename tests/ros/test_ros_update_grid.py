@@ -83,14 +83,17 @@ def test_a_planner_waking_late_plans_from_the_due_sample_among_those_taken():
     assert grid.pick([10 * MS - PERIOD // 20, 12 * MS]) == 0  # just before the grid time counts as it
     assert grid.pick([11 * MS, 13 * MS]) == 1  # none on the grid: the newest (an update off the grid)
     assert grid.pick([10 * MS, 20 * MS, 22 * MS]) == 0  # more than a period late: the due one first
+    # more than CATCH_UP periods behind the newest: the recent grid times (the plans would stay behind)
+    assert grid.pick([10 * MS, 20 * MS, 30 * MS, 32 * MS]) == 1
     assert grid.pick([0, 2 * MS]) == 1 and not grid.on_grid(0)  # before the update due: not on the grid
 
 
 def test_a_planner_more_than_a_period_late_catches_up_on_every_update():
-    """A first solve of 25 ms: the samples up to 24 ms wait; the planner then plans 10 ms and 20 ms in turn
-    from the ones left waiting (as the planner node keeps them), and every grid time gets its update."""
+    """A first solve of 25 ms: the samples up to 24 ms wait (the reader's last 10); the planner then plans
+    10 ms and 20 ms in turn from the ones left waiting (as the planner node keeps them), and every grid
+    time gets its update."""
     grid, made, waiting = UpdateGrid(PERIOD), [], []
-    batches = [[0], [2 * MS * i for i in range(1, 13)], [26 * MS], [28 * MS], [30 * MS], [32 * MS]]
+    batches = [[0], [2 * MS * i for i in range(3, 13)], [26 * MS], [28 * MS], [30 * MS], [32 * MS]]
     for batch in batches:
         waiting += batch
         while waiting:
