@@ -2,8 +2,9 @@
 
 The two rollouts of the bench's worst-case section (N = 10: the bench motion, and the one where joint
 bounds and velocity limits bind) are driven by the gn solver built with ``-DLAC_POSE_CURV=1``, whose
-stage blocks add the pose term's second-order part (gn_sqp.c's ``lac_pose_model``; dropped for the
-rest of a solve whose QP finds the model indefinite). At each update the same request is solved
+stage blocks add the pose term's second-order part of each arm whose pose error is above
+``POSE_CURVATURE_GATE`` (0.5 mm; gn_sqp.c's ``lac_pose_model``; dropped for the rest of a solve whose
+QP finds the model indefinite). At each update the same request is solved
 again by the solver as generated (the default), whose model has the Gauss-Newton blocks alone,
 warm-started from its own previous plan (:func:`~lac_casadi.experiments.paired.compare_builds`).
 The two take turns to solve first.
@@ -12,8 +13,10 @@ Printed per rollout: the SQP iterations and QP working-set changes per update (m
 build; their C-measured solve times and the time in their QPs (median, p99, p99.9, max, in ms) with
 the ratio of each to the Gauss-Newton build's; and the largest difference of the two plans (both
 converge to the tolerance; along the flat self-motion directions the plans may differ by more).
+Then each build's closed loop on ``--scenario`` (``run --mode horizon``; ``none`` skips it): SQP
+iterations per update, C-measured solve times, minimum distance and largest flange position error.
 
-    python benchmarks/pose_curvature.py [--updates 2500] [--out CACHE]
+    python benchmarks/pose_curvature.py [--updates 2500] [--out CACHE] [--scenario collision]
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ def main(argv: list[str] | None = None) -> int:
         "pose curvature",
         "Gauss-Newton",
         "the pose curvature in the model against the Gauss-Newton blocks alone",
+        scenario="collision",
     )
 
 

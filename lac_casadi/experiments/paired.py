@@ -29,6 +29,7 @@ __all__ = [
     "PairedUpdate",
     "build_comparison_lines",
     "build_comparison_main",
+    "closed_loop_build_lines",
     "compare_builds",
 ]
 
@@ -205,13 +206,15 @@ def build_comparison_main(
     label: str,
     baseline_label: str,
     subject: str,
+    scenario: str | None = None,
 ) -> int:
     """The command line of a benchmark that compares two builds of the gn solver, each the generated
     code with extra compiler ``flags`` (``()``: as generated; ``benchmarks/reduced_start.py``,
     ``pose_curvature.py``): ``--updates`` per rollout and ``--out`` (the cache), then
     :func:`compare_builds` and its table, with the machine reference before and after. ``doc``: the
     script's docstring (its first line is the description); ``subject``: what is compared, for the
-    heading."""
+    heading. With a ``scenario``, also ``--scenario`` (that by default; ``none`` skips it): each
+    build's closed loop on it (:func:`closed_loop_build_lines`)."""
     import argparse
 
     from ..codegen import load_solver
@@ -224,6 +227,8 @@ def build_comparison_main(
     ap = argparse.ArgumentParser(description=doc.splitlines()[0])
     ap.add_argument("--updates", type=int, default=2500, help="warm-started updates per rollout (default 2500)")
     ap.add_argument("--out", default=None, help="cache folder of the generated solvers (default: as lac-casadi's)")
+    if scenario is not None:
+        ap.add_argument("--scenario", default=scenario, help=f"closed-loop scenario ('none': skip; default {scenario})")
     args = ap.parse_args(argv)
 
     problem = LacProblem(load_robot(), ProblemConfig(horizon=WORST_CASE_HORIZON))
@@ -242,4 +247,60 @@ def build_comparison_main(
     print(f"({names[0]} against {names[1]}); machine reference {before:.1f} ms before, {after:.1f} ms after")
     print()
     print("\n".join(build_comparison_lines(rows, label, baseline_label)), flush=True)
+    if scenario is not None and args.scenario != "none":
+        print()
+        builds = {label: flags, baseline_label: baseline_flags}
+        print("\n".join(closed_loop_build_lines(builds, args.scenario, args.out)), flush=True)
     return 0
+
+
+def closed_loop_build_lines(builds: dict[str, tuple[str, ...]], scenario: str, out: str | None = None) -> list[str]:
+    """A table of gn builds (label: extra compiler flags, ``()`` as generated) in the closed loop of
+    ``scenario`` (``run --mode horizon``, the compiled loop): each build's SQP iterations per update
+    (mean / max) and C-measured solve times from its ``last_stats`` after every solve, and the run's
+    minimum distance and largest flange position error."""
+    from ..codegen import load_solver
+    from ..codegen.build import NATIVE_FLAGS
+    from ..paths import cache_dir
+    from ..robots import load_robot
+    from ..sim.simulate import RunSettings, planner_problem, simulate
+    from ..tasks.scenarios import load_scenario
+
+    robot = load_robot()
+    sc = load_scenario(scenario, robot=robot)
+    settings = RunSettings(
+        duration=sc.duration, mode="horizon", lac_rate=sc.lac_rate, horizon=sc.horizon, build_generated=True,
+        generated_dir=str(cache_dir(out)),
+    )  # fmt: skip
+    problem = planner_problem(robot, settings)
+    lines = [
+        f"Closed loop, scenario {scenario} (`run --mode horizon`), each build in its own run:",
+        "",
+        "| build | updates | iterations mean / max | C median [ms] | C p99 | C max | min distance [mm] "
+        "| position max [mm] |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for label, flags in builds.items():
+        solver = load_solver(problem, "gn", out=out, flags=(*NATIVE_FLAGS, *flags) if flags else None, log=False)
+        read = stats_reader(solver.last_stats, ("iterations", "t_total"))
+        seen: list[tuple[int, float]] = []
+        solve = solver.backend.solve
+
+        def recorded(x0: Any, p: Any, warm: Any = None, solve: Any = solve, read: Any = read, seen: list = seen) -> Any:
+            result = solve(x0, p, warm)
+            seen.append(read())
+            return result
+
+        solver.backend.solve = recorded  # the instance attribute shadows the method: every solve passes here
+        res = simulate(
+            robot, sc.trajectory, sc.q_init, settings, weights=sc.weights, gains=sc.gains, attach_bar=sc.bar,
+            solver=solver,
+        )  # fmt: skip
+        it, t = np.array(seen, dtype=float).T
+        t = 1e3 * t
+        lines.append(
+            f"| {label} | {len(it)} | {it.mean():.2f} / {it.max():.0f} | {np.median(t):.3f} | "
+            f"{np.percentile(t, 99):.3f} | {t.max():.3f} | {1e3 * res.metrics['min_distance_m']:.2f} | "
+            f"{1e3 * res.metrics['position_max_m']:.4f} |"
+        )
+    return lines

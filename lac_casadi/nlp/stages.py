@@ -39,7 +39,19 @@ from .terms import (
 )
 
 # TARGET_PER_ARM and TERM_NAMES are re-exported: the stage's inputs and outputs are laid out by them.
-__all__ = ["TARGET_PER_ARM", "TERM_NAMES", "FusedStage", "StageFunctions", "build_fused_stage", "build_stage"]
+# [m] the pose curvature (FusedStage.pose_curvature) covers an arm whose pose error, as
+# ||p - p_d||^2 + pose_length ||R - R_d||_F^2 / 8, is above this squared
+POSE_CURVATURE_GATE = 5e-4
+
+__all__ = [
+    "POSE_CURVATURE_GATE",
+    "TARGET_PER_ARM",
+    "TERM_NAMES",
+    "FusedStage",
+    "StageFunctions",
+    "build_fused_stage",
+    "build_stage",
+]
 
 
 @dataclass(frozen=True)
@@ -230,7 +242,10 @@ class FusedStage:
             triangle of the pose term's second-order part, the exact Hessian of
             w_1 f_1 less its Gauss-Newton block 2 w_1 J_1' J_1, i.e.
             2 w_1 sum_i r_i d^2 r_i / dq^2 over the pose residuals r (indefinite in
-            general; large where a target is out of reach).
+            general; large where a target is out of reach), of the arms whose pose error
+            is above :data:`POSE_CURVATURE_GATE` (the others' parts are left out: where a
+            flange tracks, the other terms' second-order parts cancel its part along the
+            self-motion).
     """
 
     evaluate: ca.Function
@@ -328,8 +343,16 @@ def build_fused_stage(sym: SymbolicModel, config: ProblemConfig) -> FusedStage:
     value_fn = ca.Function("lac_stage_value", [q, target, w], ca.cse([value]), ["q", "target", "w"], ["f"])
     # r_i d^2 r_i = c_i d^2 x_i with c = 2 w_1 scale * r1 (r1 = scale * (x - x_d)), held constant
     # while the flange stack x is differentiated twice: a Hessian of c'x, not of the cost
+    # arm by arm, and only where the arm's pose error is above POSE_CURVATURE_GATE
     c = ca.SX.sym("c", flange.shape[0])
     weighted_flange = ca.Function("lac_weighted_flange_hessian", [q, c], [ca.hessian(ca.dot(c, flange), q)[0]])
-    S = ca.densify(ca.tril(weighted_flange(q, 2 * w[0] * ca.DM(scale) * r1)))
+    coeff = 2 * w[0] * ca.DM(scale) * r1
+    gate = POSE_CURVATURE_GATE**2 / config.pose_length
+    S = 0
+    for a in range(n_arms):
+        rows = slice(a * TARGET_PER_ARM, (a + 1) * TARGET_PER_ARM)
+        c_a = ca.vertcat(*[coeff[i] if rows.start <= i < rows.stop else 0 for i in range(flange.shape[0])])
+        S = S + ca.if_else(ca.sumsqr(r1[rows]) > gate, weighted_flange(q, c_a), 0)
+    S = ca.densify(ca.tril(S))
     curvature = ca.Function("lac_stage_pose_curvature", [q, target, w], ca.cse([S]), ["q", "target", "w"], ["S"])
     return FusedStage(evaluate, value_fn, curvature)

@@ -102,6 +102,36 @@ def test_pose_curvature_is_the_exact_hessian_of_the_pose_term_less_its_gauss_new
     assert largest > 1e-2
 
 
+def test_pose_curvature_covers_only_the_arms_whose_pose_error_is_beyond_the_gate(sym, rng):
+    """An arm within POSE_CURVATURE_GATE of its target adds nothing to S; an arm beyond it adds its
+    whole second-order part. Reference: the exact Hessian less the Gauss-Newton block, with the
+    gated arm's target moved onto its flange (a zero residual has no second-order part)."""
+    from lac_casadi.nlp.stages import POSE_CURVATURE_GATE as gate
+
+    problem = LacProblem(sym, ProblemConfig(horizon=2))
+    fused, stage = problem.fused_stage(), problem.stage
+    w = np.array([1000.0, 1e-3, 1.0, 1.0, 1e-8])
+    only_pose = np.array([1000.0, 0.0, 0.0, 0.0, 0.0])
+    direction = np.array([0.6, -0.48, 0.64])  # a unit vector
+
+    def second_order(q, shift):
+        target = problem.pack_targets(hold_request(problem, q, shift=shift))[:, 0]
+        exact = np.asarray(stage.exact_hessian(q, target, only_pose))
+        return np.tril(exact - np.asarray(stage.hessian(q, target, np.sqrt(only_pose)))), exact, target
+
+    for q in _configs(problem, rng, 4):
+        far, near, beyond = 0.05 * direction, 0.4 * gate * direction, 1.5 * gate * direction
+        S_none = np.asarray(fused.pose_curvature(q, second_order(q, [near, -near])[2], w))
+        assert not S_none.any(), "both arms within the gate: no second-order part"
+        for shifts, gated in (([far, near], [far, 0 * near]), ([near, far], [0 * near, far]), ([beyond, far], None)):
+            ungated, exact, target = second_order(q, shifts)
+            ref = ungated if gated is None else second_order(q, gated)[0]
+            S = np.asarray(fused.pose_curvature(q, target, w))
+            np.testing.assert_allclose(S, ref, rtol=1e-8, atol=1e-10 * np.abs(exact).max())
+            if gated is not None:  # the near arm's own part is there to leave out
+                assert np.abs(ungated - ref).max() > 1e-6 * np.abs(ref).max()
+
+
 def _rollout_requests(problem, n, seed):
     """Requests with moving targets and a moving history, and shifted initial guesses."""
     rng = np.random.default_rng(seed)

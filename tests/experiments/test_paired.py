@@ -6,7 +6,12 @@ from types import SimpleNamespace
 
 from lac_casadi.codegen import load_solver
 from lac_casadi.codegen.build import NATIVE_FLAGS
-from lac_casadi.experiments.paired import PairedSolver, build_comparison_lines, compare_builds
+from lac_casadi.experiments.paired import (
+    PairedSolver,
+    build_comparison_lines,
+    closed_loop_build_lines,
+    compare_builds,
+)
 from lac_casadi.experiments.worst_case import WORST_CASE_HORIZON
 from lac_casadi.nlp import LacProblem, ProblemConfig, SolverOptions, Weights
 
@@ -82,3 +87,17 @@ def test_reduced_start_and_start_on_h_give_the_same_plans(sym, generated_cache):
     table = [line for line in lines if line.startswith("| bench |") or line.startswith("| binding |")]
     assert [line.split(" | ")[1] for line in table] == ["on H (baseline)", "reduced"] * 2
     assert all(line.split(" | ")[8].startswith("1.00 / 1.00 / 1.00") for line in table[::2])  # baseline / itself
+
+
+def test_closed_loop_build_lines_records_every_solve_of_each_build(generated_cache):
+    """Two labels of the same build: one table row each, every plan of the run counted (the
+    scenario's 3.5 s at 100 Hz), and the same iterations and run metrics in both (the loop is
+    deterministic; only the timings may differ)."""
+    lines = closed_loop_build_lines({"first": (), "second": ()}, "collision", str(generated_cache))
+    rows = [line.split("|")[1:-1] for line in lines if line.startswith("| first") or line.startswith("| second")]
+    assert [r[0].strip() for r in rows] == ["first", "second"]
+    first, second = ([c.strip() for c in r] for r in rows)
+    assert int(first[1]) == 350, first
+    mean, most = (float(v) for v in first[2].split("/"))
+    assert 1.0 <= mean <= most, first
+    assert (first[1], first[2], first[6], first[7]) == (second[1], second[2], second[6], second[7])

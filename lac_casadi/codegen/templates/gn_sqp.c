@@ -256,8 +256,10 @@ static int lac_eval_cost(lac_solver* s, const double* x, const double* p, double
  * is out of reach the residuals stay large, and the Gauss-Newton model, which drops S_k, overstates
  * the cost's curvature along the steps: they then deliver a steady multiple of their predicted
  * decrease and the SQP converges linearly (docs/performance.md). With S_k the model is the exact
- * Hessian but for the second-order parts of f2 and f4. Where the flanges track their targets those
- * cancel S_k along the self-motion, and S_k alone overstates the curvature there: hence opt-in.
+ * Hessian but for the second-order parts of f2 and f4. Where a flange tracks its target those
+ * cancel its part of S_k along the self-motion, and that part alone overstates the curvature there:
+ * so S_k holds only the parts of arms whose pose error is above POSE_CURVATURE_GATE (0.5 mm, in
+ * lac_stage_pose_curvature itself). Opt-in (docs/performance.md).
  * S_k is indefinite in general; the QP's factorisation says when the model is (lac_solve_packed
  * then drops S for the rest of the solve). `shift`: the previous solve's values serve stage k when
  * its inputs (q_k, target_k, w1) are bitwise those of stage k + 1 there, as lac_eval_full reuses
