@@ -60,6 +60,7 @@ from .bench_report import PEER_NAMES, TARGETS, BenchEntry, BenchReport, check_ta
 from .worst_case import (
     DEADLINE_LABEL,
     PLAIN_LABEL,
+    POSE_CURVATURE_LABEL,
     WORST_CASE_DEADLINE_S,
     WORST_CASE_HORIZON,
     WORST_CASE_STATS,
@@ -327,8 +328,8 @@ def run_bench(
 def _worst_case_solvers(problem: LacProblem, out: Path) -> tuple[LacProblem, Solver, dict[str, tuple[Solver, str]]]:
     """The N = 10 problem of the worst-case section, its generated gn solver and the variants run
     beside it (:func:`worst_case`): the same solver with a deadline of
-    :data:`WORST_CASE_DEADLINE_S`, and the plain Gauss-Newton build (``-DLAC_SECANT=0``); all
-    checked for their statistics."""
+    :data:`WORST_CASE_DEADLINE_S`, the plain Gauss-Newton build (``-DLAC_SECANT=0``) and the
+    build with the opt-in pose curvature (``-DLAC_POSE_CURV=1``); all checked for their statistics."""
     from ..codegen import load_solver
     from ..codegen.build import NATIVE_FLAGS
 
@@ -338,6 +339,7 @@ def _worst_case_solvers(problem: LacProblem, out: Path) -> tuple[LacProblem, Sol
     solver = _makers(prob_wc, out)["gn-generated"]()
     deadline = load_solver(prob_wc, "gn", SolverOptions(deadline=WORST_CASE_DEADLINE_S), out=out)
     plain = load_solver(prob_wc, "gn", SolverOptions(), out=out, flags=(*NATIVE_FLAGS, "-DLAC_SECANT=0"))
+    curvature = load_solver(prob_wc, "gn", SolverOptions(), out=out, flags=(*NATIVE_FLAGS, "-DLAC_POSE_CURV=1"))
     variants = {
         DEADLINE_LABEL: (
             deadline,
@@ -348,8 +350,13 @@ def _worst_case_solvers(problem: LacProblem, out: Path) -> tuple[LacProblem, Sol
             plain,
             "the same solver built without the stage blocks' secant correction (`-DLAC_SECANT=0`)",
         ),
+        POSE_CURVATURE_LABEL: (
+            curvature,
+            "the same solver built with the opt-in pose curvature (`-DLAC_POSE_CURV=1`: each arm's second-order "
+            "pose term in the stage blocks while its pose error is above 0.5 mm)",
+        ),
     }
-    for s in (solver, deadline, plain):
+    for s in (solver, deadline, plain, curvature):
         stats_reader(s.last_stats, WORST_CASE_STATS)
     return prob_wc, solver, variants
 

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from .worst_case import worst_case_lines
+from .worst_case import POSE_CURVATURE_LABEL, worst_case_lines
 
 __all__ = [
     "LIBRARY_NAMES",
@@ -169,6 +169,15 @@ def check_targets(report: BenchReport) -> list[dict[str, Any]]:
                 g, name = group["all"], f"worst case, {label}"
                 check(f"{name}: C-measured update max [ms]", g["c_total_ms"]["max"], TARGETS["worst_c_max_ms"])
                 check(f"{name}: update p99.9 [ms]", g["wall_ms"]["p99_9"], TARGETS["worst_wall_p999_ms"])
+            if label == POSE_CURVATURE_LABEL:  # the opt-in model: the same three targets as the default build
+                g, name = group["all"], f"worst case, {label}"
+                check(f"{name}: C-measured update max [ms]", g["c_total_ms"]["max"], TARGETS["worst_c_max_ms"])
+                check(f"{name}: update p99.9 [ms]", g["wall_ms"]["p99_9"], TARGETS["worst_wall_p999_ms"])
+                check(
+                    f"{name}: converged update median [ms]",
+                    g["converged_wall_median_ms"],
+                    TARGETS["worst_converged_median_ms"],
+                )
         limit = TARGETS["worst_binding_fraction"]
         check("worst case: binding updates with active QP constraints", binding["qp_active_fraction"], limit, op=">")
         check("worst case: binding plans on a bound or velocity limit", binding["plan_binding_fraction"], limit, op=">")

@@ -27,6 +27,7 @@ __all__ = [
     "BINDING_TOLERANCE",
     "DEADLINE_LABEL",
     "PLAIN_LABEL",
+    "POSE_CURVATURE_LABEL",
     "WORST_CASE_DEADLINE_S",
     "UpdateRecords",
     "WORST_CASE_HORIZON",
@@ -47,6 +48,7 @@ BINDING_TOLERANCE = 1e-9  # [rad] a plan this close to a joint bound or a veloci
 WORST_CASE_DEADLINE_S = 0.8e-3
 DEADLINE_LABEL = f"deadline {1e3 * WORST_CASE_DEADLINE_S:g} ms"
 PLAIN_LABEL = "plain Gauss-Newton"
+POSE_CURVATURE_LABEL = "pose curvature"
 
 
 def stats_reader(stats: Any, names: tuple[str, ...]) -> Callable[[], tuple[Any, ...]]:

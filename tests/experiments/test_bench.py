@@ -357,6 +357,31 @@ def test_worst_case_checks_and_table():
     assert "2 x `Solve_Succeeded; joint velocity limits violated by # rad per step`" in text
 
 
+def test_worst_case_checks_cover_the_deadline_and_pose_curvature_variants_and_no_other():
+    from lac_casadi.experiments.worst_case import DEADLINE_LABEL, PLAIN_LABEL, POSE_CURVATURE_LABEL
+
+    report = _report(12.0, 2.0, 1e-8)
+    summary = worst_case_summary(_records())
+    fast = {**summary, "c_total_ms": {**summary["c_total_ms"], "max": 0.5}, "converged_wall_median_ms": 0.2}
+    group = {"bench": summary, "binding": summary}
+    report.worst_case = {
+        "horizon": 10, **group, "all": summary,
+        "variants": {
+            DEADLINE_LABEL: {"about": "", **group, "all": summary},
+            PLAIN_LABEL: {"about": "", **group, "all": summary},
+            POSE_CURVATURE_LABEL: {"about": "", **group, "all": fast},
+        },
+    }  # fmt: skip
+    checks = {c["target"]: c for c in check_targets(report)}
+    name = f"worst case, {POSE_CURVATURE_LABEL}"
+    assert checks[f"{name}: C-measured update max [ms]"]["value"] == 0.5
+    assert checks[f"{name}: C-measured update max [ms]"]["met"]
+    assert checks[f"{name}: converged update median [ms]"]["value"] == 0.2
+    assert checks[f"{name}: update p99.9 [ms]"]["value"] == pytest.approx(0.999001)
+    assert f"worst case, {DEADLINE_LABEL}: update p99.9 [ms]" in checks
+    assert not [t for t in checks if PLAIN_LABEL in t]
+
+
 def test_bench_cli_worst_case_updates_flag():
     from lac_casadi.cli import build_parser
 
