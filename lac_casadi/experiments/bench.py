@@ -332,6 +332,7 @@ def _worst_case_solvers(problem: LacProblem, out: Path) -> tuple[LacProblem, Sol
     build with the opt-in pose curvature (``-DLAC_POSE_CURV=1``); all checked for their statistics."""
     from ..codegen import load_solver
     from ..codegen.build import NATIVE_FLAGS
+    from ..nlp.stages import POSE_CURVATURE_GATE
 
     prob_wc = problem
     if problem.horizon != WORST_CASE_HORIZON:
@@ -353,7 +354,7 @@ def _worst_case_solvers(problem: LacProblem, out: Path) -> tuple[LacProblem, Sol
         POSE_CURVATURE_LABEL: (
             curvature,
             "the same solver built with the opt-in pose curvature (`-DLAC_POSE_CURV=1`: each arm's second-order "
-            "pose term in the stage blocks while its pose error is above 0.5 mm)",
+            f"pose term in the stage blocks while its pose error is above {1e3 * POSE_CURVATURE_GATE:g} mm)",
         ),
     }
     for s in (solver, deadline, plain, curvature):

@@ -157,27 +157,23 @@ def check_targets(report: BenchReport) -> list[dict[str, Any]]:
     wc = report.worst_case
     if wc:
         everything, binding = wc["all"], wc["binding"]
-        check("worst case: C-measured update max [ms]", everything["c_total_ms"]["max"], TARGETS["worst_c_max_ms"])
-        check("worst case: update p99.9 [ms]", everything["wall_ms"]["p99_9"], TARGETS["worst_wall_p999_ms"])
-        check(
-            "worst case: converged update median [ms]",
-            everything["converged_wall_median_ms"],
-            TARGETS["worst_converged_median_ms"],
-        )
-        for label, group in wc.get("variants", {}).items():
-            if label.startswith("deadline"):  # the deadline bounds the C time; the wall time adds Python's
-                g, name = group["all"], f"worst case, {label}"
-                check(f"{name}: C-measured update max [ms]", g["c_total_ms"]["max"], TARGETS["worst_c_max_ms"])
-                check(f"{name}: update p99.9 [ms]", g["wall_ms"]["p99_9"], TARGETS["worst_wall_p999_ms"])
-            if label == POSE_CURVATURE_LABEL:  # the opt-in model: the same three targets as the default build
-                g, name = group["all"], f"worst case, {label}"
-                check(f"{name}: C-measured update max [ms]", g["c_total_ms"]["max"], TARGETS["worst_c_max_ms"])
-                check(f"{name}: update p99.9 [ms]", g["wall_ms"]["p99_9"], TARGETS["worst_wall_p999_ms"])
+
+        def tail(prefix: str, group: dict, median: bool = True) -> None:
+            check(f"{prefix}: C-measured update max [ms]", group["c_total_ms"]["max"], TARGETS["worst_c_max_ms"])
+            check(f"{prefix}: update p99.9 [ms]", group["wall_ms"]["p99_9"], TARGETS["worst_wall_p999_ms"])
+            if median:
                 check(
-                    f"{name}: converged update median [ms]",
-                    g["converged_wall_median_ms"],
+                    f"{prefix}: converged update median [ms]",
+                    group["converged_wall_median_ms"],
                     TARGETS["worst_converged_median_ms"],
                 )
+
+        tail("worst case", everything)
+        for label, group in wc.get("variants", {}).items():
+            if label.startswith("deadline"):  # the deadline bounds the C time; the wall time adds Python's
+                tail(f"worst case, {label}", group["all"], median=False)
+            elif label == POSE_CURVATURE_LABEL:  # the opt-in model: the same three targets as the default build
+                tail(f"worst case, {label}", group["all"])
         limit = TARGETS["worst_binding_fraction"]
         check("worst case: binding updates with active QP constraints", binding["qp_active_fraction"], limit, op=">")
         check("worst case: binding plans on a bound or velocity limit", binding["plan_binding_fraction"], limit, op=">")

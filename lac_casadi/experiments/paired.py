@@ -257,14 +257,16 @@ def build_comparison_main(
 def closed_loop_build_lines(builds: dict[str, tuple[str, ...]], scenario: str, out: str | None = None) -> list[str]:
     """A table of gn builds (label: extra compiler flags, ``()`` as generated) in the closed loop of
     ``scenario`` (``run --mode horizon``, the compiled loop): each build's SQP iterations per update
-    (mean / max) and C-measured solve times from its ``last_stats`` after every solve, and the run's
-    minimum distance and largest flange position error."""
+    (mean / max) and C-measured solve times, from its C statistics after every solve (the bench's
+    recorder), and the run's minimum distance and largest flange position error; the machine
+    reference after each run."""
     from ..codegen import load_solver
     from ..codegen.build import NATIVE_FLAGS
     from ..paths import cache_dir
     from ..robots import load_robot
     from ..sim.simulate import RunSettings, planner_problem, simulate
     from ..tasks.scenarios import load_scenario
+    from .bench import _Recorder, machine_reference_ms
 
     robot = load_robot()
     sc = load_scenario(scenario, robot=robot)
@@ -277,30 +279,22 @@ def closed_loop_build_lines(builds: dict[str, tuple[str, ...]], scenario: str, o
         f"Closed loop, scenario {scenario} (`run --mode horizon`), each build in its own run:",
         "",
         "| build | updates | iterations mean / max | C median [ms] | C p99 | C max | min distance [mm] "
-        "| position max [mm] |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| position max [mm] | machine reference after [ms] |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for label, flags in builds.items():
-        solver = load_solver(problem, "gn", out=out, flags=(*NATIVE_FLAGS, *flags) if flags else None, log=False)
-        read = stats_reader(solver.last_stats, ("iterations", "t_total"))
-        seen: list[tuple[int, float]] = []
-        solve = solver.backend.solve
-
-        def recorded(x0: Any, p: Any, warm: Any = None, solve: Any = solve, read: Any = read, seen: list = seen) -> Any:
-            result = solve(x0, p, warm)
-            seen.append(read())
-            return result
-
-        solver.backend.solve = recorded  # the instance attribute shadows the method: every solve passes here
+        flags_in = (*NATIVE_FLAGS, *flags) if flags else None
+        solver = load_solver(problem, "gn", out=out, flags=flags_in, log=False, progress=False)
+        recorder = _Recorder(solver)  # every backend solve passes through it
         res = simulate(
             robot, sc.trajectory, sc.q_init, settings, weights=sc.weights, gains=sc.gains, attach_bar=sc.bar,
             solver=solver,
         )  # fmt: skip
-        it, t = np.array(seen, dtype=float).T
-        t = 1e3 * t
+        stats = np.array(recorder.stats, dtype=float)
+        t, it = 1e3 * stats[:, 0], stats[:, 5]  # _Recorder's columns: t_total first, iterations last
         lines.append(
             f"| {label} | {len(it)} | {it.mean():.2f} / {it.max():.0f} | {np.median(t):.3f} | "
             f"{np.percentile(t, 99):.3f} | {t.max():.3f} | {1e3 * res.metrics['min_distance_m']:.2f} | "
-            f"{1e3 * res.metrics['position_max_m']:.4f} |"
+            f"{1e3 * res.metrics['position_max_m']:.4f} | {machine_reference_ms():.1f} |"
         )
     return lines

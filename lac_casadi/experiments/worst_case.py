@@ -298,11 +298,11 @@ def worst_case(
         updates: Warm-started updates in all (at least 2).
         weights: Objective weights (defaults if ``None``).
         variants: Other generated gn solvers of ``problem``, by label, each with a line that
-            says what it is (the bench's: the plain Gauss-Newton build, and the solver with a
-            deadline). Each runs the same two rollouts, right after ``solver``'s, so that all
-            meet the same machine; its records come under ``"<label> bench"`` and
-            ``"<label> binding"``, its summary under ``summary["variants"][label]`` (with the
-            line as ``"about"``).
+            says what it is (the bench's: the solver with a deadline, the plain Gauss-Newton
+            build and the build with the opt-in pose curvature). Each runs the same two
+            rollouts, right after ``solver``'s, so that all meet the same machine; its records
+            come under ``"<label> bench"`` and ``"<label> binding"``, its summary under
+            ``summary["variants"][label]`` (with the line as ``"about"``).
 
     Raises:
         InputError: fewer than 2 updates, or a solver without ``last_stats``.

@@ -40,7 +40,8 @@ from .terms import (
 
 # TARGET_PER_ARM and TERM_NAMES are re-exported: the stage's inputs and outputs are laid out by them.
 # [m] the pose curvature (FusedStage.pose_curvature) covers an arm whose pose error, as
-# ||p - p_d||^2 + pose_length ||R - R_d||_F^2 / 8, is above this squared
+# ||p - p_d||^2 + pose_length ||R - R_d||_F^2 / 8, is above this squared (an orientation error
+# alone: a rotation above 2 gate / sqrt(pose_length), 0.01 rad at the default pose_length)
 POSE_CURVATURE_GATE = 5e-4
 
 __all__ = [

@@ -130,6 +130,24 @@ def test_pose_curvature_covers_only_the_arms_whose_pose_error_is_beyond_the_gate
             np.testing.assert_allclose(S, ref, rtol=1e-8, atol=1e-10 * np.abs(exact).max())
             if gated is not None:  # the near arm's own part is there to leave out
                 assert np.abs(ungated - ref).max() > 1e-6 * np.abs(ref).max()
+        # an orientation error counts too: ||R - R_d||_F^2 / 8 = (1 - cos a) / 2 for a rotation by a,
+        # against the gate's gate^2 / pose_length, i.e. a above about 2 gate / sqrt(pose_length)
+        threshold = 2 * gate / np.sqrt(problem.config.pose_length)
+        for angle, open_ in ((0.4 * threshold, False), (3.0 * threshold, True)):
+            req = hold_request(problem, q)
+            c, s_ = np.cos(angle), np.sin(angle)
+            turn = np.array([[1.0, 0.0, 0.0], [0.0, c, -s_], [0.0, s_, c]])
+            R = np.array(req.target_R)
+            R[:, 0] = R[:, 0] @ turn  # the first arm's targets turned, the second's on its flange
+            target = problem.pack_targets(problem.request(q, q, req.target_p, R))[:, 0]
+            S = np.asarray(fused.pose_curvature(q, target, w))
+            exact = np.asarray(stage.exact_hessian(q, target, only_pose))
+            ref = np.tril(exact - np.asarray(stage.hessian(q, target, np.sqrt(only_pose))))
+            if open_:
+                assert np.abs(ref).max() > 0
+                np.testing.assert_allclose(S, ref, rtol=1e-8, atol=1e-10 * np.abs(exact).max())
+            else:
+                assert not S.any(), angle
 
 
 def _rollout_requests(problem, n, seed):

@@ -90,10 +90,12 @@ def test_reduced_start_and_start_on_h_give_the_same_plans(sym, generated_cache):
 
 
 def test_closed_loop_build_lines_records_every_solve_of_each_build(generated_cache):
-    """Two labels of the same build: one table row each, every plan of the run counted (the
+    """The build as generated and one with its default restated as a flag (-DLAC_SECANT=1: the
+    same code, another library): one table row each, every plan of the run counted (the
     scenario's 3.5 s at 100 Hz), and the same iterations and run metrics in both (the loop is
     deterministic; only the timings may differ)."""
-    lines = closed_loop_build_lines({"first": (), "second": ()}, "collision", str(generated_cache))
+    builds = {"first": (), "second": ("-DLAC_SECANT=1",)}
+    lines = closed_loop_build_lines(builds, "collision", str(generated_cache))
     rows = [line.split("|")[1:-1] for line in lines if line.startswith("| first") or line.startswith("| second")]
     assert [r[0].strip() for r in rows] == ["first", "second"]
     first, second = ([c.strip() for c in r] for r in rows)
@@ -101,3 +103,4 @@ def test_closed_loop_build_lines_records_every_solve_of_each_build(generated_cac
     mean, most = (float(v) for v in first[2].split("/"))
     assert 1.0 <= mean <= most, first
     assert (first[1], first[2], first[6], first[7]) == (second[1], second[2], second[6], second[7])
+    assert len(first) == 9 and float(first[8]) > 0  # the machine reference after the run

@@ -678,7 +678,7 @@ int lac_solve_packed(lac_solver* s, const double* x0, const double* p, const dou
               qi.n_active, qi.iterations, qi.status, qi.factorizations, qi.fixed, s->pc_on);
     }
 #endif
-    if (qi.status != LAC_QP_NOT_PD) { /* an indefinite model stops the QP before it starts: the guess stands */
+    if (qi.status != LAC_QP_NOT_PD) { /* an indefinite model ends the QP without a solution: the guess stands */
       s->guess_n = qi.status == LAC_QP_OPTIMAL ? qi.n_active : 0;
       memcpy(s->guess_rows, s->qp.act, (size_t) s->guess_n * sizeof(int));
       memcpy(s->guess_sides, s->qp.side, (size_t) s->guess_n);
