@@ -74,6 +74,7 @@ from .worst_case import (
 
 __all__ = [
     "DEFAULT_ENTRIES",
+    "BackendRecorder",
     "PEER_NAMES",
     "MATCH_GAP",
     "ELBOWS_CLOSE",
@@ -113,7 +114,7 @@ DEFAULT_ENTRIES = (
 Call = tuple[np.ndarray, np.ndarray, np.ndarray]  # (x0, p, x) of one backend solve
 
 
-class _Recorder:
+class BackendRecorder:
     """Wraps a generated gn solver's backend: keeps every (x0, p) it was given and the C-side statistics."""
 
     def __init__(self, solver: Solver) -> None:
@@ -134,11 +135,11 @@ class _Recorder:
         return out
 
 
-def _recorder(solver: Solver) -> _Recorder | None:
+def _recorder(solver: Solver) -> BackendRecorder | None:
     """A recorder for a solver that reports C statistics (the generated gn kinds), else ``None``."""
     from ..codegen.solver_lib import LacStats
 
-    return _Recorder(solver) if isinstance(solver.last_stats, LacStats) else None
+    return BackendRecorder(solver) if isinstance(solver.last_stats, LacStats) else None
 
 
 def _makers(problem: LacProblem, out: Path) -> dict[str, Callable[[], Solver]]:
@@ -166,7 +167,7 @@ def _makers(problem: LacProblem, out: Path) -> dict[str, Callable[[], Solver]]:
     }
 
 
-def _entry(run: EntryRun, gap: dict[str, np.ndarray], gn: EntryRun | None, rec: _Recorder | None) -> BenchEntry:
+def _entry(run: EntryRun, gap: dict[str, np.ndarray], gn: EntryRun | None, rec: BackendRecorder | None) -> BenchEntry:
     """One table line from an entry's run on the instances; ``gn`` is the ratio's reference run."""
     ms, g = run.wall_ms, gap[run.name]
     extra: dict[str, float] = {}
@@ -411,7 +412,7 @@ def _scaling(
         q0n, targets_n = bench_start_and_targets(prob_n)
         for kind in ("gn", "gn-rti"):
             solver = _makers(prob_n, out)[f"{kind}-generated"]()
-            runs[n, kind] = (prob_n, q0n, targets_n, solver, _Recorder(solver), [])
+            runs[n, kind] = (prob_n, q0n, targets_n, solver, BackendRecorder(solver), [])
     for _ in range(rounds):
         for prob_n, q0n, targets_n, solver, _rec, results in runs.values():
             results.extend(rollout(prob_n, solver, q0n, targets_n, updates).results)
@@ -462,7 +463,7 @@ def closed_loop_figures(
         if solver == "record":
             prob = planner_problem(robot, settings)
             solver = load_solver(prob, "gn", out=out, log=False, progress=False)
-            solver.recorder = _Recorder(solver)
+            solver.recorder = BackendRecorder(solver)
         res = simulate(
             robot, sc.trajectory, sc.q_init, settings, weights=sc.weights, gains=sc.gains, attach_bar=sc.bar,
             solver=solver,

@@ -266,7 +266,7 @@ def closed_loop_build_lines(builds: dict[str, tuple[str, ...]], scenario: str, o
     from ..robots import load_robot
     from ..sim.simulate import RunSettings, planner_problem, simulate
     from ..tasks.scenarios import load_scenario
-    from .bench import _Recorder, machine_reference_ms
+    from .bench import BackendRecorder, machine_reference_ms
 
     robot = load_robot()
     sc = load_scenario(scenario, robot=robot)
@@ -285,13 +285,13 @@ def closed_loop_build_lines(builds: dict[str, tuple[str, ...]], scenario: str, o
     for label, flags in builds.items():
         flags_in = (*NATIVE_FLAGS, *flags) if flags else None
         solver = load_solver(problem, "gn", out=out, flags=flags_in, log=False, progress=False)
-        recorder = _Recorder(solver)  # every backend solve passes through it
+        recorder = BackendRecorder(solver)  # every backend solve passes through it
         res = simulate(
             robot, sc.trajectory, sc.q_init, settings, weights=sc.weights, gains=sc.gains, attach_bar=sc.bar,
             solver=solver,
         )  # fmt: skip
         stats = np.array(recorder.stats, dtype=float)
-        t, it = 1e3 * stats[:, 0], stats[:, 5]  # _Recorder's columns: t_total first, iterations last
+        t, it = 1e3 * stats[:, 0], stats[:, 5]  # BackendRecorder's columns: t_total first, iterations last
         lines.append(
             f"| {label} | {len(it)} | {it.mean():.2f} / {it.max():.0f} | {np.median(t):.3f} | "
             f"{np.percentile(t, 99):.3f} | {t.max():.3f} | {1e3 * res.metrics['min_distance_m']:.2f} | "
